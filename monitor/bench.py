@@ -1,0 +1,115 @@
+"""``mpm bench``: medians of the timings that SPEC section 8 sets targets for.
+
+* The MPC step on the full problem, in closed loop on the noisy ``gain-g21`` plant
+  (LOAD's upper bound, equal to its set-point, is active part of the time), for
+  each QP back end, after a warm-up; both controllers see the same measurements so
+  their moves can be compared.
+* One whole ``mpm study gain-g21``, repeated, median wall time.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from monitor.config import Config
+from monitor.study import run_study
+from sim.mpc import MPC
+from sim.operating_point import PAPER_OPERATING_POINT
+from sim.plant import LinearPlant
+from sim.qp import BACKENDS
+from sim.scenario import load_scenario
+
+__all__ = ["run_bench"]
+
+
+def _mpc_closed_loop(config: Config, steps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """Drive the plant with the default back end; replay its measurements to the others."""
+    op = PAPER_OPERATING_POINT
+    scenario = load_scenario("gain-g21")
+    from sim.model import paper_model
+
+    model = paper_model()
+    plant_model = scenario.plant_model(model)
+    T = model.sample_time_h
+    t_h = np.arange(steps + warmup) * T
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(len(t_h), 3)) * scenario.noise_std()
+    plant = LinearPlant(plant_model, op, noise, np.zeros_like(noise))
+    # Start the bench just before the LOAD step so the bound becomes active in it.
+    r = np.tile(op.y0, (len(t_h), 1))
+    r[warmup + 60 :, 1] = 0.50
+
+    default = config.controller.backend
+    order = [default] + [b for b in BACKENDS if b != default]
+    controllers = {b: MPC(model, replace(config.controller, backend=b), op) for b in order}
+    times = {b: np.empty(len(t_h)) for b in order}
+    solver_used = {b: np.zeros(len(t_h), dtype=bool) for b in order}
+    moves = {b: np.empty((len(t_h), 3)) for b in order}
+    for n in range(len(t_h)):
+        y = plant.measure()
+        for b, ctl in controllers.items():
+            step = ctl.step(y, r[n])
+            times[b][n] = step.solve_s
+            solver_used[b][n] = step.used_solver
+            moves[b][n] = step.u
+        plant.apply(moves[default][n])
+
+    any_ctl = controllers[default]
+    backends = {}
+    for b in order:
+        ms = times[b][warmup:] * 1e3
+        backends[b] = {
+            "mpc_step_ms_median": float(np.median(ms)),
+            "mpc_step_ms_p95": float(np.percentile(ms, 95)),
+            "qp_solved_fraction": float(np.mean(solver_used[b][warmup:])),
+            "qp_step_ms_median": float(np.median(ms[solver_used[b][warmup:]]))
+            if np.any(solver_used[b][warmup:])
+            else None,
+            "solver_failures": controllers[b].solver_failures,
+            "max_abs_move_difference_vs_" + default: float(
+                np.max(np.abs(moves[b][warmup:] - moves[default][warmup:]))
+            ),
+        }
+    return {
+        "steps_timed": steps,
+        "warmup_steps": warmup,
+        "backends": backends,
+        "qp": {
+            "variables": any_ctl.n_variables,
+            "constraints": any_ctl.n_constraints,
+            "mv_rows": any_ctl.n_mv_rows,
+            "cv_rows_per_side": any_ctl.n_cv_rows,
+            "slack_bounds": any_ctl.n_cv,
+            "constrained_prediction_steps": len(any_ctl.steps),
+            "prediction_horizon": any_ctl.settings.prediction_horizon,
+        },
+    }
+
+
+def run_bench(
+    config: Config, *, steps: int = 600, warmup: int = 100, study_repeats: int = 3, seed: int = 7
+) -> dict[str, Any]:
+    """All benchmark figures as one JSON-ready object."""
+    mpc = _mpc_closed_loop(config, steps, warmup, seed)
+    default = config.controller.backend
+    walls = []
+    scenario = load_scenario("gain-g21")
+    for _ in range(study_repeats):
+        t0 = time.perf_counter()
+        run_study(scenario, config)
+        walls.append(time.perf_counter() - t0)
+    return {
+        "default_backend": default,
+        "mpc_step_ms_median": mpc["backends"][default]["mpc_step_ms_median"],
+        "mpc_step_ms_p95": mpc["backends"][default]["mpc_step_ms_p95"],
+        "backends": mpc["backends"],
+        "qp": mpc["qp"],
+        "mpc_steps_timed": mpc["steps_timed"],
+        "study_wall_s": statistics.median(walls),
+        "study_repeats": study_repeats,
+    }

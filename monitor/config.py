@@ -1,0 +1,162 @@
+"""The configuration file (``mpm.toml``): ``[controller]`` and ``[analysis]`` tables.
+
+The package ships the defaults in ``monitor/data/mpm.toml``; a user file overrides
+any subset of keys. Every key is checked: unknown keys and wrong types raise
+:class:`~monitor.errors.ConfigError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from monitor.errors import ConfigError
+from monitor.tomlcheck import TableReader, read_toml
+from sim.model import CV_NAMES, MV_NAMES
+from sim.mpc import ControllerSettings
+
+__all__ = ["AnalysisConfig", "Config", "default_config_text", "load_config"]
+
+PERCENT_CVS = ("PSE", "LOAD")
+
+
+@dataclass(frozen=True)
+class AnalysisConfig:
+    """What the study and the daemon run on a window."""
+
+    detector: str = "none"
+    updater: str = "oracle"
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration, resolved to model units."""
+
+    controller: ControllerSettings
+    analysis: AnalysisConfig
+    source: str
+    controller_table: dict[str, Any]
+
+
+def default_config_text() -> str:
+    """The packaged ``mpm.toml``."""
+    return (resources.files("monitor") / "data" / "mpm.toml").read_text()
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _per_name(tab: TableReader, key: str, names: tuple[str, ...]) -> tuple[float, ...]:
+    sub = tab.table(key)
+    values = tuple(sub.number(n, minimum=0.0) for n in names)
+    sub.done()
+    return values
+
+
+def _controller(tab: TableReader) -> ControllerSettings:
+    units = tab.string("cv_weight_units", choices=("fraction", "percent"))
+    wy = list(_per_name(tab, "cv_weights", CV_NAMES))
+    if units == "percent":
+        wy = [w * 100.0 if cv in PERCENT_CVS else w for w, cv in zip(wy, CV_NAMES, strict=True)]
+    paper_w = _per_name(tab, "mv_weights", MV_NAMES)
+    reading = tab.string("mv_weight_reading", choices=("rate", "target"))
+    rate = _per_name(tab, "mv_rate_weights", MV_NAMES)
+    extra = _per_name(tab, "mv_target_weights", MV_NAMES)
+    targets = tab.table("mv_targets")
+    u_target = tuple(targets.number(n) for n in MV_NAMES)
+    targets.done()
+    if reading == "rate":
+        wdu, wu = paper_w, extra
+    else:
+        wdu = rate
+        wu = tuple(w + e for w, e in zip(paper_w, extra, strict=True))
+    if not any(wdu):
+        raise tab.error("mv_rate_weights", "at least one MV-move weight must be > 0")
+    steps_raw = tab.raw("cv_constraint_steps")
+    steps: list[int] = []
+    if not isinstance(steps_raw, list):
+        raise tab.error("cv_constraint_steps", "expected a list of [first, last, stride]")
+    for seg in steps_raw:
+        if (
+            not isinstance(seg, list)
+            or len(seg) != 3
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in seg)
+        ):
+            raise tab.error(
+                "cv_constraint_steps", f"segment {seg!r} is not [first, last, stride] > 0"
+            )
+        steps.extend(range(seg[0], seg[1] + 1, seg[2]))
+    horizon = tab.integer("prediction_horizon", minimum=1)
+    control_horizon = tab.integer("control_horizon", minimum=1)
+    block = tab.integer("block", minimum=1)
+    if control_horizon > horizon:
+        raise tab.error("control_horizon", "must not exceed prediction_horizon")
+    gain = tab.number("offset_gain", minimum=0.0, maximum=1.0)
+    settings = ControllerSettings(
+        prediction_horizon=horizon,
+        control_horizon=control_horizon,
+        block=block,
+        wy=tuple(wy),
+        wdu=wdu,
+        wu=wu,
+        u_target=u_target,
+        offset=tab.string("offset", choices=("bias", "filtered")),
+        offset_gain=(gain,) * len(CV_NAMES),
+        soft_quadratic=tab.number("cv_soft_quadratic", exclusive_minimum=0.0),
+        soft_linear=tab.number("cv_soft_linear", minimum=0.0),
+        constrained_steps=tuple(sorted(set(s for s in steps if s <= horizon))),
+        backend=tab.string("qp_backend", choices=("daqp", "osqp")),
+        tolerance=tab.number("qp_tolerance", exclusive_minimum=0.0),
+        osqp_tolerance=tab.number("osqp_tolerance", exclusive_minimum=0.0),
+    )
+    tab.done()
+    return settings
+
+
+def _analysis(tab: TableReader) -> AnalysisConfig:
+    detector = tab.string("detector")
+    updater = tab.string("updater")
+    options = {k: v for k, v in tab.data.items() if k not in ("detector", "updater")}
+    for k in options:
+        tab.raw(k)
+    return AnalysisConfig(detector=detector, updater=updater, options=options)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """The packaged defaults, overridden by the file at ``path`` if given."""
+    data = read_toml("<bundled>/mpm.toml", text=default_config_text())
+    source = "<bundled>/mpm.toml"
+    if path is not None:
+        user = read_toml(path)
+        source = str(path)
+        top = TableReader(user, source)
+        for key in ("controller", "analysis"):
+            top.table(key)
+        top.done()
+        data = _merge(data, user)
+    top = TableReader(data, source)
+    controller_tab = top.table("controller")
+    controller = _controller(controller_tab)
+    analysis = _analysis(top.table("analysis"))
+    top.done()
+    return Config(
+        controller=controller,
+        analysis=analysis,
+        source=source,
+        controller_table=dict(data["controller"]),
+    )
+
+
+def config_error(source: str, key: str, problem: str) -> ConfigError:
+    """A :class:`ConfigError` in the module's ``file: key: problem`` form."""
+    return ConfigError(f"{source}: {key}: {problem}")

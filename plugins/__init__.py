@@ -1,0 +1,1 @@
+"""Built-in plugins of mpm-monitor: detectors, updaters and excitation checks."""

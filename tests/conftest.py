@@ -1,0 +1,38 @@
+"""Shared fixtures: the packaged configuration and cached study results.
+
+Studies are deterministic for a given scenario, seed and noise scale, so the
+session cache only saves time; every test still reads the figures it asserts on.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+import pytest
+
+os.environ.setdefault("RERUN", "off")
+
+from monitor.config import Config, load_config
+from monitor.study import StudyResult, run_study
+from sim.scenario import load_scenario
+
+
+@pytest.fixture(scope="session")
+def config() -> Config:
+    """The packaged default configuration (``monitor/data/mpm.toml``)."""
+    return load_config()
+
+
+@pytest.fixture(scope="session")
+def study(config: Config) -> Callable[..., StudyResult]:
+    """``study(name, seed=None, noise_scale=1.0)``: a cached ``run_study`` result."""
+    cache: dict[tuple[str, int | None, float], StudyResult] = {}
+
+    def get(name: str, seed: int | None = None, noise_scale: float = 1.0) -> StudyResult:
+        key = (name, seed, noise_scale)
+        if key not in cache:
+            cache[key] = run_study(load_scenario(name), config, seed=seed, noise_scale=noise_scale)
+        return cache[key]
+
+    return get
