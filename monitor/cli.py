@@ -6,11 +6,13 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from monitor import __version__
 from monitor.errors import MpmError
+from monitor.plugins_cli import add_plugins_command
 
 __all__ = ["main"]
 
@@ -29,6 +31,13 @@ def _study_summary(report: dict[str, Any]) -> str:
         lines.append(
             f"  {name:9s} LOAD settling {_fmt_h(run['load_settling_h'])}; MV excursion {exc}"
         )
+        det = run["detection"]
+        if "error" in det:
+            lines.append(f"            detector {det['detector']} failed: {det['error']}")
+        else:
+            ok = "ok" if det["excitation"]["ok"] else "INSUFFICIENT"
+            flagged = ", ".join(det["flagged"]) or "nothing"
+            lines.append(f"            excitation {ok}; {det['detector']} flags {flagged}")
         if "update" in run:
             upd = run["update"]
             for el, p in upd["elements"].items():
@@ -47,6 +56,9 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
 
     config = load_config(args.config)
+    overrides = {k: v for k, v in (("detector", args.detector), ("updater", args.updater)) if v}
+    if overrides:
+        config = replace(config, analysis=replace(config.analysis, **overrides))
     scenario = load_scenario(args.scenario)
     if args.noise_scale < 0:
         raise MpmError(f"--noise-scale must be >= 0, got {args.noise_scale}")
@@ -116,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument(
         "--noise-scale", type=float, default=1.0, help="multiply noise and disturbances"
     )
+    study.add_argument("--detector", help="detector plugin (overrides [analysis] detector)")
+    study.add_argument("--updater", help="updater plugin (overrides [analysis] updater)")
     study.add_argument("--out", help="write the JSON report here instead of stdout")
     study.set_defaults(func=_cmd_study)
 
@@ -129,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     scen = sub.add_parser("scenarios", help="list the bundled scenarios")
     scen.set_defaults(func=_cmd_scenarios)
+    add_plugins_command(sub)
     return parser
 
 

@@ -24,11 +24,22 @@ PERCENT_CVS = ("PSE", "LOAD")
 
 @dataclass(frozen=True)
 class AnalysisConfig:
-    """What the study and the daemon run on a window."""
+    """What the study and the daemon run on a window, and each plugin's options.
 
-    detector: str = "none"
-    updater: str = "oracle"
-    options: dict[str, Any] = field(default_factory=dict)
+    ``options[kind][name]`` holds the ``[analysis.<kind>.<name>]`` table, ``kind`` one
+    of ``excitation_checks``, ``detectors``, ``updaters``; plugins check their keys.
+    """
+
+    detector: str = "sensitivity"
+    updater: str = "sqp"
+    excitation: str = "setpoint_energy"
+    options: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+
+    def options_for(self, kind: str, name: str) -> dict[str, Any]:
+        return dict(self.options.get(kind, {}).get(name, {}))
+
+
+PLUGIN_KINDS = ("excitation_checks", "detectors", "updaters")
 
 
 @dataclass(frozen=True)
@@ -126,10 +137,21 @@ def _controller(tab: TableReader) -> ControllerSettings:
 def _analysis(tab: TableReader) -> AnalysisConfig:
     detector = tab.string("detector")
     updater = tab.string("updater")
-    options = {k: v for k, v in tab.data.items() if k not in ("detector", "updater")}
-    for k in options:
-        tab.raw(k)
-    return AnalysisConfig(detector=detector, updater=updater, options=options)
+    excitation = tab.string("excitation")
+    options: dict[str, dict[str, dict[str, Any]]] = {}
+    for kind in PLUGIN_KINDS:
+        kind_tab = tab.table(kind)
+        options[kind] = {}
+        for name in list(kind_tab.data):
+            sub = kind_tab.raw(name)
+            if not isinstance(sub, dict):
+                raise kind_tab.error(name, "expected a table of plugin options")
+            options[kind][name] = dict(sub)
+        kind_tab.done()
+    tab.done()
+    return AnalysisConfig(
+        detector=detector, updater=updater, excitation=excitation, options=options
+    )
 
 
 def load_config(path: str | Path | None = None) -> Config:

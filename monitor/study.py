@@ -1,11 +1,16 @@
 """``mpm study``: the paper's three runs of one scenario, offline and faster than real time.
 
 1. ``nominal``: plant = model, with the scenario's noise, set-points, disturbances;
-2. ``mismatch``: the perturbed plant under the original model; then the update;
-3. ``updated``: the perturbed plant under the updated model (absent without update).
+   detection;
+2. ``mismatch``: the perturbed plant under the original model; detection, then the
+   updater on the flagged elements;
+3. ``updated``: the perturbed plant under the updated model; detection (absent when
+   no update was made).
 
 Each run also gets a noise-free, disturbance-free closed-loop LOAD step test with
 that run's plant and model, which gives ``load_settling_h`` and ``mv_excursion``.
+Detection runs on each run's whole window (the paper's 5 h); the plugins see the
+window and its model only, never the scenario or its truth.
 """
 
 from __future__ import annotations
@@ -16,30 +21,34 @@ from typing import Any
 
 import numpy as np
 
+from monitor.analysis import Analysis, DetectionOutcome, UpdateOutcome, build_analysis
 from monitor.config import Config
 from monitor.metrics import bounds_summary, load_settling_h, mv_excursion
 from monitor.report import REPORT_SCHEMA_VERSION, validate_report
+from monitor.window import Window
 from sim.closed_loop import Trajectory, run_closed_loop, sample_times, step_test
-from sim.model import ModelMatrix, paper_model
+from sim.model import Element, ModelMatrix, paper_model
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 from sim.plant import LinearPlant
 from sim.scenario import Scenario
 
-__all__ = ["RunRecord", "StudyResult", "run_study"]
+__all__ = ["RUN_NAMES", "RunRecord", "StudyResult", "run_study", "run_streams", "simulate_run"]
 
 RUN_NAMES = ("nominal", "mismatch", "updated")
 
 
 @dataclass(frozen=True)
 class RunRecord:
-    """One run of a study: its closed loop, its step test and the models involved."""
+    """One run of a study: its closed loop, its window, its step test and its models."""
 
     name: str
     plant_model: ModelMatrix
     controller_model: ModelMatrix
     trajectory: Trajectory
     step: Trajectory
+    window: Window
+    detection: DetectionOutcome
 
 
 @dataclass(frozen=True)
@@ -48,6 +57,12 @@ class StudyResult:
 
     report: dict[str, Any]
     runs: dict[str, RunRecord]
+    update: UpdateOutcome | None
+
+
+def run_streams(seed: int) -> list[np.random.Generator]:
+    """One independent generator per run (nominal, mismatch, updated) from the seed."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(RUN_NAMES))]
 
 
 def simulate_run(
@@ -69,19 +84,6 @@ def simulate_run(
     return run_closed_loop(plant, controller, scenario.setpoint_schedule(op.y0, t_h), t_h)
 
 
-def _oracle_update(scenario: Scenario, model: ModelMatrix, truth: ModelMatrix) -> dict[str, Any]:
-    """Placeholder updater: the true parameters of the mismatched elements."""
-    elements = {
-        name: {
-            **truth[name].as_dict(),
-            "se": {"k": 0.0, "a": 0.0, "th": 0.0},
-            "before": model[name].as_dict(),
-        }
-        for name in scenario.mismatched_elements
-    }
-    return {"updater": "oracle", "elements": elements}
-
-
 def run_study(
     scenario: Scenario,
     config: Config,
@@ -89,33 +91,29 @@ def run_study(
     seed: int | None = None,
     noise_scale: float = 1.0,
     op: OperatingPoint = PAPER_OPERATING_POINT,
+    analysis: Analysis | None = None,
 ) -> StudyResult:
     """Run the three runs of ``scenario`` and build the report (SPEC section 5)."""
     t_start = time.perf_counter()
     seed = scenario.seed if seed is None else seed
+    analysis = analysis or build_analysis(config.analysis)
     model = paper_model()
     plant = scenario.plant_model(model)
-    # One independent stream per run, all derived from the study's seed.
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(RUN_NAMES))]
+    streams = run_streams(seed)
 
     records: dict[str, RunRecord] = {}
     runs: dict[str, dict[str, Any]] = {}
-    update: dict[str, Any] | None = None
+    update: UpdateOutcome | None = None
     plan: list[tuple[str, ModelMatrix, ModelMatrix]] = [
         ("nominal", model, model),
         ("mismatch", plant, model),
     ]
     for index in range(len(RUN_NAMES)):
         if index == 2:
-            if update is None or not update["elements"]:
+            if update is None or update.result is None or not update.result.elements:
                 break
-            updated = model.with_elements(
-                {
-                    name: type(model[name])(k=e["k"], a=e["a"], th=e["th"])
-                    for name, e in update["elements"].items()
-                }
-            )
-            plan.append(("updated", plant, updated))
+            proposal = {n: Element(e.k, e.a, e.th) for n, e in update.result.elements.items()}
+            plan.append(("updated", plant, model.with_elements(proposal)))
         name, plant_model, controller_model = plan[index]
         trajectory = simulate_run(
             scenario,
@@ -126,9 +124,14 @@ def run_study(
             noise_scale=noise_scale,
             op=op,
         )
+        window = Window.from_trajectory(trajectory, controller_model, op)
+        detection = analysis.detect(window)
         step = step_test(plant_model, controller_model, config.controller, op)
-        records[name] = RunRecord(name, plant_model, controller_model, trajectory, step)
+        records[name] = RunRecord(
+            name, plant_model, controller_model, trajectory, step, window, detection
+        )
         runs[name] = {
+            "detection": detection.as_dict(),
             "load_settling_h": load_settling_h(step),
             "mv_excursion": mv_excursion(step),
             "closed_loop": bounds_summary(trajectory, op),
@@ -136,15 +139,21 @@ def run_study(
             "model_version": controller_model.version,
         }
         if name == "mismatch":
-            update = _oracle_update(scenario, model, plant)
-            runs[name]["update"] = update
+            update = analysis.update(window, detection)
+            if update is not None:
+                runs[name]["update"] = update.as_dict()
 
-    solve_ms = (
-        np.concatenate(
-            [np.concatenate([r.trajectory.solve_s, r.step.solve_s]) for r in records.values()]
-        )
-        * 1e3
+    solve_ms = 1e3 * np.concatenate(
+        [np.concatenate([r.trajectory.solve_s, r.step.solve_s]) for r in records.values()]
     )
+    timing: dict[str, float] = {
+        "wall_s": 0.0,
+        "mpc_step_ms_median": float(np.median(solve_ms)),
+        "mpc_step_ms_p95": float(np.percentile(solve_ms, 95)),
+        "detection_s": records["mismatch"].detection.seconds,
+    }
+    if update is not None:
+        timing["update_s"] = update.seconds
     report: dict[str, Any] = {
         "schema": REPORT_SCHEMA_VERSION,
         "scenario": scenario.name,
@@ -155,17 +164,19 @@ def run_study(
             "mismatched": scenario.mismatched_elements,
             "elements": {n: plant[n].as_dict() for n in scenario.mismatched_elements},
         },
+        "analysis": {
+            "excitation": analysis.config.excitation,
+            "detector": analysis.config.detector,
+            "updater": analysis.config.updater,
+        },
         "controller": {
             "backend": config.controller.backend,
             "offset": config.controller.offset,
             "config": config.source,
         },
         "runs": runs,
-        "timing": {
-            "wall_s": time.perf_counter() - t_start,
-            "mpc_step_ms_median": float(np.median(solve_ms)),
-            "mpc_step_ms_p95": float(np.percentile(solve_ms, 95)),
-        },
+        "timing": timing,
     }
+    timing["wall_s"] = time.perf_counter() - t_start
     validate_report(report)
-    return StudyResult(report=report, runs=records)
+    return StudyResult(report=report, runs=records, update=update)

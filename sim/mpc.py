@@ -41,6 +41,8 @@ FloatArray = NDArray[np.float64]
 class ControllerSettings:
     """Numeric MPC settings in model units (see ``monitor.config`` for the file form).
 
+    The defaults are those of the packaged ``mpm.toml`` (README: "The controller").
+
     Attributes
     ----------
     wy : (n_cv,) CV weights per model unit (a % weight of 100 on a fraction is 1e4).
@@ -54,14 +56,14 @@ class ControllerSettings:
     prediction_horizon: int = 800
     control_horizon: int = 100
     block: int = 5
-    wy: tuple[float, ...] = (1e4, 1e4, 1.0)
+    wy: tuple[float, ...] = (100.0, 100.0, 1.0)
     wdu: tuple[float, ...] = (0.1, 0.1, 0.1)
-    wu: tuple[float, ...] = (0.0, 0.0, 0.0)
+    wu: tuple[float, ...] = (0.0, 0.3, 0.0)
     u_target: tuple[float, ...] | None = None
     offset: str = "filtered"
-    offset_gain: tuple[float, ...] = (0.005, 0.005, 0.005)
+    offset_gain: tuple[float, ...] = (0.007, 0.007, 0.007)
     soft_quadratic: float = 1e6
-    soft_linear: float = 1e4
+    soft_linear: float = 1e7
     constrained_steps: tuple[int, ...] = field(
         default_factory=lambda: tuple(range(5, 101, 5)) + tuple(range(125, 801, 25))
     )

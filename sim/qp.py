@@ -136,9 +136,13 @@ class OsqpBackend(QPBackend):
         self._l[self._nb :] = lb
         self._u[self._nb :] = ub
         self._solver.update(q=np.asarray(f, dtype=float), l=self._l, u=self._u)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         status = str(res.info.status).lower()
-        if "solved" not in status or res.x is None or not np.all(np.isfinite(res.x)):
+        if (
+            status not in ("solved", "solved inaccurate")
+            or res.x is None
+            or not np.all(np.isfinite(res.x))
+        ):
             raise SolverError(f"OSQP status {res.info.status}")
         y = np.asarray(res.y)
         return QPResult(

@@ -135,7 +135,6 @@ class Scenario:
         disturbance (``--noise-scale``), so ``scale = 0`` gives a clean plant.
         """
         out = np.zeros((len(times_h), len(CV_NAMES)))
-        dt = np.diff(times_h, prepend=times_h[0])
         for dist in self.disturbances:
             col = CV_NAMES.index(dist.cv)
             after = times_h >= dist.at_h - 1e-12
@@ -144,8 +143,11 @@ class Scenario:
             elif dist.kind == "ramp":
                 out[after, col] += dist.size * scale * (times_h[after] - dist.at_h)
             else:
-                steps = rng.normal(size=len(times_h)) * dist.size * scale * np.sqrt(dt)
-                out[:, col] += np.cumsum(np.where(after, steps, 0.0))
+                # Increment over (t_{n-1}, t_n] counted from at_h: zero at t = at_h itself.
+                prev = np.concatenate([[times_h[0]], times_h[:-1]])
+                elapsed = np.clip(times_h - np.maximum(prev, dist.at_h), 0.0, None)
+                steps = rng.normal(size=len(times_h)) * dist.size * scale * np.sqrt(elapsed)
+                out[:, col] += np.cumsum(steps)
         return out
 
 
@@ -233,18 +235,23 @@ def bundled_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a bundled scenario by name, or any scenario file by path."""
+    """Load a bundled scenario by name, or any scenario file by path.
+
+    A bare name (no ``.toml`` suffix, no directory part) is a bundled scenario even if a
+    file of that name happens to exist in the working directory.
+    """
     text_name = str(name_or_path)
     path = Path(text_name)
-    if path.suffix == ".toml" or path.exists():
+    is_path = isinstance(name_or_path, Path) or path.suffix == ".toml" or len(path.parts) > 1
+    bundled = resources.files("sim") / "scenarios" / f"{text_name}.toml"
+    if not is_path and bundled.is_file():
+        source = f"<bundled>/{text_name}.toml"
+        return parse_scenario(read_toml(source, text=bundled.read_text()), source)
+    if is_path or path.exists():
         if not path.is_file():
             raise ConfigError(f"{path}: no such scenario file")
         return parse_scenario(read_toml(path), str(path))
-    bundled = resources.files("sim") / "scenarios" / f"{text_name}.toml"
-    if not bundled.is_file():
-        raise ConfigError(
-            f"unknown scenario {text_name!r}: not a file, and the bundled ones are "
-            f"{', '.join(bundled_scenarios())}"
-        )
-    source = f"<bundled>/{text_name}.toml"
-    return parse_scenario(read_toml(source, text=bundled.read_text()), source)
+    raise ConfigError(
+        f"unknown scenario {text_name!r}: not a file, and the bundled ones are "
+        f"{', '.join(bundled_scenarios())}"
+    )

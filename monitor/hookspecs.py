@@ -1,0 +1,59 @@
+"""The hooks plugins implement. One module, one marker pair (project ``mpm_monitor``).
+
+Every hook is a *registration* hook, called once when the plugin manager is built:
+a plugin calls ``register(spec)`` for each contribution. The analysis loop never
+calls hooks; it calls the objects the specs' factories built.
+
+Example plugin module::
+
+    from monitor import hookimpl
+    from monitor.types import DetectorSpec
+
+    @hookimpl
+    def mpm_register_detectors(register):
+        register(DetectorSpec("flatline", lambda options: Flatline(**options)))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pluggy
+
+from monitor.types import DetectorSpec, ExcitationCheckSpec, UpdaterSpec
+
+PROJECT = "mpm_monitor"
+"""The pluggy project name; also the entry-point group third-party plugins use."""
+
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+
+class MpmSpecs:
+    """Hook specifications of mpm-monitor."""
+
+    @hookspec
+    def mpm_register_excitation_checks(
+        self, register: Callable[[ExcitationCheckSpec], None]
+    ) -> None:
+        """Register excitation checks: ``register(ExcitationCheckSpec(name, factory))``.
+
+        Called once at start-up. ``factory(options)`` builds the check from the
+        ``[analysis.excitation]`` options of the configuration.
+        """
+
+    @hookspec
+    def mpm_register_detectors(self, register: Callable[[DetectorSpec], None]) -> None:
+        """Register detectors: ``register(DetectorSpec(name, factory))``.
+
+        Called once at start-up. ``factory(options)`` builds the detector from the
+        ``[analysis.detectors.<name>]`` options of the configuration.
+        """
+
+    @hookspec
+    def mpm_register_updaters(self, register: Callable[[UpdaterSpec], None]) -> None:
+        """Register updaters: ``register(UpdaterSpec(name, factory))``.
+
+        Called once at start-up. ``factory(options)`` builds the updater from the
+        ``[analysis.updaters.<name>]`` options of the configuration.
+        """

@@ -1,0 +1,202 @@
+"""Updater ``closed_loop_id``: instrumental variables with set-point-driven instruments.
+
+The same element model, residual, constraints and outputs as :mod:`plugins.sqp`, but
+an estimator that stays consistent when the controller feeds coloured noise and
+disturbances back into the MVs. For the flagged elements of CV row ``j`` it solves
+the instrumental-variable equations
+
+    sum_n z_n(theta) e_j[n](theta) = 0,
+
+``e_j = y_j - y0_j - sum_l g_jl(theta) u_l`` the output error on the *measured* MVs
+(as in :mod:`plugins.sqp`), and ``z_n(theta) = d/dtheta [sum_l g_jl(theta) u^r_l][n]``
+the sensitivities of the flagged elements simulated on the *set-point-driven* MV
+components ``u^r`` of :func:`plugins.setpoint_driven.project_on_setpoints`. ``u^r``
+is a function of the set-points only (up to the projection's estimated weights), so
+the instruments are uncorrelated with whatever noise or disturbance the residual
+carries, whatever its colour; the measured MVs in the residual keep it exact, so a
+noise-free window gives the true parameters exactly (the equations hold at ``e = 0``).
+
+Why IV rather than the two-stage/projection fit (simulating the element on ``u^r``
+and fitting ``y``): the residual of the two-stage fit at the true parameters contains
+``G (u - u^r)``, the response to the noise-driven MV part *and* to the projection's
+approximation error; on the integrating rows that is a slowly varying signal that
+biases a finite window even without noise. IV uses ``u^r`` only where independence
+from the noise matters, in the instruments (SPEC section 9; notes section 2.3-2.4).
+
+The equations are solved by Gauss-Newton-type steps ``dx = (Z^T J)^-1 Z^T e`` from the
+model (or the hints), halved while the IV criterion ``g^T (Z^T Z)^-1 g`` (``g = Z^T e``)
+does not fall, and clipped to the paper's bounds. ``th`` moves continuously across
+sample boundaries (the exact simulation is continuous in ``th``; the local Jacobian
+is exact within each interval). Standard errors: ``cov = A^-1 S A^-T``, ``A = Z^T J``,
+``S`` the HAC long-run covariance of ``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`).
+Without a set-point change in the window there are no instruments and the result has
+no elements (``details["status"] = "insufficient_excitation"``).
+
+Options (``[analysis.updaters.closed_loop_id]``)
+------------------------------------------------
+holdout_fraction : float, default 0.3
+    Tail of the window held out for validation (0 disables it), in [0, 0.5].
+hold_pole_below : float, default 1e-3 (1/h)
+    Model poles below this are held at the model value (near-integrators).
+fit_delay : "auto" | "always" | "never", default "auto"
+    Estimate ``th``; "auto" only for elements whose model delay is > 0.
+max_delay_h : float, default 0.25 (h)
+    Upper bound of the estimated delay.
+hac_lags : "auto" | int, default "auto"
+    Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
+prewhiten : bool, default true
+    VAR(1) prewhitening of the scores before the HAC sum.
+max_iter : int, default 60
+    Gauss-Newton steps on the IV equations.
+n_time_constants : int, default 24
+    First-order set-point responses in the projection that gives ``u^r``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from monitor import hookimpl
+from monitor.errors import ConfigError
+from monitor.types import UpdateResult, UpdaterSpec
+from monitor.window import Window
+from plugins.element_fit import (
+    COMMON_DEFAULTS,
+    FitOutcome,
+    FloatArray,
+    RowFit,
+    flagged_rows,
+    parse_options,
+    run_update,
+    sandwich,
+)
+from plugins.setpoint_driven import project_on_setpoints
+
+__all__ = ["ClosedLoopIdUpdater", "fit_instrumental", "mpm_register_updaters"]
+
+NAME = "closed_loop_id"
+DEFAULTS: Mapping[str, Any] = {**COMMON_DEFAULTS, "max_iter": 60, "n_time_constants": 24}
+
+
+def fit_instrumental(fit: RowFit, x_start: FloatArray, opts: Mapping[str, Any]) -> FitOutcome:
+    """Solve the IV equations of one row (see module docstring)."""
+    ur = project_on_setpoints(fit.window, n_time_constants=opts["n_time_constants"]).ur
+
+    def parts(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        e, J = fit.whitened(x)
+        Z = fit.whiten(fit.predict(x, ur)[1])
+        g = Z.T @ e
+        crit = float(g @ np.linalg.lstsq(Z.T @ Z, g, rcond=None)[0])
+        return e, J, Z, crit
+
+    x = x_start.copy()
+    e, J, Z, crit = parts(x)
+    it = 0
+    for it in range(1, opts["max_iter"] + 1):  # noqa: B007 - reported below
+        try:
+            dx = np.linalg.solve(Z.T @ J, Z.T @ e)
+        except np.linalg.LinAlgError:
+            break
+        t, accepted = 1.0, False
+        while t > 1e-4:
+            xn = np.clip(x + t * dx, fit.lower, fit.upper)
+            en, Jn, Zn, cn = parts(xn)
+            if cn < crit or cn == 0.0:
+                accepted = True
+                break
+            t /= 2
+        if not accepted:
+            break
+        step = np.max(np.abs(xn - x))
+        x, e, J, Z, crit = xn, en, Jn, Zn, cn
+        if step < 1e-10:
+            break
+    A = Z.T @ J
+    cov, lags = sandwich(A, Z * e[:, None], opts)
+    at_bound = [
+        f"{p.element}.{p.name}"
+        for p, xi, lo, hi in zip(fit.params, x, fit.lower, fit.upper, strict=True)
+        if xi <= lo or xi >= hi
+    ]
+    return FitOutcome(
+        x=x,
+        cov=cov,
+        details={
+            "iterations": it,
+            "iv_criterion": crit,
+            "at_bound": at_bound,
+            "hac_lags": lags,
+            "condition": float(np.linalg.cond(A)) if A.size else 0.0,
+            "instrument_correlation": _instrument_correlation(Z, J),
+        },
+    )
+
+
+def _instrument_correlation(Z: FloatArray, J: FloatArray) -> list[float]:
+    """Correlation of each instrument with its regressor (1 = no feedback-driven part)."""
+    out = []
+    for z, j in zip(Z.T, J.T, strict=True):
+        den = float(np.linalg.norm(z) * np.linalg.norm(j))
+        out.append(float(z @ j) / den if den > 0 else 0.0)
+    return out
+
+
+class ClosedLoopIdUpdater:
+    """Instrumental-variable re-identification of the flagged elements."""
+
+    name = NAME
+
+    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
+        self.options = parse_options(options or {}, DEFAULTS, NAME)
+        n = self.options["n_time_constants"]
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ConfigError(f"updater {NAME}: n_time_constants must be an integer >= 1")
+
+    def update(
+        self,
+        window: Window,
+        flagged: Sequence[str],
+        hints: Mapping[str, Mapping[str, float]] | None = None,
+    ) -> UpdateResult:
+        if not np.any(np.ptp(window.r, axis=0) > 0):
+            rows = list(flagged_rows(flagged))
+            ss = float(np.sum(window.residuals[:, rows] ** 2))
+            return UpdateResult(
+                updater=NAME,
+                elements={},
+                objective_before=ss,
+                objective_after=ss,
+                validation={},
+                details={
+                    "status": "insufficient_excitation",
+                    "reason": "no set-point change in the window: no instruments",
+                },
+            )
+        return run_update(
+            NAME,
+            window,
+            flagged,
+            hints,
+            self.options,
+            fit_instrumental,
+            {
+                "objective": "IV equations; reported objective = sum of squared residuals",
+                "instruments": "flagged elements' sensitivities on u^r (set-point driven MVs)",
+                "covariance": "IV sandwich, HAC (Bartlett, prewhitened)",
+            },
+        )
+
+
+@hookimpl
+def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
+    register(
+        UpdaterSpec(
+            NAME,
+            ClosedLoopIdUpdater,
+            "instrumental-variable fit of the flagged elements, instruments from the "
+            "set-point-driven MVs u^r; HAC standard errors",
+        )
+    )

@@ -1,0 +1,123 @@
+"""Built-in excitation check ``setpoint_energy``: is each MV informative enough?
+
+Detection and re-identification need MV movement that the set-points caused, not
+movement the controller made to reject noise (that part is correlated with the
+residual). Per MV, over the window, from the set-point-driven component ``u^r``
+(:mod:`plugins.setpoint_driven`):
+
+* ``setpoint_changes``: set-points that moved in the window (at least one needed);
+* ``ur_rms``: rms of ``u^r`` (MV units), at least ``min_ur_rms`` of the MV's unit;
+* ``explained``: fraction of the MV's variance ``u^r`` explains, at least
+  ``min_explained``;
+* ``vif``: variance inflation factor of ``u^r_i`` on the other MVs' ``u^r``
+  (``1 / (1 - R^2)``): how collinear the MVs' set-point responses are. With one
+  set-point step they are all filtered copies of it (SPEC section 9); reported
+  always, failing only above ``max_vif``.
+
+Options (``[analysis.excitation]``) and defaults: ``min_ur_rms = 0.5`` (MV units;
+a 0.5 m3/h or t/h rms movement), ``min_explained = 0.2``, ``max_vif = 1e6``,
+``n_time_constants = 24`` (basis of ``u^r``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from monitor import hookimpl
+from monitor.errors import ConfigError
+from monitor.types import ExcitationCheckSpec, ExcitationResult, MVExcitation
+from monitor.window import Window
+from plugins.setpoint_driven import project_on_setpoints
+
+__all__ = ["SetpointEnergyCheck"]
+
+DEFAULTS: dict[str, float] = {
+    "min_ur_rms": 0.5,
+    "min_explained": 0.2,
+    "max_vif": 1e6,
+    "n_time_constants": 24,
+}
+
+
+def parse_options(options: Mapping[str, Any], defaults: Mapping[str, float]) -> dict[str, float]:
+    """Numeric plugin options over ``defaults``; unknown keys and non-numbers are errors."""
+    out = dict(defaults)
+    for key, value in options.items():
+        if key not in defaults:
+            raise ConfigError(f"{key}: unknown option (known: {', '.join(defaults)})")
+        if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
+            raise ConfigError(f"{key}: expected a number >= 0, got {value!r}")
+        out[key] = float(value)
+    return out
+
+
+class SetpointEnergyCheck:
+    """Per-MV excitation from the set-point-driven MV components (module docstring)."""
+
+    name = "setpoint_energy"
+
+    def __init__(self, **options: float) -> None:
+        self.options = parse_options(options, DEFAULTS)
+
+    def check(self, window: Window) -> ExcitationResult:
+        o = self.options
+        proj = project_on_setpoints(window, n_time_constants=int(o["n_time_constants"]))
+        ur = proj.ur
+        rms = np.sqrt(np.mean((ur - ur.mean(axis=0)) ** 2, axis=0))
+        vifs = _variance_inflation(ur)
+        per_mv = {}
+        for i, mv in enumerate(window.model.mv_names):
+            reasons = []
+            if not proj.changed_setpoints:
+                reasons.append("no set-point change in the window")
+            if rms[i] < o["min_ur_rms"]:
+                reasons.append(f"set-point-driven rms {rms[i]:.3g} < {o['min_ur_rms']:.3g}")
+            if proj.explained[i] < o["min_explained"]:
+                reasons.append(
+                    f"set-points explain {proj.explained[i]:.2f} < {o['min_explained']:.2f}"
+                )
+            if vifs[i] is not None and vifs[i] > o["max_vif"]:
+                reasons.append(f"collinear with the other MVs (VIF {vifs[i]:.3g})")
+            per_mv[mv] = MVExcitation(
+                ok=not reasons,
+                figures={
+                    "setpoint_changes": float(len(proj.changed_setpoints)),
+                    "ur_rms": float(rms[i]),
+                    "explained": float(proj.explained[i]),
+                    "vif": vifs[i],
+                },
+                reason="; ".join(reasons),
+            )
+        return ExcitationResult(check=self.name, per_mv=per_mv)
+
+
+def _variance_inflation(x: np.ndarray) -> list[float | None]:
+    """VIF of each column of ``x`` on the others (None when the column is constant)."""
+    xc = x - x.mean(axis=0)
+    out: list[float | None] = []
+    for i in range(x.shape[1]):
+        target = xc[:, i]
+        ss = float(target @ target)
+        if ss <= 0:
+            out.append(None)
+            continue
+        others = np.delete(xc, i, axis=1)
+        coef, *_ = np.linalg.lstsq(others, target, rcond=None)
+        resid = target - others @ coef
+        r2 = 1.0 - float(resid @ resid) / ss
+        out.append(float(1.0 / max(1.0 - r2, 1e-300)))
+    return out
+
+
+@hookimpl
+def mpm_register_excitation_checks(register: Any) -> None:
+    register(
+        ExcitationCheckSpec(
+            "setpoint_energy",
+            lambda options: SetpointEnergyCheck(**options),
+            "per-MV set-point-driven energy and collinearity",
+        )
+    )

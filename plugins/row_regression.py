@@ -1,0 +1,215 @@
+"""Regression of one CV's residual on element blocks, with a fitted disturbance model.
+
+Used by the ``sensitivity`` detector. Each element contributes a *block* of columns
+(its parameter sensitivities). The noise model is white measurement noise plus a
+random-walk disturbance (the ARIMA(0,1,1) a drifting plant gives), with an AR(2)
+correction on top, fitted jointly with the regression (feasible GLS); on the
+whitened data ordinary least squares with the classical covariance is valid. A
+Monte Carlo check (tests) shows the resulting tests keep their size under white
+noise, a random walk and a step disturbance, where Newey-West covariances on these
+smooth regressors did not (false-alarm rates of 7-27% at a nominal 1%).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal, stats
+
+__all__ = ["Block", "BlockStats", "RowSelection", "select_row"]
+
+FloatArray = NDArray[np.float64]
+Filter = Callable[[FloatArray], FloatArray]
+
+THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
+"""MA coefficients tried for the drift model; 1.0 is "no drift"."""
+
+
+@dataclass(frozen=True)
+class Block:
+    """One element's columns ``X`` (samples x parameters) and each parameter's unit."""
+
+    element: str
+    parameters: tuple[str, ...]
+    units: tuple[float, ...]
+    X: FloatArray
+
+
+@dataclass(frozen=True)
+class BlockStats:
+    """How one block fares in a fit.
+
+    ``score``: rms of the implied change of the element's output over the rms of its
+    output (0.5 = the element's contribution is 50% off). ``bound``: the score at which
+    the block's joint Wald test would just reach the test level. ``shifts``: each
+    parameter's estimate and standard error in its unit.
+    """
+
+    score: float
+    bound: float
+    wald: float
+    p_value: float
+    shifts: dict[str, tuple[float, float]]
+
+    def passes(self, threshold: float) -> bool:
+        return self.score > threshold and self.score > self.bound
+
+
+@dataclass(frozen=True)
+class RowSelection:
+    selected: list[str]
+    stats: dict[str, BlockStats]
+    theta: float
+    ar: FloatArray
+    alpha: float
+
+
+def _ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Least squares with the classical covariance ``s^2 (X'X)^-1``."""
+    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+    resid = e - X @ coef
+    dof = max(len(e) - X.shape[1], 1)
+    cov: FloatArray = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
+    return coef, cov
+
+
+def _drift_filter(theta: float) -> Filter:
+    """Innovations filter ``(1 - q^-1) / (1 - theta q^-1)`` of ARIMA(0,1,1) noise."""
+    if theta >= 1.0:
+        return lambda x: x[1:] - x[0]
+
+    def whiten(x: FloatArray) -> FloatArray:
+        out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], x - x[0], axis=0)[1:]
+        return out
+
+    return whiten
+
+
+def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
+    """Drift model of ``e`` given regressors ``X``: ``theta`` by concentrated likelihood.
+
+    The filter is monic and minimum phase, so the Gaussian likelihoods of the
+    whitened regressions compare directly across ``theta``.
+    """
+    best_theta, best_ll = 1.0, -np.inf
+    for theta in THETA_GRID:
+        f = _drift_filter(theta)
+        ew, Xw = f(e), f(X)
+        coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
+        rss = float(np.sum((ew - Xw @ coef) ** 2))
+        ll = -0.5 * len(ew) * np.log(max(rss, 1e-300) / len(ew))
+        if ll > best_ll:
+            best_theta, best_ll = theta, ll
+    return best_theta, _drift_filter(best_theta)
+
+
+def _ar_filter(resid: FloatArray, order: int) -> tuple[FloatArray, Filter]:
+    """AR(order) least-squares fit of ``resid`` and its (stable) whitening filter."""
+    if order <= 0:
+        return np.zeros(0), lambda x: x
+    lagged = np.column_stack([resid[order - k - 1 : len(resid) - k - 1] for k in range(order)])
+    phi, *_ = np.linalg.lstsq(lagged, resid[order:], rcond=None)
+    roots = np.roots(np.concatenate([[1.0], -phi]))
+    big = np.abs(roots) > 0.999
+    roots[big] = roots[big] / np.abs(roots[big]) * 0.999
+    a = np.real(np.poly(roots))
+
+    def whiten(x: FloatArray) -> FloatArray:
+        out: FloatArray = signal.lfilter(a, [1.0], x, axis=0)[order:]
+        return out
+
+    return -a[1:], whiten
+
+
+def fit_ar(
+    e: FloatArray, X: FloatArray, order: int, iterations: int = 8
+) -> tuple[FloatArray, Filter]:
+    """Iterated Cochrane-Orcutt AR(order) noise model of the regression of ``e`` on ``X``."""
+    coef, _ = _ols(e, X)
+    phi, whiten = _ar_filter(e - X @ coef, order)
+    for _ in range(iterations):
+        coef, _ = _ols(whiten(e), whiten(X))
+        new_phi, new_whiten = _ar_filter(e - X @ coef, order)
+        settled = bool(np.allclose(new_phi, phi, atol=1e-4))
+        phi, whiten = new_phi, new_whiten
+        if settled:
+            break
+    return phi, whiten
+
+
+def block_stats(e: FloatArray, blocks: list[Block], index: int, alpha: float) -> BlockStats:
+    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all."""
+    X = np.hstack([np.ones((len(e), 1))] + [b.X for b in blocks])
+    coef, cov = _ols(e, X)
+    start = 1 + sum(b.X.shape[1] for b in blocks[:index])
+    b = blocks[index]
+    sl = slice(start, start + b.X.shape[1])
+    d, C = coef[sl], cov[sl, sl]
+    wald = float(d @ np.linalg.pinv(C) @ d)
+    p_value = float(stats.chi2.sf(wald, len(d)))
+    crit = float(stats.chi2.isf(alpha, len(d)))
+    output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
+    score = float(np.sqrt(np.mean((b.X @ d) ** 2)) / max(np.sqrt(np.mean(output**2)), 1e-300))
+    bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
+    se = np.sqrt(np.maximum(np.diag(C), 0.0))
+    shifts = {
+        p: (float(v / u), float(s / u))
+        for p, u, v, s in zip(b.parameters, b.units, d, se, strict=True)
+    }
+    return BlockStats(score, bound, wald, p_value, shifts)
+
+
+def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float]) -> RowSelection:
+    """Which elements of one CV row explain its residual (forward and backward selection).
+
+    An element is in the row's model when its score is material (``> threshold``) and
+    its joint Wald test is significant at ``1 - confidence`` divided by the number of
+    elements tested (Bonferroni: the search takes a maximum). Elements enter most
+    significant first, and leave when a later one makes them redundant, so collinear
+    elements (CFF and SFW move together to hold SLEV) do not share one element's
+    error. Each verdict comes from the final model.
+    """
+    X_all = np.hstack([np.ones((len(e), 1))] + [b.X for b in blocks])
+    theta, drift = fit_drift(e, X_all)
+    ar, ar_whiten = fit_ar(drift(e), drift(X_all), int(options["ar_order"]))
+
+    def whiten(x: FloatArray) -> FloatArray:
+        return ar_whiten(drift(x))
+
+    ew = whiten(e)
+    wb = [Block(b.element, b.parameters, b.units, whiten(b.X)) for b in blocks]
+    alpha = (1.0 - options["confidence"]) / len(wb)
+    thr = options["threshold"]
+    selected: list[Block] = []
+    for _ in range(2 * len(wb) + 2):
+        changed = False
+        if selected:
+            kept = [(b, block_stats(ew, selected, n, alpha)) for n, b in enumerate(selected)]
+            failing = [(st.p_value, b) for b, st in kept if not st.passes(thr)]
+            if failing:
+                selected.remove(max(failing, key=lambda t: t[0])[1])
+                changed = True
+        best: tuple[float, Block] | None = None
+        for b in wb:
+            if b in selected:
+                continue
+            st = block_stats(ew, [*selected, b], len(selected), alpha)
+            if st.passes(thr) and (best is None or st.p_value < best[0]):
+                best = (st.p_value, b)
+        if best is not None:
+            selected.append(best[1])
+            changed = True
+        if not changed:
+            break
+    result: dict[str, BlockStats] = {
+        b.element: block_stats(ew, selected, n, alpha) for n, b in enumerate(selected)
+    }
+    for b in wb:
+        if b not in selected:
+            result[b.element] = block_stats(ew, [*selected, b], len(selected), alpha)
+    order = [b.element for b in blocks]
+    names = sorted((b.element for b in selected), key=order.index)
+    return RowSelection(names, result, theta, ar, alpha)

@@ -1,0 +1,224 @@
+"""Built-in detector ``sensitivity``: a parametric view of the residual (the default).
+
+Beyond the paper (SPEC section 9, last point). For small parameter errors the
+residual of CV ``j`` is, to first order, ``e_j = sum_i sum_p S_jip dp_ji + v_j``:
+``S_jip`` is the sensitivity of element ``g_ji``'s output to parameter ``p`` (relative
+gain ``dk/k``, relative pole ``da/a``, delay ``dth`` relative to ``th``), ``v_j`` the
+noise and disturbances. Each CV row is one regression (:mod:`plugins.row_regression`):
+a random-walk-plus-noise disturbance model fitted with it (GLS), then forward and
+backward selection of the elements whose shift is both material and significant.
+
+Why measured MVs drive the sensitivities: the regressors at time t depend on MVs up
+to ``t - 1 - d`` only, so once the residual is whitened to innovations they are
+predetermined and least squares is consistent even in closed loop. Set
+``setpoint_driven_regressors = 1`` to drive them with ``u^r`` instead
+(:mod:`plugins.setpoint_driven`), which is blind to disturbance-driven MV moves but
+approximates the MVs.
+
+Verdicts: ``score`` is the relative rms change of the element's output the estimate
+implies (0.5: its contribution is 50% off), ``bound`` the score at which its joint
+Wald test would just be significant at 99% after Bonferroni over the row's elements,
+``threshold`` the materiality (0.1). An element is flagged when it is in its row's
+final model, i.e. its score exceeds both. Elements of an MV without excitation get
+``insufficient_excitation``. Estimated parameters go to the updaters as hints.
+
+Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
+``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
+poles are not estimated: not identifiable from hours of data), ``delay_regressors =
+1`` (estimate delays where the model has one), ``warmup_samples = 0`` (the study's
+windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from monitor import hookimpl
+from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
+from monitor.window import Window
+from plugins.excitation import parse_options
+from plugins.row_regression import Block, RowSelection, select_row
+from plugins.setpoint_driven import project_on_setpoints
+from sim.model import Element, ModelMatrix, element_index
+
+__all__ = ["SensitivityDetector", "element_output", "element_sensitivities"]
+
+FloatArray = NDArray[np.float64]
+
+DEFAULTS: dict[str, float] = {
+    "threshold": 0.1,
+    "confidence": 0.99,
+    "ar_order": 2,
+    "near_integrator_pole": 1e-3,
+    "delay_regressors": 1,
+    "warmup_samples": 0,
+    "setpoint_driven_regressors": 0,
+    "n_time_constants": 24,
+}
+
+
+def element_output(model: ModelMatrix, name: str, element: Element, u: FloatArray) -> FloatArray:
+    """Output of ``element`` in position ``name`` driven from rest by MV deviations ``u``.
+
+    Exact ZOH with the fractional delay: ``y[n+1] = p y[n] + b1 u[n-d] + b2 u[n-d-1]``.
+    """
+    _, j = element_index(name)
+    d = element.discretise(model.sample_time_h)
+    x = np.concatenate([np.zeros(d.d + 2), u[:, j]])  # x[n + d + 2] = u[n]
+    n = np.arange(len(u) - 1)
+    v = d.b1 * x[n + 2] + d.b2 * x[n + 1]
+    out = np.zeros(len(u))
+    out[1:] = signal.lfilter([1.0], [1.0, -d.p], v)
+    return out
+
+
+def element_sensitivities(
+    model: ModelMatrix, name: str, u: FloatArray, *, pole: bool, delay: bool
+) -> dict[str, FloatArray]:
+    """Sensitivities of element ``name``'s output to ``k`` (relative), ``a`` (relative), ``th``.
+
+    Gain: the output itself (exact, the output is linear in ``k``). Pole and delay:
+    central differences of the exact discretisation (1% of ``a``; 0.05 sample of ``th``),
+    the delay one per hour.
+    """
+    el = model[name]
+    out = {"k": element_output(model, name, el, u)}
+    if pole:
+        h = 0.01 * el.a
+        up = element_output(model, name, Element(el.k, el.a + h, el.th), u)
+        dn = element_output(model, name, Element(el.k, el.a - h, el.th), u)
+        out["a"] = (up - dn) / (2 * h) * el.a
+    if delay and el.th > 0:
+        h = 0.05 * model.sample_time_h
+        up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
+        dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
+        out["th"] = (up - dn) / (h + min(h, el.th))
+    return out
+
+
+class SensitivityDetector:
+    """Regression of each CV's residual on the elements' parameter sensitivities."""
+
+    name = "sensitivity"
+
+    def __init__(self, **options: float) -> None:
+        self.options = parse_options(options, DEFAULTS)
+
+    def row_blocks(self, window: Window, row: int, usable_mv: set[int]) -> list[Block]:
+        """The regression blocks of CV ``row``: one per element whose MV is usable."""
+        o = self.options
+        model = window.model
+        warm = int(o["warmup_samples"])
+        if o["setpoint_driven_regressors"]:
+            u = project_on_setpoints(window, n_time_constants=int(o["n_time_constants"])).ur
+        else:
+            u = window.du
+        blocks = []
+        for i in sorted(usable_mv):
+            name = f"g{row + 1}{i + 1}"
+            el = model[name]
+            sens = element_sensitivities(
+                model,
+                name,
+                u,
+                pole=el.a >= o["near_integrator_pole"],
+                delay=bool(o["delay_regressors"]),
+            )
+            sens = {p: c[warm:] for p, c in sens.items() if np.ptp(c[warm:]) > 0}
+            if not sens:
+                continue
+            params = tuple(sens)
+            units = tuple(el.th if p == "th" else 1.0 for p in params)  # th shift relative
+            blocks.append(Block(name, params, units, np.column_stack([sens[p] for p in params])))
+        return blocks
+
+    def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
+        o = self.options
+        model = window.model
+        warm = int(o["warmup_samples"])
+        usable = {i for i, mv in enumerate(model.mv_names) if excitation.mv_ok(mv)}
+        elements: dict[str, ElementVerdict] = {}
+        estimates: dict[str, dict[str, float]] = {}
+        rows: dict[str, Any] = {}
+        for j, cv in enumerate(model.cv_names):
+            blocks = self.row_blocks(window, j, usable)
+            e = (window.residuals[:, j] - window.residuals[0, j])[warm:]
+            row = select_row(e, blocks, o) if blocks else None
+            rows[cv] = _row_figures(row, blocks)
+            for i, mv in enumerate(model.mv_names):
+                name = f"g{j + 1}{i + 1}"
+                if i not in usable:
+                    elements[name] = ElementVerdict(
+                        "insufficient_excitation",
+                        None,
+                        None,
+                        o["threshold"],
+                        details={"reason": excitation.per_mv[mv].reason},
+                    )
+                    continue
+                elements[name], est = _verdict(model, name, row, o["threshold"])
+                if est is not None:
+                    estimates[name] = est
+        return DetectionResult(
+            detector=self.name,
+            excitation=excitation,
+            elements=elements,
+            score_meaning="relative rms change of the element's output implied by its "
+            "estimated parameter shifts (0.5: its contribution is 50% off)",
+            figures={"rows": rows},
+            estimates=estimates,
+        )
+
+
+def _row_figures(row: RowSelection | None, blocks: list[Block]) -> dict[str, Any]:
+    if row is None:
+        return {"selected": [], "regressors": 0}
+    return {
+        "selected": row.selected,
+        "regressors": sum(len(b.parameters) for b in blocks),
+        "drift_theta": row.theta,
+        "ar_coefficients": [float(v) for v in row.ar],
+        "alpha_per_element": row.alpha,
+    }
+
+
+def _verdict(
+    model: ModelMatrix, name: str, row: RowSelection | None, threshold: float
+) -> tuple[ElementVerdict, dict[str, float] | None]:
+    st = row.stats.get(name) if row is not None else None
+    if st is None or row is None:
+        return ElementVerdict("ok", 0.0, None, threshold), None
+    verdict = "mismatch" if name in row.selected else "ok"
+    el = model[name]
+    shift = {p: v for p, (v, _s) in st.shifts.items()}
+    estimate = {
+        "k": el.k * (1 + shift.get("k", 0.0)),
+        "a": el.a * (1 + shift.get("a", 0.0)),
+        "th": max(el.th * (1 + shift.get("th", 0.0)), 0.0),
+    }
+    details = {
+        "wald": st.wald,
+        "p_value": st.p_value,
+        "shifts": {p: {"relative": v, "se": s} for p, (v, s) in st.shifts.items()},
+    }
+    return ElementVerdict(verdict, st.score, st.bound, threshold, None, details=details), estimate
+
+
+def _factory(options: Mapping[str, Any]) -> SensitivityDetector:
+    return SensitivityDetector(**options)
+
+
+@hookimpl
+def mpm_register_detectors(register: Any) -> None:
+    register(
+        DetectorSpec(
+            "sensitivity",
+            _factory,
+            "regression of residuals on parameter sensitivities, with a drift model (GLS)",
+        )
+    )

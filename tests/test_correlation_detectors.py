@@ -1,0 +1,347 @@
+"""The correlation detectors: ``partial_correlation``, the ``cross_correlation`` baseline.
+
+Windows come from :func:`monitor.study.simulate_run` with the study's seeding (one
+``SeedSequence(seed).spawn(3)`` stream per run: 0 the nominal run, 1 the mismatch run)
+and are cached per module. The LOAD-row acceptance (the paper's Figs. 5-7) runs on
+seeds 101-105 with the bundled noise; the noise-free replication on seed 101.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from monitor.config import Config
+from monitor.errors import ConfigError
+from monitor.study import simulate_run
+from monitor.types import DetectionResult, Detector, ExcitationResult, MVExcitation
+from monitor.window import Window
+from plugins import correlation_stats as cs
+from plugins import cross_correlation, partial_correlation
+from plugins.setpoint_driven import project_on_setpoints
+from sim.model import ELEMENT_NAMES, MV_NAMES, paper_model
+from sim.operating_point import PAPER_OPERATING_POINT
+from sim.scenario import load_scenario
+
+SEEDS = (101, 102, 103, 104, 105)
+LOAD_ROW = ("g21", "g22", "g23")
+RUN_INDEX = {"nominal": 0, "mismatch": 1}
+MODULES = {"partial_correlation": partial_correlation, "cross_correlation": cross_correlation}
+
+
+def excitation(failing: tuple[str, ...] = ()) -> ExcitationResult:
+    """An excitation result built by hand: every MV passes except ``failing``."""
+    return ExcitationResult(
+        "test", {mv: MVExcitation(mv not in failing, {}, "test") for mv in MV_NAMES}
+    )
+
+
+def build(name: str, options: dict[str, Any] | None = None) -> Detector:
+    """The detector ``name`` as its plugin registers it."""
+    specs: list[Any] = []
+    MODULES[name].mpm_register_detectors(specs.append)
+    (spec,) = specs
+    assert spec.name == name
+    detector: Detector = spec.factory(options or {})
+    return detector
+
+
+@pytest.fixture(scope="module")
+def window(config: Config) -> Callable[..., Window]:
+    """``window(scenario, seed, run="mismatch", noise_scale=1.0)``, cached."""
+    cache: dict[tuple[str, int, str, float], Window] = {}
+
+    def get(name: str, seed: int, run: str = "mismatch", noise_scale: float = 1.0) -> Window:
+        key = (name, seed, run, noise_scale)
+        if key not in cache:
+            scenario = load_scenario(name)
+            model = paper_model()
+            plant = model if run == "nominal" else scenario.plant_model(model)
+            streams = np.random.SeedSequence(seed).spawn(len(RUN_INDEX) + 1)
+            rng = np.random.default_rng(streams[RUN_INDEX[run]])
+            trajectory = simulate_run(scenario, plant, model, config, rng, noise_scale=noise_scale)
+            cache[key] = Window.from_trajectory(trajectory, model, PAPER_OPERATING_POINT)
+        return cache[key]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def detected(window: Callable[..., Window]) -> Callable[..., DetectionResult]:
+    """``detected(detector, scenario, seed, run="mismatch", noise_scale=1.0, **options)``."""
+    cache: dict[tuple[Any, ...], DetectionResult] = {}
+
+    def get(
+        detector: str,
+        scenario: str,
+        seed: int,
+        run: str = "mismatch",
+        noise_scale: float = 1.0,
+        **options: Any,
+    ) -> DetectionResult:
+        key = (detector, scenario, seed, run, noise_scale, tuple(sorted(options.items())))
+        if key not in cache:
+            win = window(scenario, seed, run, noise_scale)
+            cache[key] = build(detector, options).detect(win, excitation())
+        return cache[key]
+
+    return get
+
+
+def load_flags(result: DetectionResult) -> set[str]:
+    return {n for n in result.flagged if n in LOAD_ROW}
+
+
+# --- plugin surface ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_registers_a_detector_that_meets_the_protocol(name: str) -> None:
+    specs: list[Any] = []
+    MODULES[name].mpm_register_detectors(specs.append)
+    assert [s.name for s in specs] == [name] and specs[0].description
+    detector = specs[0].factory({})
+    assert isinstance(detector, Detector) and detector.name == name
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+@pytest.mark.parametrize(
+    ("options", "key"),
+    [({"no_such_key": 1}, "no_such_key"), ({"threshold": "high"}, "threshold"),
+     ({"lags": [0, 60]}, "lags"), ({"warmup_samples": -1}, "warmup_samples")],
+)  # fmt: skip
+def test_bad_option_is_a_config_error_naming_the_key(
+    name: str, options: dict[str, Any], key: str
+) -> None:
+    with pytest.raises(ConfigError, match=key):
+        build(name, options)
+
+
+# --- shared statistics --------------------------------------------------------------------
+
+
+def test_lagged_correlation_sign_convention_and_formula() -> None:
+    rng = np.random.default_rng(7)
+    y = rng.normal(size=600)
+    x = np.concatenate([np.zeros(5), y[:-5]]) + 0.5 * rng.normal(size=600)
+    lags = list(range(-8, 9))
+    values = cs.lagged_correlation(x, y, lags)
+    assert lags[int(np.argmax(values))] == 5  # y leads x by 5 samples: positive lag
+    xc, yc = x - x.mean(), y - y.mean()
+    for k in (-3, 0, 5):
+        direct = (xc[k:] @ yc[: len(yc) - k] if k >= 0 else xc[:k] @ yc[-k:]) / math.sqrt(
+            (xc @ xc) * (yc @ yc)
+        )
+        assert values[lags.index(k)] == pytest.approx(direct, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.9])
+def test_bartlett_bound_holds_its_level_on_independent_ar1_pairs(phi: float) -> None:
+    """One lag per pair (lags 1..60 in turn), so the trials are independent: binomial."""
+    rng = np.random.default_rng(20260513)
+    n, pairs = 1800, 2000
+    x = signal.lfilter([1.0], [1.0, -phi], rng.normal(size=(pairs, n)), axis=1)
+    y = signal.lfilter([1.0], [1.0, -phi], rng.normal(size=(pairs, n)), axis=1)
+    over = naive = 0
+    for r in range(pairs):
+        lag = [1 + r % 60]
+        c = abs(cs.lagged_correlation(x[r], y[r], lag)[0])
+        over += c > cs.bartlett_bound(x[r], y[r], lag)[0]
+        naive += c > cs.Z99 / math.sqrt(n)
+    spread = 4.0 * math.sqrt(0.01 * 0.99 / pairs)  # four binomial standard deviations
+    assert abs(over / pairs - 0.01) <= spread
+    if phi > 0:  # the naive bound is blind to autocorrelation: exceeded far more often
+        assert naive / pairs > 0.01 + 10 * spread
+
+
+def test_reflection_coefficients_round_trip_and_stabilise() -> None:
+    f = np.asarray(np.poly([0.95, 0.5 + 0.3j, 0.5 - 0.3j]).real, dtype=np.float64)
+    assert cs.poly_from_reflection(cs.reflection_from_poly(f)) == pytest.approx(f)
+    unstable = np.asarray(np.poly([1.2, 0.3, -0.5]).real, dtype=np.float64)
+    kappa = cs.reflection_from_poly(unstable)
+    assert np.all(np.abs(kappa) < 1.0)
+    assert np.max(np.abs(np.roots(cs.poly_from_reflection(kappa)))) < 1.0
+
+
+def test_fit_oe_recovers_two_inputs_with_separate_denominators() -> None:
+    rng = np.random.default_rng(3)
+    n, noise = 1800, 0.05
+    u1 = np.repeat(rng.choice([-1.0, 1.0], size=n // 10), 10)
+    u2 = np.repeat(rng.choice([-1.0, 1.0], size=n // 15), 15)
+    f1, f2 = np.poly([0.9, 0.6, 0.3]).real, np.poly([0.8, 0.5 + 0.2j, 0.5 - 0.2j]).real
+    clean = signal.lfilter([0, 0.2, -0.1, 0.05], f1, u1) + signal.lfilter([0, 0.1, 0.05], f2, u2)
+    fit = cs.fit_oe(clean + noise * rng.normal(size=n), [u1, u2], max_nfev=200)
+    assert len(fit.f) == 2 and all(len(f) == 4 for f in fit.f)
+    assert fit.max_pole < 1.0
+    assert np.std(fit.yhat - clean) < 0.3 * noise  # the model error is well under the noise
+    assert fit.fit_percent > 80.0
+
+
+# --- LOAD row: the paper's Figs. 5-7 with the bundled noise -----------------------------------
+
+
+@pytest.mark.parametrize("run", ["nominal", "mismatch"])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_nominal_flags_nothing_in_the_load_row(
+    detected: Callable[..., DetectionResult], seed: int, run: str
+) -> None:
+    assert load_flags(detected("partial_correlation", "nominal", seed, run)) == set()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_gain_g21_flags_g21_alone_in_the_load_row(
+    detected: Callable[..., DetectionResult], seed: int
+) -> None:
+    result = detected("partial_correlation", "gain-g21", seed)
+    assert load_flags(result) == {"g21"}
+    # The lag-0 partial regression coefficient estimates k_true / k - 1 = +0.5; its
+    # standard error on these windows is about 0.09 (white residual), tolerance 3 SE.
+    assert result.elements["g21"].details["gain_error_rel"] == pytest.approx(0.5, abs=0.27)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_tau_g21_g23_does_not_flag_g22(detected: Callable[..., DetectionResult], seed: int) -> None:
+    assert "g22" not in detected("partial_correlation", "tau-g21-g23", seed).flagged
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="information limit: with one LOAD step the g21 and g23 contributions correlate "
+    "at -0.9998; a row regression gives t = 1.1..2.3 for g21 given g23 on seeds 101-105, "
+    "so no valid 99 % test can flag g21 (see the detector report)",
+)
+@pytest.mark.parametrize("seed", SEEDS)
+def test_tau_g21_g23_flags_g21_and_g23(detected: Callable[..., DetectionResult], seed: int) -> None:
+    assert load_flags(detected("partial_correlation", "tau-g21-g23", seed)) == {"g21", "g23"}
+
+
+@pytest.mark.parametrize(
+    ("scenario", "run", "expected"),
+    [("nominal", "nominal", set()), ("tau-g21-g23", "mismatch", {"g21", "g23"}),
+     ("gain-g21", "mismatch", {"g21"})],
+)  # fmt: skip
+def test_noise_free_replication_of_the_load_row(
+    detected: Callable[..., DetectionResult], scenario: str, run: str, expected: set[str]
+) -> None:
+    result = detected("partial_correlation", scenario, 101, run, noise_scale=0.0)
+    assert load_flags(result) == expected
+    if scenario == "nominal":  # plant = model and no noise: the residual is zero
+        assert result.flagged == [] and all(result.elements[n].score == 0.0 for n in LOAD_ROW)
+
+
+# --- excitation -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [("partial_correlation", {}), ("partial_correlation", {"partialling": "oe"}),
+     ("cross_correlation", {})],
+)  # fmt: skip
+def test_failed_excitation_gives_insufficient_excitation_everywhere(
+    window: Callable[..., Window], name: str, options: dict[str, Any]
+) -> None:
+    result = build(name, options).detect(window("no-excitation", 101), excitation(MV_NAMES))
+    assert result.flagged == []
+    assert {v.verdict for v in result.elements.values()} == {"insufficient_excitation"}
+    assert set(result.elements) == set(ELEMENT_NAMES)
+
+
+def test_no_setpoint_change_is_insufficient_even_if_the_check_passes(
+    window: Callable[..., Window],
+) -> None:
+    result = build("partial_correlation").detect(window("no-excitation", 101), excitation())
+    assert {v.verdict for v in result.elements.values()} == {"insufficient_excitation"}
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_a_failed_mv_makes_only_its_column_insufficient(
+    window: Callable[..., Window], name: str
+) -> None:
+    result = build(name).detect(window("gain-g21", 101), excitation(("SFW",)))
+    for element, verdict in result.elements.items():
+        if element.endswith("3"):
+            assert verdict.verdict == "insufficient_excitation" and verdict.score is None
+        else:
+            assert verdict.verdict in ("ok", "mismatch") and verdict.score is not None
+
+
+# --- structure of every result ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [("partial_correlation", {}), ("partial_correlation", {"partialling": "oe"}),
+     ("cross_correlation", {}), ("cross_correlation", {"prewhiten": "ar"})],
+)  # fmt: skip
+@pytest.mark.parametrize("scenario", ["gain-g21", "nominal-disturbed"])
+def test_every_element_is_reported_consistently(
+    detected: Callable[..., DetectionResult], name: str, options: dict[str, Any], scenario: str
+) -> None:
+    result = detected(name, scenario, 101, **options)
+    assert set(result.elements) == set(ELEMENT_NAMES) and result.score_meaning
+    for element, v in result.elements.items():
+        assert v.curve is not None and v.score is not None and v.bound is not None, element
+        assert v.threshold is not None and v.lag_at_max is not None
+        assert list(v.curve.lags) == list(range(1, 61))
+        values, bound = np.asarray(v.curve.values), np.asarray(v.curve.bound)
+        assert np.all(np.isfinite(bound)) and np.all(bound > 0.0)
+        at = list(v.curve.lags).index(v.lag_at_max)
+        assert v.score == pytest.approx(np.max(np.abs(values))) == abs(values[at])
+        assert v.bound == pytest.approx(bound[at])
+        flagged = v.score > v.threshold and v.score > v.bound
+        assert v.verdict == ("mismatch" if flagged else "ok")
+    json.dumps(result.as_dict())  # figures and details are JSON-ready
+
+
+def test_partial_correlation_reports_its_conditioning(
+    detected: Callable[..., DetectionResult],
+) -> None:
+    figures = detected("partial_correlation", "gain-g21", 101).figures
+    assert figures["ur_condition_number"] > 1.0
+    assert set(figures["unique_fraction"]) == set(ELEMENT_NAMES)
+    assert all(0.0 < u <= 1.0 for u in figures["unique_fraction"].values())
+    # One LOAD step: CFF's and SFW's contributions to LOAD are near copies of each other.
+    assert {"g21", "g23"} <= set(figures["collinear_elements"])
+
+
+def test_literal_oe_partialling_absorbs_the_load_mismatch(
+    window: Callable[..., Window], detected: Callable[..., DetectionResult]
+) -> None:
+    """Why the paper's method is ill-posed here: the OE of e_LOAD on the other MVs' u^r
+    leaves only the measurement noise, so no LOAD-row mismatch is found."""
+    win = window("tau-g21-g23", 101)
+    ur, e_load = project_on_setpoints(win).ur, win.residuals[:, 1]
+    noise = load_scenario("tau-g21-g23").noise_std(1.0)[1]
+    fit = cs.fit_oe(e_load, [ur[:, 1], ur[:, 2]])
+    assert np.std(e_load) > 1.5 * noise and np.std(e_load - fit.yhat) < 1.1 * noise
+    result = detected("partial_correlation", "tau-g21-g23", 101, partialling="oe")
+    assert load_flags(result) == set()
+    assert set(result.figures["oe_fit_percent"]) >= {"u:CFF", "e:g21"}
+
+
+def test_warm_up_and_short_windows(window: Callable[..., Window]) -> None:
+    win = window("gain-g21", 101)
+    # The warm-up ends at the set-point step: the step still drives u^r (built on the whole
+    # window), and the LOAD-row verdict stands.
+    result = build("partial_correlation", {"warmup_samples": 360}).detect(win, excitation())
+    assert result.figures["n_samples"] == win.n_samples - 360
+    assert load_flags(result) == {"g21"}
+    short = build("cross_correlation", {"warmup_samples": win.n_samples - 100})
+    verdicts = short.detect(win, excitation()).elements.values()
+    assert {v.verdict for v in verdicts} == {"insufficient_excitation"}
+
+
+# --- the baseline ---------------------------------------------------------------------------
+
+
+def test_cross_correlation_is_silent_on_a_zero_residual(
+    detected: Callable[..., DetectionResult],
+) -> None:
+    result = detected("cross_correlation", "nominal", 101, "nominal", noise_scale=0.0)
+    assert result.flagged == [] and all(v.score == 0.0 for v in result.elements.values())
