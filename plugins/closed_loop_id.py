@@ -14,23 +14,28 @@ components ``u^r`` of :func:`plugins.setpoint_driven.project_on_setpoints`. ``u^
 is a function of the set-points only (up to the projection's estimated weights), so
 the instruments are uncorrelated with whatever noise or disturbance the residual
 carries, whatever its colour; the measured MVs in the residual keep it exact, so a
-noise-free window gives the true parameters exactly (the equations hold at ``e = 0``).
+noise-free window gives the true parameters (the equations hold at ``e = 0``).
 
-Why IV rather than the two-stage/projection fit (simulating the element on ``u^r``
-and fitting ``y``): the residual of the two-stage fit at the true parameters contains
-``G (u - u^r)``, the response to the noise-driven MV part *and* to the projection's
-approximation error; on the integrating rows that is a slowly varying signal that
-biases a finite window even without noise. IV uses ``u^r`` only where independence
-from the noise matters, in the instruments (SPEC section 9; notes section 2.3-2.4).
+Why IV rather than the two-stage/projection fit (the element simulated on ``u^r``,
+fitted to ``y``): the two-stage residual at the true parameters contains
+``G (u - u^r)``, the response to the noise-driven MV part and to the projection's
+error; on the integrating rows that is integrated, slowly varying, and not small.
+On the study window of ``gain-g21`` (seed 101, bundled noise) the two-stage gain is
+off by 0.62 % against a standard error near 0.04 %; the IV gain is off by 0.01 %.
+IV uses ``u^r`` only where independence from the noise matters, in the instruments
+(SPEC section 9; notes section 2.3-2.4).
 
-The equations are solved by Gauss-Newton-type steps ``dx = (Z^T J)^-1 Z^T e`` from the
-model (or the hints), halved while the IV criterion ``g^T (Z^T Z)^-1 g`` (``g = Z^T e``)
-does not fall, and clipped to the paper's bounds. ``th`` moves continuously across
-sample boundaries (the exact simulation is continuous in ``th``; the local Jacobian
-is exact within each interval). Standard errors: ``cov = A^-1 S A^-T``, ``A = Z^T J``,
-``S`` the HAC long-run covariance of ``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`).
-Without a set-point change in the window there are no instruments and the result has
-no elements (``details["status"] = "insufficient_excitation"``).
+The start is the Gauss-Newton least-squares fit that chooses the noise model (from
+the model, or the hints). Residual, regressors and instruments are all prefiltered by
+the inverse noise model (as in refined IV); the equations are solved by steps
+``dx = (Z^T J)^-1 Z^T e``, halved while the IV criterion ``g^T (Z^T Z)^-1 g``
+(``g = Z^T e``) does not fall, and clipped to the paper's bounds. ``th`` moves
+continuously across sample boundaries (the exact simulation is continuous in ``th``;
+the local Jacobian is exact inside each interval). Standard errors:
+``cov = A^-1 S A^-T``, ``A = Z^T J``, ``S`` the HAC long-run covariance of
+``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`). Without a set-point change
+in the window there are no instruments and the result has no elements
+(``details["status"] = "insufficient_excitation"``).
 
 Options (``[analysis.updaters.closed_loop_id]``)
 ------------------------------------------------
@@ -42,6 +47,11 @@ fit_delay : "auto" | "always" | "never", default "auto"
     Estimate ``th``; "auto" only for elements whose model delay is > 0.
 max_delay_h : float, default 0.25 (h)
     Upper bound of the estimated delay.
+noise_model : "auto" | "white", default "auto"
+    "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
+    times AR, chosen by likelihood; :mod:`plugins.element_fit`); "white" never does.
+max_ar_order : int, default 10
+    Largest order of the AR part of the noise model.
 hac_lags : "auto" | int, default "auto"
     Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
 prewhiten : bool, default true
@@ -54,13 +64,13 @@ n_time_constants : int, default 24
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from monitor import hookimpl
-from monitor.errors import ConfigError
 from monitor.types import UpdateResult, UpdaterSpec
 from monitor.window import Window
 from plugins.element_fit import (
@@ -81,15 +91,27 @@ NAME = "closed_loop_id"
 DEFAULTS: Mapping[str, Any] = {**COMMON_DEFAULTS, "max_iter": 60, "n_time_constants": 24}
 
 
+_UR_CACHE: weakref.WeakKeyDictionary[Window, dict[int, FloatArray]] = weakref.WeakKeyDictionary()
+
+
+def _setpoint_driven(window: Window, n_time_constants: int) -> FloatArray:
+    """``u^r`` of ``window``, computed once per window (rows of one update share it)."""
+    per_window = _UR_CACHE.setdefault(window, {})
+    if n_time_constants not in per_window:
+        proj = project_on_setpoints(window, n_time_constants=n_time_constants)
+        per_window[n_time_constants] = proj.ur
+    return per_window[n_time_constants]
+
+
 def fit_instrumental(fit: RowFit, x_start: FloatArray, opts: Mapping[str, Any]) -> FitOutcome:
     """Solve the IV equations of one row (see module docstring)."""
-    ur = project_on_setpoints(fit.window, n_time_constants=opts["n_time_constants"]).ur
+    ur = _setpoint_driven(fit.window, opts["n_time_constants"])
 
     def parts(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         e, J = fit.whitened(x)
         Z = fit.whiten(fit.predict(x, ur)[1])
         g = Z.T @ e
-        crit = float(g @ np.linalg.lstsq(Z.T @ Z, g, rcond=None)[0])
+        crit = float(g @ np.linalg.pinv(Z.T @ Z) @ g)
         return e, J, Z, crit
 
     x = x_start.copy()
@@ -151,9 +173,6 @@ class ClosedLoopIdUpdater:
 
     def __init__(self, options: Mapping[str, Any] | None = None) -> None:
         self.options = parse_options(options or {}, DEFAULTS, NAME)
-        n = self.options["n_time_constants"]
-        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-            raise ConfigError(f"updater {NAME}: n_time_constants must be an integer >= 1")
 
     def update(
         self,

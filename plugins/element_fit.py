@@ -3,22 +3,18 @@
 Both updaters re-identify only the flagged elements, jointly per CV row (rows are
 independent), and differ only in the estimator. Shared here:
 
-* :func:`element_response`: a candidate element ``k/(s+a) exp(-th s)`` simulated with
-  the exact fractional-delay ZOH of SPEC section 1, with exact derivatives by ``k``,
-  ``a`` and ``th`` (one ``lfilter`` pass each).
+* :func:`element_response`: a candidate ``k/(s+a) exp(-th s)`` simulated with the exact
+  fractional-delay ZOH of SPEC section 1, and its exact derivatives (``lfilter``).
 * :class:`RowFit`: the residual of one CV row, ``e = y_j - y0_j - sum_l g_jl u_l``
-  (unflagged elements at the model, flagged ones at the candidate, all from the
-  window's initial state), its Jacobian, the free parameters (scaled), their bounds,
-  and the prefilter of the noise model.
-* :func:`select_noise_model`: the residual's noise model, whose inverse prefilters
-  residual and Jacobian (a prediction-error criterion) -- see below.
-* :func:`hac_covariance`: the long-run covariance of the estimating-equation scores
-  (Bartlett kernel, VAR(1) prewhitening of Andrews & Monahan 1992, Andrews' 1991
-  AR(1) plug-in bandwidth) for standard errors that stay honest when the whitened
-  residual is still autocorrelated.
-* :func:`run_update`: fit per row on the whole window, standard errors, objective
-  before and after, and a held-out validation: refit on the first part of the window,
-  residual RMS of model and refit on the held-out tail.
+  (unflagged elements at the model, flagged ones at the candidate, from the window's
+  initial state), its Jacobian, the scaled free parameters and bounds, the prefilter.
+* :func:`select_noise_model`: the residual's noise model; its inverse prefilters
+  residual and Jacobian (a prediction-error criterion), see below.
+* :func:`hac_covariance`: HAC long-run covariance of the estimating-equation scores
+  (Bartlett kernel, VAR(1) prewhitening after Andrews & Monahan 1992, Andrews' 1991
+  AR(1) plug-in bandwidth): standard errors honest under autocorrelated residuals.
+* :func:`run_update`: per-row fit on the whole window, standard errors, objective
+  before/after, and a refit on the first part of the window validated on the rest.
 
 Constraints (the paper's section 6): the gain keeps its sign (``k* k > 0``, as the
 bound ``|k*| in [1e-3, 1e3] |k|``); the pole stays stable (``a in [1e-3, 1/T]``
@@ -32,7 +28,7 @@ whatever the model leaves out: white measurement noise, but on a real plant also
 random-walk-like load disturbances and level shifts that the controller feeds back.
 A least-squares fit of an integrating element's gain against a random-walk residual
 is a spurious regression: badly off, with standard errors far too small (a 20-seed
-trial with a LOAD random walk of 0.005/sqrt(h): rms z-score 23). The model
+trial with a LOAD random walk of 0.005/sqrt(h): rms z-score about 20). The model
 ``e = (1 - c q^-1) / ((1 - q^-1) A(q)) w`` -- the IMC/Kalman disturbance model of
 the MPC itself (random walk seen through white noise), times an AR part -- nests
 white noise (``c = 1``, ``A = 1``) and integrated noise (``c < 1``). ``c`` is chosen
@@ -65,6 +61,7 @@ __all__ = [
     "element_response",
     "gauss_newton",
     "hac_covariance",
+    "lsq",
     "parse_options",
     "run_update",
     "select_noise_model",
@@ -88,6 +85,29 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
 """Options both updaters accept, with their defaults (see the updaters' docstrings)."""
 
 
+def _number(lo: float, hi: float = math.inf) -> Callable[[Any], bool]:
+    return lambda v: not isinstance(v, bool) and isinstance(v, int | float) and lo <= v <= hi
+
+
+def _integer(lo: int, hi: float = math.inf) -> Callable[[Any], bool]:
+    return lambda v: not isinstance(v, bool) and isinstance(v, int) and lo <= v <= hi
+
+
+OPTION_CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = {
+    "holdout_fraction": (_number(0.0, 0.5), "a number in [0, 0.5]"),
+    "hold_pole_below": (_number(0.0), "a number >= 0"),
+    "fit_delay": (lambda v: v in ("auto", "always", "never"), "'auto', 'always' or 'never'"),
+    "max_delay_h": (_number(0.0), "a number >= 0"),
+    "noise_model": (lambda v: v in ("auto", "white"), "'auto' or 'white'"),
+    "max_ar_order": (_integer(0, 50), "an integer in [0, 50]"),
+    "hac_lags": (lambda v: v == "auto" or _integer(0)(v), "'auto' or an integer >= 0"),
+    "prewhiten": (lambda v: isinstance(v, bool), "true or false"),
+    "max_iter": (_integer(1), "an integer >= 1"),
+    "max_interval_moves": (_integer(1), "an integer >= 1"),
+    "n_time_constants": (_integer(1), "an integer >= 1"),
+}
+
+
 def parse_options(
     options: Mapping[str, Any], defaults: Mapping[str, Any], updater: str
 ) -> dict[str, Any]:
@@ -95,37 +115,12 @@ def parse_options(
     out = dict(defaults)
     for key, value in options.items():
         if key not in defaults:
-            raise ConfigError(
-                f"updater {updater}: unknown option {key!r}; known: {', '.join(sorted(defaults))}"
-            )
+            known = ", ".join(sorted(defaults))
+            raise ConfigError(f"updater {updater}: unknown option {key!r}; known: {known}")
+        ok, what = OPTION_CHECKS[key]
+        if not ok(value):
+            raise ConfigError(f"updater {updater}: option {key!r} must be {what}, got {value!r}")
         out[key] = value
-
-    def bad(key: str, what: str) -> ConfigError:
-        return ConfigError(f"updater {updater}: option {key!r} must be {what}, got {out[key]!r}")
-
-    def is_int(v: Any) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    f = out["holdout_fraction"]
-    if isinstance(f, bool) or not isinstance(f, int | float) or not 0.0 <= f <= 0.5:
-        raise bad("holdout_fraction", "a number in [0, 0.5]")
-    for key in ("hold_pole_below", "max_delay_h"):
-        v = out[key]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0:
-            raise bad(key, "a number >= 0")
-    if out["fit_delay"] not in ("auto", "always", "never"):
-        raise bad("fit_delay", "'auto', 'always' or 'never'")
-    if out["noise_model"] not in ("auto", "white"):
-        raise bad("noise_model", "'auto' or 'white'")
-    if not is_int(out["max_ar_order"]) or not 0 <= out["max_ar_order"] <= 50:
-        raise bad("max_ar_order", "an integer in [0, 50]")
-    if out["hac_lags"] != "auto" and (not is_int(out["hac_lags"]) or out["hac_lags"] < 0):
-        raise bad("hac_lags", "'auto' or an integer >= 0")
-    if not isinstance(out["prewhiten"], bool):
-        raise bad("prewhiten", "true or false")
-    for key in ("max_iter", "max_interval_moves", "n_time_constants"):
-        if key in out and (not is_int(out[key]) or out[key] < 1):
-            raise bad(key, "an integer >= 1")
     return out
 
 
@@ -306,15 +301,32 @@ class RowFit:
         return self.whiten(e), self.whiten(J)
 
 
+def lsq(X: FloatArray, Y: FloatArray) -> FloatArray:
+    """Least squares ``min |X b - Y|`` by the column-scaled normal equations.
+
+    For the small, well-posed problems here (a few to a dozen columns). LAPACK's
+    SVD-based ``lstsq`` is avoided: with a threaded BLAS on a busy 2-core machine it
+    runs about a hundred times slower than this.
+    """
+    d = np.sqrt(np.einsum("ij,ij->j", X, X))
+    d[d == 0] = 1.0
+    Xs = X / d
+    G = Xs.T @ Xs
+    rhs = Xs.T @ Y
+    try:
+        b = np.linalg.solve(G + 1e-13 * np.eye(len(d)), rhs)
+    except np.linalg.LinAlgError:
+        b = np.linalg.pinv(G) @ rhs
+    out: FloatArray = b / (d if b.ndim == 1 else d[:, None])
+    return out
+
+
 def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30) -> FloatArray:
     """Bounded (projected) Gauss-Newton on the prefiltered sum of squares, with halving."""
     e, J = fit.whitened(x)
     v = float(e @ e)
     for _ in range(max_iter):
-        try:
-            dx = np.linalg.solve(J.T @ J, J.T @ e)
-        except np.linalg.LinAlgError:
-            dx = np.linalg.lstsq(J, e, rcond=None)[0]
+        dx = lsq(J, e)
         t = 1.0
         while t > 1e-3:
             xn = np.clip(x + t * dx, fit.lower, fit.upper)
@@ -338,7 +350,7 @@ def _ar_bic(z: FloatArray, m: int) -> FloatArray:
     lagged = lagged.reshape(len(target), m)
     best, A = math.inf, np.ones(1)
     for p in range(m + 1):
-        phi = np.linalg.lstsq(lagged[:, :p], target, rcond=None)[0] if p else np.zeros(0)
+        phi = lsq(lagged[:, :p], target) if p else np.zeros(0)
         res = target - lagged[:, :p] @ phi
         bic = len(target) * math.log(max(float(res @ res) / len(target), 1e-300))
         bic += p * math.log(len(target))
@@ -412,7 +424,7 @@ def hac_covariance(
     A = np.zeros((p, p))
     eta = g
     if prewhiten and len(g) > 2 * p + 2:
-        A = np.linalg.lstsq(g[:-1], g[1:], rcond=None)[0]  # g_t = g_{t-1} A + eta_t
+        A = lsq(g[:-1], g[1:])  # g_t = g_{t-1} A + eta_t
         radius = float(max(abs(np.linalg.eigvals(A))))
         if radius > 0.97:  # keep the recolouring finite
             A *= 0.97 / radius
@@ -462,7 +474,10 @@ def _starts(
         el = window.model[name]
         vals, used[name] = el.as_dict(), []
         for key, value in (hints or {}).get(name, {}).items():
-            v = float(value)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                continue
             valid = {"k": v * el.k > 0, "a": v > 0, "th": v >= 0}.get(key, False)
             if math.isfinite(v) and valid:
                 vals[key] = v
@@ -538,7 +553,7 @@ def run_update(
             "elements": names,
             "objective_before": ss_b,
             "objective_after": ss_a,
-            "hints_used": {n: used_hints[n] for n in names},
+            "hints_used": {n: [h for h in used_hints[n] if h not in fit.held[n]] for n in names},
             "noise_model": noise,
             **outcome.details,
         }
@@ -549,7 +564,8 @@ def run_update(
             rb = float(np.sqrt(np.mean(e_before[n_est:] ** 2)))
             ra = float(np.sqrt(np.mean(e_val[n_est:] ** 2)))
             validation["rms_before"][cv], validation["rms_after"][cv] = rb, ra
-            validation["improvement"][cv] = 1.0 - ra / rb if rb > 0 else 0.0
+            floor = 1e-9 * float(np.sqrt(np.mean((window.y[:, row] - window.y0[row]) ** 2)))
+            validation["improvement"][cv] = 1.0 - ra / rb if rb > floor else 0.0
             validation["estimates"].update(part.values(x_val))
     if validation["improvement"]:
         validation["improvement_min"] = min(validation["improvement"].values())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,15 +28,27 @@ Filter = Callable[[FloatArray], FloatArray]
 THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
 """MA coefficients tried for the drift model; 1.0 is "no drift"."""
 
+MAX_SHIFT = 1.5
+"""Largest relative parameter shift the relinearised fit may reach (+150%)."""
+
+
+Rebuild = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+
 
 @dataclass(frozen=True)
 class Block:
-    """One element's columns ``X`` (samples x parameters) and each parameter's unit."""
+    """One element's columns ``X`` (samples x parameters) at the model's parameters.
+
+    ``rebuild(shift)``, if given, returns the columns and the exact output change
+    ``y(p) - y(p0)`` at shifted parameters, so the fit can be relinearised
+    (Gauss-Newton) when a shift is too large for the first-order model.
+    """
 
     element: str
     parameters: tuple[str, ...]
     units: tuple[float, ...]
     X: FloatArray
+    rebuild: Rebuild | None = None
 
 
 @dataclass(frozen=True)
@@ -79,7 +92,7 @@ def _ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
 def _drift_filter(theta: float) -> Filter:
     """Innovations filter ``(1 - q^-1) / (1 - theta q^-1)`` of ARIMA(0,1,1) noise."""
     if theta >= 1.0:
-        return lambda x: x[1:] - x[0]
+        return lambda x: x[1:]  # no drift: the data as they are (first sample dropped)
 
     def whiten(x: FloatArray) -> FloatArray:
         out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], x - x[0], axis=0)[1:]
@@ -140,76 +153,141 @@ def fit_ar(
     return phi, whiten
 
 
-def block_stats(e: FloatArray, blocks: list[Block], index: int, alpha: float) -> BlockStats:
-    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all."""
-    X = np.hstack([np.ones((len(e), 1))] + [b.X for b in blocks])
-    coef, cov = _ols(e, X)
+def block_stats(
+    e: FloatArray,
+    blocks: list[Block],
+    index: int,
+    alpha: float,
+    whiten: Filter | None = None,
+    iterations: int = 4,
+) -> BlockStats:
+    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all.
+
+    ``e`` and the blocks' columns are raw; ``whiten`` is the noise model's filter.
+    Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
+    steps), so large shifts are judged on the exact output change.
+    """
+    whiten = whiten or (lambda x: x)
+    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
+    columns = [b.X for b in blocks]
+    offsets = [np.zeros(len(e)) for _ in blocks]
+    relinearise = any(b.rebuild is not None for b in blocks)
+    for step in range(iterations if relinearise else 1):
+        target = e - sum(offsets)
+        X = np.hstack([np.ones((len(e), 1))] + columns)
+        coef, cov = _ols(whiten(target), whiten(X))
+        start = 1
+        for n, b in enumerate(blocks):
+            width = b.X.shape[1]
+            shifts[n] = shifts[n] + coef[start : start + width]
+            start += width
+        if step == iterations - 1 or not relinearise:
+            break
+        for n, b in enumerate(blocks):
+            if b.rebuild is not None:
+                shifts[n] = np.clip(shifts[n], -0.9, MAX_SHIFT)  # k keeps its sign, a > 0, th >= 0
+                columns[n], offsets[n] = b.rebuild(shifts[n])
     start = 1 + sum(b.X.shape[1] for b in blocks[:index])
     b = blocks[index]
     sl = slice(start, start + b.X.shape[1])
-    d, C = coef[sl], cov[sl, sl]
+    d, C = shifts[index], cov[sl, sl]
     wald = float(d @ np.linalg.pinv(C) @ d)
     p_value = float(stats.chi2.sf(wald, len(d)))
     crit = float(stats.chi2.isf(alpha, len(d)))
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
-    score = float(np.sqrt(np.mean((b.X @ d) ** 2)) / max(np.sqrt(np.mean(output**2)), 1e-300))
+    change = offsets[index] + columns[index] @ coef[sl]
+    score = float(np.sqrt(np.mean(change**2)) / max(np.sqrt(np.mean(output**2)), 1e-300))
     bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
     se = np.sqrt(np.maximum(np.diag(C), 0.0))
-    shifts = {
+    shifted = {
         p: (float(v / u), float(s / u))
         for p, u, v, s in zip(b.parameters, b.units, d, se, strict=True)
     }
-    return BlockStats(score, bound, wald, p_value, shifts)
+    return BlockStats(score, bound, wald, p_value, shifted)
+
+
+def _loglik(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int = 4) -> float:
+    """Concentrated Gaussian log-likelihood of the (relinearised) fit of ``e`` on ``blocks``."""
+    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
+    columns = [b.X for b in blocks]
+    offsets = [np.zeros(len(e)) for _ in blocks]
+    rss = 0.0
+    for step in range(iterations):
+        target = whiten(e - sum(offsets)) if blocks else whiten(e)
+        X = whiten(np.hstack([np.ones((len(e), 1))] + columns))
+        coef, *_ = np.linalg.lstsq(X, target, rcond=None)
+        rss = float(np.sum((target - X @ coef) ** 2))
+        if step == iterations - 1 or not any(b.rebuild for b in blocks):
+            break
+        start = 1
+        for n, b in enumerate(blocks):
+            width = b.X.shape[1]
+            shifts[n] = np.clip(shifts[n] + coef[start : start + width], -0.9, MAX_SHIFT)
+            start += width
+            if b.rebuild is not None:
+                columns[n], offsets[n] = b.rebuild(shifts[n])
+    return -0.5 * len(e) * np.log(max(rss, 1e-300) / len(e))
+
+
+def _relinearised_full_fit(
+    e: FloatArray, blocks: list[Block], iterations: int = 4
+) -> tuple[FloatArray, FloatArray]:
+    """``e`` minus the exact output changes and the columns at the full fit's estimate."""
+    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
+    columns = [b.X for b in blocks]
+    offsets = [np.zeros(len(e)) for _ in blocks]
+    for _ in range(iterations if any(b.rebuild for b in blocks) else 0):
+        X = np.hstack([np.ones((len(e), 1))] + columns)
+        coef, *_ = np.linalg.lstsq(X, e - sum(offsets), rcond=None)
+        start = 1
+        for n, b in enumerate(blocks):
+            width = b.X.shape[1]
+            shifts[n] = np.clip(shifts[n] + coef[start : start + width], -0.9, MAX_SHIFT)
+            start += width
+            if b.rebuild is not None:
+                columns[n], offsets[n] = b.rebuild(shifts[n])
+    return e - sum(offsets), np.hstack([np.ones((len(e), 1))] + columns)
 
 
 def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float]) -> RowSelection:
-    """Which elements of one CV row explain its residual (forward and backward selection).
+    """Which elements of one CV row explain its residual (best admissible subset).
 
-    An element is in the row's model when its score is material (``> threshold``) and
-    its joint Wald test is significant at ``1 - confidence`` divided by the number of
-    elements tested (Bonferroni: the search takes a maximum). Elements enter most
-    significant first, and leave when a later one makes them redundant, so collinear
-    elements (CFF and SFW move together to hold SLEV) do not share one element's
-    error. Each verdict comes from the final model.
+    A subset of the row's elements is admissible when each of its elements is material
+    (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
+    divided by the number of elements in the row: Bonferroni, since the search takes a
+    maximum) in the subset's own fit. The row's model is the admissible subset with the
+    best Bayesian information criterion (the empty set included). A row has at most three elements, so all subsets are tried;
+    collinear elements (CFF and SFW move together to hold SLEV) thus share neither
+    each other's error nor the blame for it. Each verdict comes from the chosen fit.
     """
-    X_all = np.hstack([np.ones((len(e), 1))] + [b.X for b in blocks])
-    theta, drift = fit_drift(e, X_all)
-    ar, ar_whiten = fit_ar(drift(e), drift(X_all), int(options["ar_order"]))
+    # Noise model from the full row fit, relinearised so that a large shift's
+    # first-order misfit is not mistaken for a drifting disturbance.
+    e_ref, X_all = _relinearised_full_fit(e, blocks)
+    theta, drift = fit_drift(e_ref, X_all)
+    ar, ar_whiten = fit_ar(drift(e_ref), drift(X_all), int(options["ar_order"]))
 
     def whiten(x: FloatArray) -> FloatArray:
         return ar_whiten(drift(x))
 
-    ew = whiten(e)
-    wb = [Block(b.element, b.parameters, b.units, whiten(b.X)) for b in blocks]
-    alpha = (1.0 - options["confidence"]) / len(wb)
+    alpha = (1.0 - options["confidence"]) / len(blocks)
     thr = options["threshold"]
-    selected: list[Block] = []
-    for _ in range(2 * len(wb) + 2):
-        changed = False
-        if selected:
-            kept = [(b, block_stats(ew, selected, n, alpha)) for n, b in enumerate(selected)]
-            failing = [(st.p_value, b) for b, st in kept if not st.passes(thr)]
-            if failing:
-                selected.remove(max(failing, key=lambda t: t[0])[1])
-                changed = True
-        best: tuple[float, Block] | None = None
-        for b in wb:
-            if b in selected:
+    best: tuple[float, list[Block]] = (_loglik(e, [], whiten), [])
+    for size in range(1, len(blocks) + 1):
+        for subset in combinations(blocks, size):
+            chosen = list(subset)
+            if not all(block_stats(e, chosen, n, alpha, whiten).passes(thr) for n in range(size)):
                 continue
-            st = block_stats(ew, [*selected, b], len(selected), alpha)
-            if st.passes(thr) and (best is None or st.p_value < best[0]):
-                best = (st.p_value, b)
-        if best is not None:
-            selected.append(best[1])
-            changed = True
-        if not changed:
-            break
+            n_par = sum(b.X.shape[1] for b in chosen)
+            bic = _loglik(e, chosen, whiten) - 0.5 * n_par * np.log(len(e))
+            if bic > best[0]:
+                best = (bic, chosen)
+    selected = best[1]
     result: dict[str, BlockStats] = {
-        b.element: block_stats(ew, selected, n, alpha) for n, b in enumerate(selected)
+        b.element: block_stats(e, selected, n, alpha, whiten) for n, b in enumerate(selected)
     }
-    for b in wb:
+    for b in blocks:
         if b not in selected:
-            result[b.element] = block_stats(ew, [*selected, b], len(selected), alpha)
+            result[b.element] = block_stats(e, [*selected, b], len(selected), alpha, whiten)
     order = [b.element for b in blocks]
     names = sorted((b.element for b in selected), key=order.index)
     return RowSelection(names, result, theta, ar, alpha)

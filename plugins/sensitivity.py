@@ -78,27 +78,59 @@ def element_output(model: ModelMatrix, name: str, element: Element, u: FloatArra
 
 
 def element_sensitivities(
-    model: ModelMatrix, name: str, u: FloatArray, *, pole: bool, delay: bool
+    model: ModelMatrix,
+    name: str,
+    u: FloatArray,
+    *,
+    pole: bool,
+    delay: bool,
+    at: Element | None = None,
 ) -> dict[str, FloatArray]:
-    """Sensitivities of element ``name``'s output to ``k`` (relative), ``a`` (relative), ``th``.
+    """Sensitivities of element ``name``'s output to relative shifts of ``k``, ``a``, ``th``.
 
-    Gain: the output itself (exact, the output is linear in ``k``). Pole and delay:
-    central differences of the exact discretisation (1% of ``a``; 0.05 sample of ``th``),
-    the delay one per hour.
+    Derivatives with respect to ``dk/k0``, ``da/a0`` and ``dth/th0`` (``p0`` the model's
+    parameters), evaluated at ``at`` (default the model's element). Gain: exact, the
+    output is linear in ``k``. Pole and delay: central differences of the exact
+    discretisation (1% of ``a``; 0.05 sample of ``th``, fractional delays included).
     """
-    el = model[name]
-    out = {"k": element_output(model, name, el, u)}
+    base = model[name]
+    el = at or base
+    y = element_output(model, name, el, u)
+    out = {"k": y * (base.k / el.k)}
     if pole:
         h = 0.01 * el.a
         up = element_output(model, name, Element(el.k, el.a + h, el.th), u)
         dn = element_output(model, name, Element(el.k, el.a - h, el.th), u)
-        out["a"] = (up - dn) / (2 * h) * el.a
-    if delay and el.th > 0:
+        out["a"] = (up - dn) / (2 * h) * base.a
+    if delay and base.th > 0:
         h = 0.05 * model.sample_time_h
         up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
         dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
-        out["th"] = (up - dn) / (h + min(h, el.th))
+        out["th"] = (up - dn) / (h + min(h, el.th)) * base.th
     return out
+
+
+def _rebuilder(
+    model: ModelMatrix, name: str, u: FloatArray, params: tuple[str, ...], warm: int
+) -> Any:
+    """Columns and exact output change of element ``name`` at relative shifts ``params``."""
+    base = model[name]
+    y0 = element_output(model, name, base, u)
+
+    def rebuild(shift: FloatArray) -> tuple[FloatArray, FloatArray]:
+        rel = dict(zip(params, shift, strict=True))
+        el = Element(
+            base.k * (1 + rel.get("k", 0.0)),
+            base.a * (1 + rel.get("a", 0.0)),
+            base.th * (1 + rel.get("th", 0.0)),
+        )
+        sens = element_sensitivities(
+            model, name, u, pole="a" in params, delay="th" in params, at=el
+        )
+        X = np.column_stack([sens[p][warm:] for p in params])
+        return X, (element_output(model, name, el, u) - y0)[warm:]
+
+    return rebuild
 
 
 class SensitivityDetector:
@@ -133,8 +165,15 @@ class SensitivityDetector:
             if not sens:
                 continue
             params = tuple(sens)
-            units = tuple(el.th if p == "th" else 1.0 for p in params)  # th shift relative
-            blocks.append(Block(name, params, units, np.column_stack([sens[p] for p in params])))
+            blocks.append(
+                Block(
+                    name,
+                    params,
+                    tuple(1.0 for _ in params),
+                    np.column_stack([sens[p] for p in params]),
+                    _rebuilder(model, name, u, params, warm),
+                )
+            )
         return blocks
 
     def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:

@@ -2,29 +2,31 @@
 
 For each CV row with flagged elements, the flagged elements' parameters minimise
 
-    V(theta) = sum_n e_j[n]^2,   e_j = y_j - y0_j - sum_l g_jl(theta) u_l,
+    V(theta) = sum_n (L(q) e_j[n])^2,   e_j = y_j - y0_j - sum_l g_jl(theta) u_l,
 
 where the unflagged elements of the row stay at the model, the flagged ones are
-simulated exactly (fractional-delay ZOH) from the window's initial state, and
-``scipy.optimize.minimize(method="SLSQP")`` handles the paper's constraints as bounds
-(gain keeps its sign, stable pole, ``th >= 0``; near-integrator poles held; see
-:mod:`plugins.element_fit`). Rows are independent; elements of one row are fitted
-jointly.
+simulated exactly (fractional-delay ZOH) from the window's initial state, ``L`` is
+the inverse of the residual's noise model (``L = 1`` for a white residual, which is
+what the bundled scenarios give: then ``V`` is the paper's (30) in least squares),
+and ``scipy.optimize.minimize(method="SLSQP")`` handles the paper's constraints as
+bounds (gain keeps its sign, stable pole, ``th >= 0``; near-integrator poles held;
+:mod:`plugins.element_fit`). Rows are independent; a row's elements are fitted jointly.
 
 Choices
 -------
 Norm: least squares, not the paper's ``sum |e|``. With white measurement noise it is
 the maximum-likelihood output-error criterion, it is smooth (SLSQP needs gradients;
-``|e|`` is not differentiable at every sample), and its sandwich covariance gives the
-standard errors. Noise-free, both norms have the same minimiser (``e = 0``).
+``|e|`` has a kink at every sample), and its sandwich covariance gives standard
+errors. Noise-free, both norms have the same minimiser (``e = 0``).
 
-Input: the measured MVs, as in the paper's ``G u(k)``. The MPC computes ``u[n]`` from
-``y[n]``, but every element has at least one sample of lag, so the prediction at
-``n`` uses ``u`` up to ``n-1`` only; with white measurement noise (the bundled
-scenarios) the residual at the true parameters is that white noise and the fit is
-consistent, and it uses all the input power (set-point and noise driven). It is
-biased when an unmodelled *coloured* disturbance is fed back (the direct method's
-known weakness); :mod:`plugins.closed_loop_id` is the robust alternative.
+Input: the measured MVs, as in the paper's ``G u(k)`` (the direct method). The MPC
+computes ``u[n]`` from ``y[n]``, but every element has at least one sample of lag, so
+the prediction at ``n`` uses ``u`` up to ``n-1`` only: with white measurement noise
+the residual at the true parameters is that noise, the fit is consistent, and it uses
+all the input power (set-point and noise driven), where ``u^r`` would throw the
+noise-driven part away. Coloured disturbances fed back by the controller would bias
+it; the prefilter ``L`` (a prediction-error noise model) is what keeps it consistent
+then, and :mod:`plugins.closed_loop_id` is the instrument-based alternative.
 
 Delays: the objective is continuous in ``th`` but its slope jumps at whole samples.
 SLSQP runs with ``th`` confined to one sample interval ``[dT, (d+1)T]``, where the
@@ -32,8 +34,8 @@ objective is smooth, starting from the interval of the start value; when the
 optimum sits on an interval edge the neighbouring interval is tried, and the search
 moves while the objective falls (a descent over the integer part).
 
-Standard errors: ``cov = H^-1 S H^-1`` with ``H = J^T J`` (``J`` the residual
-Jacobian) and ``S`` the HAC long-run covariance of the scores ``J_n e_n``
+Standard errors: ``cov = H^-1 S H^-1`` with ``H = J^T J`` (``J`` the prefiltered
+Jacobian) and ``S`` the HAC long-run covariance of the scores ``J_n (L e)_n``
 (:func:`plugins.element_fit.hac_covariance`), honest under autocorrelated residuals.
 
 Options (``[analysis.updaters.sqp]``)
@@ -46,6 +48,11 @@ fit_delay : "auto" | "always" | "never", default "auto"
     Estimate ``th``; "auto" only for elements whose model delay is > 0.
 max_delay_h : float, default 0.25 (h)
     Upper bound of the estimated delay.
+noise_model : "auto" | "white", default "auto"
+    "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
+    times AR, chosen by likelihood; :mod:`plugins.element_fit`); "white" never does.
+max_ar_order : int, default 10
+    Largest order of the AR part of the noise model.
 hac_lags : "auto" | int, default "auto"
     Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
 prewhiten : bool, default true
@@ -59,7 +66,7 @@ max_interval_moves : int, default 20
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -171,7 +178,7 @@ class SqpUpdater:
             self.options,
             fit_least_squares,
             {
-                "objective": "sum of squared residuals (model units), measured MVs",
+                "objective": "sum of squared prefiltered residuals (L = 1: white), measured MVs",
                 "optimizer": "scipy SLSQP per delay interval",
                 "covariance": "sandwich, HAC (Bartlett, prewhitened)",
             },
@@ -179,7 +186,7 @@ class SqpUpdater:
 
 
 @hookimpl
-def mpm_register_updaters(register):  # type: ignore[no-untyped-def]
+def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
     register(
         UpdaterSpec(
             NAME,

@@ -56,14 +56,14 @@ class ControllerSettings:
     prediction_horizon: int = 800
     control_horizon: int = 100
     block: int = 5
-    wy: tuple[float, ...] = (100.0, 100.0, 1.0)
-    wdu: tuple[float, ...] = (0.1, 0.1, 0.1)
-    wu: tuple[float, ...] = (0.0, 0.3, 0.0)
+    wy: tuple[float, ...] = (1e4, 1e4, 1.0)
+    wdu: tuple[float, ...] = (3.0, 3.0, 3.0)
+    wu: tuple[float, ...] = (0.1, 3.0, 0.1)
     u_target: tuple[float, ...] | None = None
     offset: str = "filtered"
-    offset_gain: tuple[float, ...] = (0.007, 0.007, 0.007)
-    soft_quadratic: float = 1e6
-    soft_linear: float = 1e7
+    offset_gain: tuple[float, ...] = (0.002, 0.002, 0.002)
+    soft_quadratic: float = 1e13
+    soft_linear: float = 1e6
     constrained_steps: tuple[int, ...] = field(
         default_factory=lambda: tuple(range(5, 101, 5)) + tuple(range(125, 801, 25))
     )

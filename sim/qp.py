@@ -100,42 +100,51 @@ class DaqpBackend(QPBackend):
 class OsqpBackend(QPBackend):
     """OSQP: an ADMM solver, the back end named by the product's owner.
 
-    Simple bounds become identity rows of ``A``. Warm starting is on; solution
-    polishing is on so that its moves match an active-set solver's.
+    ADMM converges slowly on this Hessian (condition about 1e9 even Jacobi-scaled), so
+    the problem is handed to OSQP in whitened coordinates ``w = L' z`` with
+    ``H = L L'``: the cost becomes ``0.5 |w|^2 + (L^-1 f)' w`` and the constraints
+    ``A L^-T w``; the simple bounds become rows. Warm starting and solution polishing
+    are on, so its moves match an active-set solver's.
     """
 
     name = "osqp"
 
     def setup(self, H, A, bound_lower, bound_upper):  # type: ignore[no-untyped-def]
         import osqp
-        from scipy import sparse
+        from scipy import linalg, sparse
 
         n = H.shape[0]
         self._nb = len(bound_lower)
-        rows = sparse.vstack(
-            [sparse.eye(self._nb, n, format="csc"), sparse.csc_matrix(A)], format="csc"
-        )
+        self._L = linalg.cholesky(H, lower=True)
+        rows = np.vstack([np.eye(self._nb, n), A])
+        # A L^-T, computed as (L^-1 A')'.
+        M = linalg.solve_triangular(self._L, rows.T, lower=True).T
         self._l = np.concatenate([bound_lower, np.full(A.shape[0], -np.inf)])
         self._u = np.concatenate([bound_upper, np.full(A.shape[0], np.inf)])
         self._solver = osqp.OSQP()
         self._solver.setup(
-            P=sparse.triu(sparse.csc_matrix(H), format="csc"),
+            P=sparse.eye(n, format="csc"),
             q=np.zeros(n),
-            A=rows,
+            A=sparse.csc_matrix(M),
             l=self._l,
             u=self._u,
             eps_abs=self.tolerance,
             eps_rel=self.tolerance,
             max_iter=50000,
+            eps_prim_inf=1e-12,  # the QP is always feasible (soft CV bounds): never give up early
+            eps_dual_inf=1e-12,
             polishing=True,
             warm_starting=True,
             verbose=False,
         )
 
     def solve(self, f, lb, ub):  # type: ignore[no-untyped-def]
+        from scipy import linalg
+
         self._l[self._nb :] = lb
         self._u[self._nb :] = ub
-        self._solver.update(q=np.asarray(f, dtype=float), l=self._l, u=self._u)
+        q = linalg.solve_triangular(self._L, np.asarray(f, dtype=float), lower=True)
+        self._solver.update(q=q, l=self._l, u=self._u)
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status).lower()
         if (
@@ -144,12 +153,9 @@ class OsqpBackend(QPBackend):
             or not np.all(np.isfinite(res.x))
         ):
             raise SolverError(f"OSQP status {res.info.status}")
+        z = linalg.solve_triangular(self._L.T, np.asarray(res.x), lower=False)
         y = np.asarray(res.y)
-        return QPResult(
-            np.array(res.x, dtype=float),
-            int(res.info.iter),
-            int(np.count_nonzero(np.abs(y) > 1e-9)),
-        )
+        return QPResult(z, int(res.info.iter), int(np.count_nonzero(np.abs(y) > 1e-9)))
 
 
 BACKENDS: dict[str, type[QPBackend]] = {"daqp": DaqpBackend, "osqp": OsqpBackend}

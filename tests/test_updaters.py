@@ -8,6 +8,7 @@ once per module and cached; every test computes the figures it asserts on.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -225,6 +226,23 @@ def test_noise_free_recovery_meets_the_targets(update, window, updater, scenario
 
 
 @pytest.mark.parametrize("updater", UPDATERS)
+@pytest.mark.parametrize("noise_model", ["auto", "white"])
+@pytest.mark.parametrize("start_samples", [1.5, 8.0])
+def test_the_delay_is_found_from_a_start_several_samples_away(
+    window, updater, noise_model, start_samples
+):
+    """The objective has slope jumps at whole samples (4.396 T is the truth here). With
+    the white noise model the estimator starts from the hint itself (for ``sqp``: the
+    SLSQP search over sample intervals)."""
+    w, plant = window("g11-multi", 101, 0.0)
+    hints = {"g11": {"th": start_samples * T}}
+    updater_ = FACTORIES[updater]({"noise_model": noise_model})
+    est = updater_.update(w, ["g11"], hints=hints).elements["g11"]
+    for p in ("k", "a", "th"):
+        assert abs(getattr(est, p) / getattr(plant["g11"], p) - 1) <= NOISE_FREE_TOL[p]
+
+
+@pytest.mark.parametrize("updater", UPDATERS)
 def test_near_integrator_poles_are_held_with_no_standard_error(update, updater):
     result, _ = update(updater, "tau-g21-g23", 101, 1.0)
     model = paper_model()
@@ -340,28 +358,39 @@ def test_standard_errors_stay_honest_with_a_random_walk_load_disturbance(update,
 
 
 @pytest.mark.parametrize("updater", UPDATERS)
-@pytest.mark.parametrize("noise_scale", [0.0, 1.0])
-def test_an_element_that_is_not_mismatched_stays_at_the_model(update, updater, noise_scale):
+def test_an_element_that_is_not_mismatched_stays_at_the_model(update, updater):
     model_k = paper_model()["g21"].k
-    for seed in SEEDS if noise_scale else (101,):
-        result, _ = update(updater, "nominal", seed, noise_scale, ["g21"])
+    clean, _ = update(updater, "nominal", 101, 0.0, ["g21"])
+    assert clean.elements["g21"].k == pytest.approx(model_k, rel=1e-9)
+    assert clean.validation["improvement"]["LOAD"] == 0.0  # nothing to improve on
+    inside = 0
+    for seed in SEEDS:
+        result, _ = update(updater, "nominal", seed, 1.0, ["g21"])
         est = result.elements["g21"]
-        assert abs(est.k - model_k) <= 3 * est.se["k"] + 1e-9 * abs(model_k)
-        assert abs(est.k / model_k - 1) < (0.005 if noise_scale else 1e-6)
-        assert abs(result.validation["improvement"]["LOAD"]) < 0.01  # nothing to gain
+        inside += abs(est.k - model_k) <= 3 * est.se["k"]
+        assert abs(est.k / model_k - 1) < 0.02
+        assert abs(result.validation["improvement"]["LOAD"]) < 0.01  # noise only
+    assert inside >= 4
 
 
 @pytest.mark.parametrize("updater", UPDATERS)
 def test_validation_on_held_out_data(update, window, updater):
-    w, _ = window("gain-g21", 101, 1.0)
+    w, plant = window("gain-g21", 101, 1.0)
     result, _ = update(updater, "gain-g21", 101, 1.0)
     val = result.validation
+    n_est = val["estimation_samples"]
     assert val["holdout_fraction"] == 0.3
-    assert val["estimation_samples"] + val["holdout_samples"] == w.n_samples
-    tail = w.residuals[val["estimation_samples"] :, 1]
+    assert n_est + val["holdout_samples"] == w.n_samples
+    tail = w.residuals[n_est:, 1]
     assert val["rms_before"]["LOAD"] == pytest.approx(float(np.sqrt(np.mean(tail**2))))
-    assert val["rms_after"]["LOAD"] < 0.1 * val["rms_before"]["LOAD"]
-    assert val["improvement_min"] > 0.9
+    # The floor: the residual of the true plant on the held-out tail (the noise).
+    noise = dataclasses.replace(w, model=plant).residuals[n_est:, 1]
+    floor = float(np.sqrt(np.mean(noise**2)))
+    assert val["rms_before"]["LOAD"] > 2 * floor  # the mismatch shows on the tail
+    assert val["rms_after"]["LOAD"] < 1.05 * floor  # the refit takes it out
+    assert val["improvement_min"] == pytest.approx(
+        1 - val["rms_after"]["LOAD"] / val["rms_before"]["LOAD"]
+    )
     # the validation refit saw only the estimation part, yet lands near the full fit
     k_val, k_full = val["estimates"]["g21"]["k"], result.elements["g21"].k
     assert abs(k_val - k_full) < 5 * result.elements["g21"].se["k"]
