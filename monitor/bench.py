@@ -4,6 +4,8 @@
   (LOAD's upper bound, equal to its set-point, is active part of the time), for
   each QP back end, after a warm-up; both controllers see the same measurements so
   their moves can be compared.
+* Each detector on a 5 h window (``gain-g21``) and each updater on the flagged
+  elements of ``gain-g21`` (one gain) and ``g11-multi`` (gain, pole and delay).
 * One whole ``mpm study gain-g21``, repeated, median wall time.
 """
 
@@ -91,11 +93,58 @@ def _mpc_closed_loop(config: Config, steps: int, warmup: int, seed: int) -> dict
     }
 
 
+def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]:
+    """Median time of each detector on a 5 h window and of each updater on its flags."""
+    from monitor.plugin_manager import get_plugin_manager
+    from monitor.study import run_streams, simulate_run
+    from monitor.window import Window
+    from sim.model import paper_model
+
+    model = paper_model()
+    host = get_plugin_manager()
+    check = host.build_excitation_check(
+        config.analysis.excitation,
+        config.analysis.options_for("excitation_checks", config.analysis.excitation),
+    )
+    windows = {}
+    for name in ("gain-g21", "g11-multi"):
+        scenario = load_scenario(name)
+        traj = simulate_run(
+            scenario, scenario.plant_model(model), model, config, run_streams(seed)[1]
+        )
+        windows[name] = (Window.from_trajectory(traj, model, PAPER_OPERATING_POINT), scenario)
+    window, _ = windows["gain-g21"]
+    excitation = check.check(window)
+    detection: dict[str, float] = {}
+    for name in sorted(host.detectors):
+        detector = host.build_detector(name, config.analysis.options_for("detectors", name))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            detector.detect(window, check.check(window))
+            times.append(time.perf_counter() - t0)
+        detection[name] = statistics.median(times)
+    del excitation
+    update: dict[str, dict[str, float]] = {}
+    for name in sorted(host.updaters):
+        updater = host.build_updater(name, config.analysis.options_for("updaters", name))
+        update[name] = {}
+        for scen, (win, scenario) in windows.items():
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                updater.update(win, scenario.mismatched_elements)
+                times.append(time.perf_counter() - t0)
+            update[name][scen] = statistics.median(times)
+    return {"detection_s": detection, "update_s": update}
+
+
 def run_bench(
     config: Config, *, steps: int = 600, warmup: int = 100, study_repeats: int = 3, seed: int = 7
 ) -> dict[str, Any]:
     """All benchmark figures as one JSON-ready object."""
     mpc = _mpc_closed_loop(config, steps, warmup, seed)
+    analysis = _analysis_timings(config, repeats=5, seed=seed)
     default = config.controller.backend
     walls = []
     scenario = load_scenario("gain-g21")
@@ -110,6 +159,10 @@ def run_bench(
         "backends": mpc["backends"],
         "qp": mpc["qp"],
         "mpc_steps_timed": mpc["steps_timed"],
+        "detection_s": analysis["detection_s"][config.analysis.detector],
+        "detection_s_by_detector": analysis["detection_s"],
+        "update_s": {n: max(v.values()) for n, v in analysis["update_s"].items()},
+        "update_s_by_scenario": analysis["update_s"],
         "study_wall_s": statistics.median(walls),
         "study_repeats": study_repeats,
     }

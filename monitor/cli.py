@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from monitor import __version__
+from monitor.compare import add_compare_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 
@@ -99,6 +100,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             f"QP needed in {100 * b['qp_solved_fraction']:.0f}% of steps"
             + (f" (median {qp_ms:.3f} ms then)" if qp_ms is not None else "")
         )
+    for name, secs in result["detection_s_by_detector"].items():
+        print(f"detection [{name}] on a 5 h window: median {secs * 1e3:.0f} ms")
+    for name, by_scen in result["update_s_by_scenario"].items():
+        figures = ", ".join(f"{scen} {secs * 1e3:.0f} ms" for scen, secs in by_scen.items())
+        print(f"update [{name}]: median {figures}")
     print(
         f"mpm study gain-g21: median wall {result['study_wall_s']:.2f} s "
         f"over {result['study_repeats']} runs"
@@ -144,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     scen = sub.add_parser("scenarios", help="list the bundled scenarios")
     scen.set_defaults(func=_cmd_scenarios)
     add_plugins_command(sub)
+    add_compare_command(sub)
     return parser
 
 

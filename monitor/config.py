@@ -12,7 +12,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader, read_toml
 from sim.model import CV_NAMES, MV_NAMES
 from sim.mpc import ControllerSettings
@@ -177,8 +176,3 @@ def load_config(path: str | Path | None = None) -> Config:
         source=source,
         controller_table=dict(data["controller"]),
     )
-
-
-def config_error(source: str, key: str, problem: str) -> ConfigError:
-    """A :class:`ConfigError` in the module's ``file: key: problem`` form."""
-    return ConfigError(f"{source}: {key}: {problem}")

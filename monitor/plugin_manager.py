@@ -24,12 +24,9 @@ entry-point name, then the objects passed as ``plugins``. A third-party plugin
 therefore cannot silently shadow a built-in.
 
 Runtime contract. ``build_detector`` / ``build_updater`` / ``build_excitation_check``
-return guarded wrappers. A call that raises any :class:`Exception` (not
-``KeyboardInterrupt`` or ``SystemExit``), or returns the wrong result type, is logged,
-recorded (stage ``run``) and re-raised as one :class:`PluginRunError` (a
-:class:`PluginError`) that names the contribution and its plugin and chains the
-original exception. The caller (the study, the daemon) catches ``PluginError``,
-records "detector X failed: ..." and carries on.
+return the guarded wrappers of :mod:`monitor.guard` (re-exported here, with
+:class:`PluginRunError`): a failing call is recorded (stage ``run``) and re-raised as
+one :class:`PluginRunError`, which the caller catches as a :class:`PluginError`.
 """
 
 from __future__ import annotations
@@ -43,24 +40,28 @@ import types
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, TypeVar, cast
+from typing import Any, Literal, TypeVar
 
 import pluggy
 
 from monitor.errors import ConfigError, PluginError
+from monitor.guard import (
+    GuardedDetector,
+    GuardedExcitationCheck,
+    GuardedUpdater,
+    PluginRunError,
+    _error_text,
+    _Guard,
+)
 from monitor.hookspecs import PROJECT, MpmSpecs
 from monitor.types import (
-    DetectionResult,
     Detector,
     DetectorSpec,
     ExcitationCheck,
     ExcitationCheckSpec,
-    ExcitationResult,
     Updater,
-    UpdateResult,
     UpdaterSpec,
 )
-from monitor.window import Window
 
 __all__ = [
     "KINDS",
@@ -83,7 +84,7 @@ Stage = Literal["import", "register", "validate", "build", "run"]
 Kind = Literal["excitation_check", "detector", "updater"]
 Spec = ExcitationCheckSpec | DetectorSpec | UpdaterSpec
 S = TypeVar("S", ExcitationCheckSpec, DetectorSpec, UpdaterSpec)
-G = TypeVar("G", bound="_Guard")
+G = TypeVar("G", bound=_Guard)
 
 HOST_DISTRIBUTION = "mpm-monitor"
 MAX_RUN_FAILURES = 200
@@ -95,16 +96,6 @@ KINDS: dict[Kind, tuple[str, type[Spec]]] = {
     "updater": ("mpm_register_updaters", UpdaterSpec),
 }
 """Each contribution kind: its registration hook and the spec type it takes."""
-
-
-class PluginRunError(PluginError):
-    """A built plugin object failed when called; ``__cause__`` is the original error."""
-
-    def __init__(self, message: str, *, kind: Kind, name: str, plugin: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-        self.name = name
-        self.plugin = plugin
 
 
 @dataclass(frozen=True)
@@ -162,10 +153,6 @@ class _Plugin:
     obj: object = None
     loaded: bool = False
     contributions: dict[Kind, list[str]] = field(default_factory=dict)
-
-
-def _error_text(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}"
 
 
 def _module_of(obj: object) -> tuple[str | None, str | None]:
@@ -414,71 +401,6 @@ def _registrar(kind: Kind, spec_type: type[Spec], batch: list[Spec]) -> Callable
 def _suggest(hook: str) -> str:
     close = difflib.get_close_matches(hook, [h for h, _ in KINDS.values()], n=1)
     return f"{hook!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
-
-
-@dataclass(eq=False)
-class _Guard:
-    """Shared run-time isolation of the three wrappers; ``wrapped`` is the plugin's object."""
-
-    kind: ClassVar[Kind]
-    name: str
-    wrapped: Any
-    source: PluginSource
-    _record: Callable[[Kind, str, PluginSource, str], None] = field(repr=False)
-
-    def _call(self, expect: type, fn: Callable[..., Any], *args: Any) -> Any:
-        what = f"{self.kind} {self.name!r} ({self.source.describe()})"
-        cause: Exception | None = None
-        try:
-            result = fn(*args)
-        except Exception as err:
-            _log.error("%s failed", what, exc_info=True)
-            cause, text = err, _error_text(err)
-        else:
-            if isinstance(result, expect):
-                return result
-            text = f"returned {type(result).__name__}, not {expect.__name__}"
-            _log.error("%s %s", what, text)
-        self._record(self.kind, self.name, self.source, f"{self.kind} {self.name!r}: {text}")
-        raise PluginRunError(
-            f"{what} failed: {text}", kind=self.kind, name=self.name, plugin=self.source.plugin
-        ) from cause
-
-
-class GuardedExcitationCheck(_Guard):
-    """An :class:`~monitor.types.ExcitationCheck` whose failures raise :class:`PluginRunError`."""
-
-    kind: ClassVar[Kind] = "excitation_check"
-
-    def check(self, window: Window) -> ExcitationResult:
-        return cast(ExcitationResult, self._call(ExcitationResult, self.wrapped.check, window))
-
-
-class GuardedDetector(_Guard):
-    """A :class:`~monitor.types.Detector` whose failures raise :class:`PluginRunError`."""
-
-    kind: ClassVar[Kind] = "detector"
-
-    def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
-        return cast(
-            DetectionResult, self._call(DetectionResult, self.wrapped.detect, window, excitation)
-        )
-
-
-class GuardedUpdater(_Guard):
-    """An :class:`~monitor.types.Updater` whose failures raise :class:`PluginRunError`."""
-
-    kind: ClassVar[Kind] = "updater"
-
-    def update(
-        self,
-        window: Window,
-        flagged: Sequence[str],
-        hints: Mapping[str, Mapping[str, float]] | None = None,
-    ) -> UpdateResult:
-        return cast(
-            UpdateResult, self._call(UpdateResult, self.wrapped.update, window, flagged, hints)
-        )
 
 
 def get_plugin_manager(

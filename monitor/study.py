@@ -33,7 +33,7 @@ from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 from sim.plant import LinearPlant
 from sim.scenario import Scenario
 
-__all__ = ["RUN_NAMES", "RunRecord", "StudyResult", "run_study", "run_streams", "simulate_run"]
+__all__ = ["RUN_NAMES", "RunRecord", "StudyResult", "run_streams", "run_study", "simulate_run"]
 
 RUN_NAMES = ("nominal", "mismatch", "updated")
 

@@ -79,8 +79,9 @@ class SetpointEnergyCheck:
                 reasons.append(
                     f"set-points explain {proj.explained[i]:.2f} < {o['min_explained']:.2f}"
                 )
-            if vifs[i] is not None and vifs[i] > o["max_vif"]:
-                reasons.append(f"collinear with the other MVs (VIF {vifs[i]:.3g})")
+            vif = vifs[i]
+            if vif is not None and vif > o["max_vif"]:
+                reasons.append(f"collinear with the other MVs (VIF {vif:.3g})")
             per_mv[mv] = MVExcitation(
                 ok=not reasons,
                 figures={

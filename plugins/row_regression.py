@@ -82,7 +82,8 @@ class RowSelection:
 
 def _ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Least squares with the classical covariance ``s^2 (X'X)^-1``."""
-    coef, *_ = np.linalg.lstsq(X, e, rcond=None)
+    solution = np.linalg.lstsq(X, e, rcond=None)
+    coef: FloatArray = np.asarray(solution[0], dtype=np.float64)
     resid = e - X @ coef
     dof = max(len(e) - X.shape[1], 1)
     cov: FloatArray = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
@@ -120,12 +121,13 @@ def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
 
 
 def _ar_filter(resid: FloatArray, order: int) -> tuple[FloatArray, Filter]:
-    """AR(order) least-squares fit of ``resid`` and its (stable) whitening filter."""
+    """AR(order) Yule-Walker fit of ``resid`` (statsmodels) and its whitening filter."""
+    from statsmodels.regression.linear_model import yule_walker
+
     if order <= 0:
         return np.zeros(0), lambda x: x
-    lagged = np.column_stack([resid[order - k - 1 : len(resid) - k - 1] for k in range(order)])
-    phi, *_ = np.linalg.lstsq(lagged, resid[order:], rcond=None)
-    roots = np.roots(np.concatenate([[1.0], -phi]))
+    phi = yule_walker(resid, order=order, method="mle", result_object=True).rho
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(phi, dtype=float)]))
     big = np.abs(roots) > 0.999
     roots[big] = roots[big] / np.abs(roots[big]) * 0.999
     a = np.real(np.poly(roots))
@@ -174,7 +176,7 @@ def block_stats(
     relinearise = any(b.rebuild is not None for b in blocks)
     for step in range(iterations if relinearise else 1):
         target = e - sum(offsets)
-        X = np.hstack([np.ones((len(e), 1))] + columns)
+        X = np.hstack([np.ones((len(e), 1)), *columns])
         coef, cov = _ols(whiten(target), whiten(X))
         start = 1
         for n, b in enumerate(blocks):
@@ -214,7 +216,7 @@ def _loglik(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int 
     rss = 0.0
     for step in range(iterations):
         target = whiten(e - sum(offsets)) if blocks else whiten(e)
-        X = whiten(np.hstack([np.ones((len(e), 1))] + columns))
+        X = whiten(np.hstack([np.ones((len(e), 1)), *columns]))
         coef, *_ = np.linalg.lstsq(X, target, rcond=None)
         rss = float(np.sum((target - X @ coef) ** 2))
         if step == iterations - 1 or not any(b.rebuild for b in blocks):
@@ -237,7 +239,7 @@ def _relinearised_full_fit(
     columns = [b.X for b in blocks]
     offsets = [np.zeros(len(e)) for _ in blocks]
     for _ in range(iterations if any(b.rebuild for b in blocks) else 0):
-        X = np.hstack([np.ones((len(e), 1))] + columns)
+        X = np.hstack([np.ones((len(e), 1)), *columns])
         coef, *_ = np.linalg.lstsq(X, e - sum(offsets), rcond=None)
         start = 1
         for n, b in enumerate(blocks):
@@ -246,7 +248,7 @@ def _relinearised_full_fit(
             start += width
             if b.rebuild is not None:
                 columns[n], offsets[n] = b.rebuild(shifts[n])
-    return e - sum(offsets), np.hstack([np.ones((len(e), 1))] + columns)
+    return e - sum(offsets), np.hstack([np.ones((len(e), 1)), *columns])
 
 
 def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float]) -> RowSelection:
@@ -256,9 +258,10 @@ def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float])
     (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
     divided by the number of elements in the row: Bonferroni, since the search takes a
     maximum) in the subset's own fit. The row's model is the admissible subset with the
-    best Bayesian information criterion (the empty set included). A row has at most three elements, so all subsets are tried;
-    collinear elements (CFF and SFW move together to hold SLEV) thus share neither
-    each other's error nor the blame for it. Each verdict comes from the chosen fit.
+    best Bayesian information criterion (the empty set included). A row has at most
+    three elements, so all subsets are tried: collinear elements (CFF and SFW move
+    together to hold SLEV) then neither share each other's error nor the blame for
+    it. Each verdict comes from the chosen fit.
     """
     # Noise model from the full row fit, relinearised so that a large shift's
     # first-order misfit is not mistaken for a drifting disturbance.

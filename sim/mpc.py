@@ -151,11 +151,10 @@ class MPC:
         PhiQ = Phi2.T * wy2  # Phi' Q
         # u[k+i] = u_prev + M_i du for i = 0..Np-1: M_i sums the blocks started by i.
         started = np.minimum(np.arange(Np) // blk + 1, Nb)  # blocks started at step i
-        count = np.array([np.sum(started > m) for m in range(Nb)], dtype=float)
-        # sum_i M_i' Wu2 M_i: blocks m, m2 both active for min-started count.
-        both = np.minimum.outer(np.arange(Nb), np.arange(Nb))
-        overlap = np.array([[np.sum(started > max(a, b)) for b in range(Nb)] for a in range(Nb)])
-        del both
+        # Block m is in u[k+i] when started_i > m: count[m] such steps, and blocks m and m2
+        # are both in for overlap[m, m2] = count[max(m, m2)] steps (sum_i M_i' W M_i).
+        count = np.sum(started[None, :] > np.arange(Nb)[:, None], axis=1).astype(float)
+        overlap = count[np.maximum.outer(np.arange(Nb), np.arange(Nb))]
         wu2 = np.asarray(s.wu, float) ** 2
         Hu = np.kron(overlap, np.diag(wu2))
         Gu = np.kron(count[:, None], np.diag(wu2))  # sum_i M_i' Wu2

@@ -289,15 +289,20 @@ def test_fast_path_move_equals_the_qp_solution(
 
 @pytest.mark.parametrize("offset", ["filtered", "bias"])
 def test_offset_free_under_a_load_step_disturbance(offset: str) -> None:
-    t = _grid(6.0)
+    settings = ControllerSettings(offset=offset)
+    # Allow 4 h for the loop plus ten time constants of the filtered correction.
+    filter_h = 10 * T / settings.offset_gain[LOAD] if offset == "filtered" else 0.0
+    settle_h = 4.0 + filter_h
+    hours = 1.0 + settle_h + 1.0
+    t = _grid(hours)
     dist = np.zeros((len(t), 3))
     dist[t >= 1.0 - 1e-12, LOAD] = 0.01  # unmeasured, constant after 1 h
-    ctrl = MPC(paper_model(), ControllerSettings(offset=offset), OP)
-    tr = _run(ctrl, hours=6.0, load_sp=0.45, seed=None, disturbance=dist)
+    ctrl = MPC(paper_model(), settings, OP)
+    tr = _run(ctrl, hours=hours, load_sp=0.45, seed=None, disturbance=dist)
     assert tr.y_true[t >= 1.0, LOAD].max() > 0.45 + 0.005  # the disturbance did hit LOAD
-    late = t >= 5.0
+    late = t >= hours - 1.0
     err = np.abs(tr.y_true[late, LOAD] - 0.45)
-    assert err.max() <= 1e-4, f"LOAD offset {err.max():.2e} after 4 h ({offset})"
+    assert err.max() <= 1e-4, f"LOAD offset {err.max():.2e} after {settle_h:.1f} h ({offset})"
     assert np.abs(tr.y_true[late, 0] - OP.y0[0]).max() <= 1e-4  # PSE is back too
 
 

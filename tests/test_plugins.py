@@ -164,7 +164,7 @@ def test_configuration_selects_and_configures_the_plugin(tmp_path: Path) -> None
     )
     analysis = load_config(tmp_path / "mpm.toml").analysis
     host = get_plugin_manager()
-    check = host.build_excitation_check(analysis.options["excitation"])
+    check = host.build_excitation_check(analysis.excitation)
     detector = host.build_detector(analysis.detector, analysis.options["detectors"]["flatline"])
     assert detector.wrapped.threshold == 0.3
 
@@ -416,7 +416,8 @@ def test_plugins_json_lists_provenance_and_selection(
     enabled = {c["name"]: c["enabled"] for c in row["contributions"]}
     assert enabled == {"flatline": True, "flatline_std": False}
     assert report["configured"]["detector"] == {"name": "flatline", "plugin": "flatline"}
-    assert report["configured"]["updater"] == {"name": "oracle", "plugin": None}
+    # Only the test distribution is visible here: the default updater has no provider.
+    assert report["configured"]["updater"] == {"name": "sqp", "plugin": None}
 
 
 @pytest.mark.usefixtures("broken_installed", "only_test_distributions")

@@ -50,7 +50,7 @@ def test_default_controller_moves_cff_and_sfw_in_the_nominal_step(study):
     assert exc["SFW"] >= 20.0
 
 
-def test_gain_mismatch_slows_load_and_the_true_model_restores_it(study):
+def test_gain_mismatch_slows_load_and_the_update_restores_it(study):
     runs = study("gain-g21").report["runs"]
     nominal = settling_or_inf(runs["nominal"]["load_settling_h"])
     mismatch = settling_or_inf(runs["mismatch"]["load_settling_h"])
@@ -58,6 +58,32 @@ def test_gain_mismatch_slows_load_and_the_true_model_restores_it(study):
     assert nominal < 3.0
     assert mismatch >= 2.0 * nominal
     assert abs(updated - nominal) <= 0.15 * nominal
+    # The update came from the configured updater, not from the truth.
+    update = runs["mismatch"]["update"]
+    assert update["updater"] == "sqp" and set(update["elements"]) == {"g21"}
+    assert update["elements"]["g21"]["k"] == pytest.approx(1.0725e-3, rel=0.02)
+    assert runs["updated"]["detection"]["flagged"] == []
+
+
+def test_the_true_model_restores_nominal_performance(config):
+    """With the true parameters (an oracle) the step test is within 15% of nominal."""
+    from sim.closed_loop import step_test
+    from sim.model import paper_model
+    from sim.scenario import load_scenario
+
+    model = paper_model()
+    plant = load_scenario("gain-g21").plant_model(model)
+    nominal = load_settling_h(step_test(model, model, config.controller, OP))
+    oracle = load_settling_h(step_test(plant, plant, config.controller, OP))
+    assert nominal is not None and oracle is not None
+    assert abs(oracle - nominal) <= 0.15 * nominal
+
+
+def test_no_excitation_makes_no_update(study):
+    report = study("no-excitation").report
+    assert report["runs"]["mismatch"]["detection"]["excitation"]["ok"] is False
+    assert "update" not in report["runs"]["mismatch"]
+    assert "updated" not in report["runs"]
 
 
 def test_settling_time_definition():

@@ -1,0 +1,218 @@
+"""The residual's noise model and the HAC covariance of the element updaters.
+
+Split out of :mod:`plugins.element_fit` (which uses it and re-exports
+:func:`select_noise_model`, :func:`hac_covariance` and :func:`sandwich`) for both element
+updaters, :mod:`plugins.sqp` and :mod:`plugins.closed_loop_id`:
+
+* :func:`select_noise_model`: the residual's noise model; its inverse prefilters
+  residual and Jacobian (a prediction-error criterion, :func:`apply_prefilter`), see
+  below. It fits by :func:`gauss_newton` on the prefiltered sum of squares.
+* :func:`hac_covariance`: HAC long-run covariance of the estimating-equation scores
+  (Bartlett kernel, VAR(1) prewhitening after Andrews & Monahan 1992, Andrews' 1991
+  AR(1) plug-in bandwidth): standard errors honest under autocorrelated residuals;
+  :func:`sandwich` wraps it in an estimator's bread.
+
+Noise model (``noise_model = "auto"``). The residual at the true parameters is
+whatever the model leaves out: white measurement noise, but on a real plant also
+random-walk-like load disturbances and level shifts that the controller feeds back.
+A least-squares fit of an integrating element's gain against a random-walk residual
+is a spurious regression: badly off, with standard errors far too small (a 20-seed
+trial with a LOAD random walk of 0.005/sqrt(h): rms z-score about 20). The model
+``e = (1 - c q^-1) / ((1 - q^-1) A(q)) w`` -- the IMC/Kalman disturbance model of
+the MPC itself (random walk seen through white noise), times an AR part -- nests
+white noise (``c = 1``, ``A = 1``) and integrated noise (``c < 1``). ``c`` is chosen
+on a grid by the profile likelihood (a Gauss-Newton fit of the parameters for each
+``c``; one BIC parameter for ``c < 1``), then ``A`` (order by BIC) on the whitened
+residual. White residuals (the bundled scenarios) get ``c = 1``: plain least squares.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy import signal
+
+if TYPE_CHECKING:
+    from plugins.element_fit import FloatArray, RowFit
+
+__all__ = [
+    "C_GRID",
+    "apply_prefilter",
+    "gauss_newton",
+    "hac_covariance",
+    "lsq",
+    "sandwich",
+    "select_noise_model",
+]
+
+C_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 1.0)
+"""Candidate MA coefficients ``c`` of the integrated noise model (1 = white)."""
+
+
+def apply_prefilter(
+    prefilter: tuple[FloatArray, FloatArray], z: FloatArray, drop: int
+) -> FloatArray:
+    """``z`` (N, ...) through the filter ``b(q)/a(q)`` (the inverse noise model) along
+    axis 0; the first ``drop`` samples go. Backs :meth:`plugins.element_fit.RowFit.whiten`.
+    """
+    b, a = prefilter
+    if len(b) == 1 and len(a) == 1:
+        return z[drop:] * b[0]
+    zt = np.ascontiguousarray(z.T)  # filter along the contiguous axis
+    out = signal.lfilter(b, [1.0], zt)[..., drop:]
+    if len(a) > 1:
+        out = signal.lfilter([1.0], a, out)
+    return np.asarray(out.T, dtype=np.float64)
+
+
+def lsq(X: FloatArray, Y: FloatArray) -> FloatArray:
+    """Least squares ``min |X b - Y|`` by the column-scaled normal equations.
+
+    For the small, well-posed problems here (a few to a dozen columns). LAPACK's
+    SVD-based ``lstsq`` is avoided: with a threaded BLAS on a busy 2-core machine it
+    runs about a hundred times slower than this.
+    """
+    d = np.sqrt(np.einsum("ij,ij->j", X, X))
+    d[d == 0] = 1.0
+    Xs = X / d
+    G = Xs.T @ Xs
+    rhs = Xs.T @ Y
+    try:
+        b = np.linalg.solve(G + 1e-13 * np.eye(len(d)), rhs)
+    except np.linalg.LinAlgError:
+        b = np.linalg.pinv(G) @ rhs
+    out: FloatArray = b / (d if b.ndim == 1 else d[:, None])
+    return out
+
+
+def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30) -> FloatArray:
+    """Bounded (projected) Gauss-Newton on the prefiltered sum of squares, with halving."""
+    e, J = fit.whitened(x)
+    v = float(e @ e)
+    for _ in range(max_iter):
+        dx = lsq(J, e)
+        t = 1.0
+        while t > 1e-3:
+            xn = np.clip(x + t * dx, fit.lower, fit.upper)
+            en, Jn = fit.whitened(xn)
+            if float(en @ en) <= v:
+                break
+            t /= 2
+        else:
+            return x
+        done = float(np.max(np.abs(xn - x), initial=0.0)) < 1e-10
+        x, e, J, v = xn, en, Jn, float(en @ en)
+        if done:
+            break
+    return x
+
+
+def _ar_bic(z: FloatArray, m: int) -> FloatArray:
+    """AR polynomial ``[1, -phi_1, ...]`` of ``z`` by least squares, order <= m by BIC."""
+    target = z[m:]
+    lagged = np.column_stack([z[m - i : len(z) - i] for i in range(1, m + 1)] or [target[:0]])
+    lagged = lagged.reshape(len(target), m)
+    best, A = math.inf, np.ones(1)
+    for p in range(m + 1):
+        phi = lsq(lagged[:, :p], target) if p else np.zeros(0)
+        res = target - lagged[:, :p] @ phi
+        bic = len(target) * math.log(max(float(res @ res) / len(target), 1e-300))
+        bic += p * math.log(len(target))
+        if bic < best:
+            best, A = bic, np.concatenate([[1.0], -phi])
+    return A
+
+
+def select_noise_model(
+    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any]
+) -> tuple[FloatArray, dict[str, Any]]:
+    """Choose and install ``fit.prefilter`` (module docstring); returns a start and info."""
+    fit.prefilter = (np.ones(1), np.ones(1))
+    info: dict[str, Any] = {"kind": opts["noise_model"], "c": 1.0, "ar": []}
+    if opts["noise_model"] == "white":
+        return x0, info
+    x_white = gauss_newton(fit, x0)
+    e, _ = fit.whitened(x_white)
+    if float(e @ e) <= 1e-24 * max(float(fit.baseline @ fit.baseline), 1e-300):
+        return x_white, info  # an exact fit leaves no noise to model
+    best = (math.inf, 1.0, x_white)
+    for c in C_GRID[::-1]:
+        one = np.ones(1)
+        fit.prefilter = (np.array([1.0, -1.0]), np.array([1.0, -c])) if c < 1 else (one, one)
+        x = gauss_newton(fit, x_white) if c < 1 else x_white
+        e, _ = fit.whitened(x)
+        n = len(e)
+        crit = n * math.log(max(float(e @ e) / n, 1e-300)) + (math.log(n) if c < 1 else 0.0)
+        if crit < best[0]:
+            best = (crit, c, x)
+    _, c, x = best
+    diff = np.array([1.0, -1.0]) if c < 1 else np.ones(1)
+    fit.prefilter = (diff, np.array([1.0, -c]) if c < 1 else np.ones(1))
+    A = _ar_bic(fit.whitened(x)[0], opts["max_ar_order"])
+    fit.prefilter = (np.convolve(A, diff), fit.prefilter[1])
+    if len(A) > 1:
+        x = gauss_newton(fit, x)
+    info.update(c=c, ar=[float(-v) for v in A[1:]])
+    return x, info
+
+
+def _andrews_lags(eta: FloatArray) -> int:
+    """Andrews (1991) AR(1) plug-in bandwidth of the Bartlett kernel, samples."""
+    num = den = 0.0
+    for col in eta.T:
+        x0, x1 = col[:-1], col[1:]
+        rho = float(np.clip(x0 @ x1 / max(float(x0 @ x0), 1e-300), -0.97, 0.97))
+        s2 = float(np.mean((x1 - rho * x0) ** 2))
+        num += 4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s2**2 / (1 - rho) ** 4
+    alpha = num / den if den > 0 else 0.0
+    return int(min(1.1447 * (alpha * len(eta)) ** (1 / 3), len(eta) // 4))
+
+
+def hac_covariance(
+    scores: FloatArray, lags: int | str = "auto", prewhiten: bool = True
+) -> tuple[FloatArray, int]:
+    """Long-run covariance ``sum_t sum_s g_t g_s^T`` of the scores ``g`` (N, p).
+
+    Bartlett (Newey-West) kernel on VAR(1)-prewhitened scores, recoloured (Andrews &
+    Monahan 1992); ``lags="auto"`` is Andrews' AR(1) plug-in bandwidth. ``lags=0,
+    prewhiten=False`` gives White's heteroskedasticity-only estimate.
+
+    Returns
+    -------
+    S : (p, p) covariance (a sum, not a mean, over samples).
+    lags : the bandwidth used, samples.
+    """
+    g = scores - scores.mean(axis=0)
+    p = g.shape[1]
+    A = np.zeros((p, p))
+    eta = g
+    if prewhiten and len(g) > 2 * p + 2:
+        A = lsq(g[:-1], g[1:])  # g_t = g_{t-1} A + eta_t
+        radius = float(max(abs(np.linalg.eigvals(A))))
+        if radius > 0.97:  # keep the recolouring finite
+            A *= 0.97 / radius
+        eta = g[1:] - g[:-1] @ A
+    L = _andrews_lags(eta) if lags == "auto" else int(lags)
+    S = eta.T @ eta
+    for lag in range(1, L + 1):
+        G = eta[lag:].T @ eta[:-lag]
+        S += (1.0 - lag / (L + 1.0)) * (G + G.T)
+    S *= len(g) / max(len(eta) - p, 1)
+    B = np.linalg.inv(np.eye(p) - A.T)
+    return B @ S @ B.T, L
+
+
+def sandwich(
+    bread: FloatArray, scores: FloatArray, opts: Mapping[str, Any]
+) -> tuple[FloatArray, int]:
+    """``bread^-1 S bread^-T`` with ``S`` the HAC covariance of ``scores``; inf if singular."""
+    S, lags = hac_covariance(scores, opts["hac_lags"], opts["prewhiten"])
+    try:
+        Bi = np.linalg.inv(bread)
+    except np.linalg.LinAlgError:
+        return np.full_like(bread, np.inf), lags
+    return Bi @ S @ Bi.T, lags
