@@ -69,7 +69,7 @@ class ControllerSettings:
     )
     backend: str = "daqp"
     tolerance: float = 1e-8
-    osqp_tolerance: float = 1e-6
+    osqp_tolerance: float = 1e-5
 
     def backend_tolerance(self) -> float:
         """The feasibility tolerance of the chosen back end (ADMM cannot reach 1e-8 here)."""

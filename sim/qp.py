@@ -131,6 +131,7 @@ class OsqpBackend(QPBackend):
             eps_abs=self.tolerance,
             eps_rel=self.tolerance,
             max_iter=50000,
+            adaptive_rho_interval=25,  # deterministic (the default adapts on wall time)
             eps_prim_inf=1e-12,  # the QP is always feasible (soft CV bounds): never give up early
             eps_dual_inf=1e-12,
             polishing=True,
