@@ -155,6 +155,50 @@ def fit_ar(
     return phi, whiten
 
 
+@dataclass(frozen=True)
+class _Fit:
+    """A (relinearised) least-squares fit of one row: the state after the last step."""
+
+    shifts: list[FloatArray]
+    columns: list[FloatArray]
+    offsets: list[FloatArray]
+    coef: FloatArray
+    cov: FloatArray
+    rss: float
+
+
+def _gauss_newton(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int) -> _Fit:
+    """Fit ``e`` on a constant and ``blocks``, relinearising blocks that can be rebuilt.
+
+    Each step regresses ``e`` minus the blocks' exact output changes on their columns
+    at the current shifts (whitened by ``whiten``) and moves the shifts; between steps
+    the shifts are clipped to the allowed range and the blocks rebuilt there. Without
+    rebuildable blocks one step is the linear fit.
+    """
+    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
+    columns = [b.X for b in blocks]
+    offsets = [np.zeros(len(e)) for _ in blocks]
+    relinearise = any(b.rebuild is not None for b in blocks)
+    steps = iterations if relinearise else 1
+    for step in range(steps):
+        target = whiten(e - sum(offsets))
+        X = whiten(np.hstack([np.ones((len(e), 1)), *columns]))
+        coef, cov = _ols(target, X)
+        rss = float(np.sum((target - X @ coef) ** 2))
+        start = 1
+        for n, b in enumerate(blocks):
+            width = b.X.shape[1]
+            shifts[n] = shifts[n] + coef[start : start + width]
+            start += width
+        if step == steps - 1:
+            break
+        for n, b in enumerate(blocks):
+            if b.rebuild is not None:
+                shifts[n] = np.clip(shifts[n], -0.9, MAX_SHIFT)  # k keeps its sign, a > 0, th >= 0
+                columns[n], offsets[n] = b.rebuild(shifts[n])
+    return _Fit(shifts, columns, offsets, coef, cov, rss)
+
+
 def block_stats(
     e: FloatArray,
     blocks: list[Block],
@@ -169,35 +213,16 @@ def block_stats(
     Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
     steps), so large shifts are judged on the exact output change.
     """
-    whiten = whiten or (lambda x: x)
-    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
-    columns = [b.X for b in blocks]
-    offsets = [np.zeros(len(e)) for _ in blocks]
-    relinearise = any(b.rebuild is not None for b in blocks)
-    for step in range(iterations if relinearise else 1):
-        target = e - sum(offsets)
-        X = np.hstack([np.ones((len(e), 1)), *columns])
-        coef, cov = _ols(whiten(target), whiten(X))
-        start = 1
-        for n, b in enumerate(blocks):
-            width = b.X.shape[1]
-            shifts[n] = shifts[n] + coef[start : start + width]
-            start += width
-        if step == iterations - 1 or not relinearise:
-            break
-        for n, b in enumerate(blocks):
-            if b.rebuild is not None:
-                shifts[n] = np.clip(shifts[n], -0.9, MAX_SHIFT)  # k keeps its sign, a > 0, th >= 0
-                columns[n], offsets[n] = b.rebuild(shifts[n])
+    fit = _gauss_newton(e, blocks, whiten or (lambda x: x), iterations)
     start = 1 + sum(b.X.shape[1] for b in blocks[:index])
     b = blocks[index]
     sl = slice(start, start + b.X.shape[1])
-    d, C = shifts[index], cov[sl, sl]
+    d, C = fit.shifts[index], fit.cov[sl, sl]
     wald = float(d @ np.linalg.pinv(C) @ d)
     p_value = float(stats.chi2.sf(wald, len(d)))
     crit = float(stats.chi2.isf(alpha, len(d)))
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
-    change = offsets[index] + columns[index] @ coef[sl]
+    change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
     score = float(np.sqrt(np.mean(change**2)) / max(np.sqrt(np.mean(output**2)), 1e-300))
     bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
     se = np.sqrt(np.maximum(np.diag(C), 0.0))
@@ -210,24 +235,7 @@ def block_stats(
 
 def _loglik(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int = 4) -> float:
     """Concentrated Gaussian log-likelihood of the (relinearised) fit of ``e`` on ``blocks``."""
-    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
-    columns = [b.X for b in blocks]
-    offsets = [np.zeros(len(e)) for _ in blocks]
-    rss = 0.0
-    for step in range(iterations):
-        target = whiten(e - sum(offsets)) if blocks else whiten(e)
-        X = whiten(np.hstack([np.ones((len(e), 1)), *columns]))
-        coef, *_ = np.linalg.lstsq(X, target, rcond=None)
-        rss = float(np.sum((target - X @ coef) ** 2))
-        if step == iterations - 1 or not any(b.rebuild for b in blocks):
-            break
-        start = 1
-        for n, b in enumerate(blocks):
-            width = b.X.shape[1]
-            shifts[n] = np.clip(shifts[n] + coef[start : start + width], -0.9, MAX_SHIFT)
-            start += width
-            if b.rebuild is not None:
-                columns[n], offsets[n] = b.rebuild(shifts[n])
+    rss = _gauss_newton(e, blocks, whiten, iterations).rss
     return -0.5 * len(e) * np.log(max(rss, 1e-300) / len(e))
 
 
@@ -235,20 +243,8 @@ def _relinearised_full_fit(
     e: FloatArray, blocks: list[Block], iterations: int = 4
 ) -> tuple[FloatArray, FloatArray]:
     """``e`` minus the exact output changes and the columns at the full fit's estimate."""
-    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
-    columns = [b.X for b in blocks]
-    offsets = [np.zeros(len(e)) for _ in blocks]
-    for _ in range(iterations if any(b.rebuild for b in blocks) else 0):
-        X = np.hstack([np.ones((len(e), 1)), *columns])
-        coef, *_ = np.linalg.lstsq(X, e - sum(offsets), rcond=None)
-        start = 1
-        for n, b in enumerate(blocks):
-            width = b.X.shape[1]
-            shifts[n] = np.clip(shifts[n] + coef[start : start + width], -0.9, MAX_SHIFT)
-            start += width
-            if b.rebuild is not None:
-                columns[n], offsets[n] = b.rebuild(shifts[n])
-    return e - sum(offsets), np.hstack([np.ones((len(e), 1)), *columns])
+    fit = _gauss_newton(e, blocks, lambda x: x, iterations + 1)
+    return e - sum(fit.offsets), np.hstack([np.ones((len(e), 1)), *fit.columns])
 
 
 def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float]) -> RowSelection:
