@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from monitor.config import AnalysisConfig
-from monitor.errors import PluginError
+from monitor.errors import ConfigError, PluginError
 from monitor.plugin_manager import (
     GuardedDetector,
     GuardedExcitationCheck,
@@ -98,16 +98,25 @@ class Analysis:
         return UpdateOutcome(self.config.updater, result, None, time.perf_counter() - t0)
 
 
-def build_analysis(config: AnalysisConfig, host: PluginHost | None = None) -> Analysis:
-    """Build the configured plugins (a bad option raises ConfigError naming the key)."""
+def build_analysis(
+    config: AnalysisConfig, host: PluginHost | None = None, *, source: str = "<config>"
+) -> Analysis:
+    """Build the configured plugins.
+
+    A bad plugin option raises :class:`~monitor.errors.ConfigError` naming the
+    configuration file (``source``), the plugin's table and the key.
+    """
     host = host or get_plugin_manager()
+
+    def build(kind: str, name: str, builder: Any) -> Any:
+        try:
+            return builder(name, config.options_for(kind, name))
+        except ConfigError as err:
+            raise ConfigError(f"{source}: analysis.{kind}.{name}: {err}") from err
+
     return Analysis(
-        excitation=host.build_excitation_check(
-            config.excitation, config.options_for("excitation_checks", config.excitation)
-        ),
-        detector=host.build_detector(
-            config.detector, config.options_for("detectors", config.detector)
-        ),
-        updater=host.build_updater(config.updater, config.options_for("updaters", config.updater)),
+        excitation=build("excitation_checks", config.excitation, host.build_excitation_check),
+        detector=build("detectors", config.detector, host.build_detector),
+        updater=build("updaters", config.updater, host.build_updater),
         config=config,
     )

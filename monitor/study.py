@@ -96,7 +96,7 @@ def run_study(
     """Run the three runs of ``scenario`` and build the report (SPEC section 5)."""
     t_start = time.perf_counter()
     seed = scenario.seed if seed is None else seed
-    analysis = analysis or build_analysis(config.analysis)
+    analysis = analysis or build_analysis(config.analysis, source=config.source)
     model = paper_model()
     plant = scenario.plant_model(model)
     streams = run_streams(seed)

@@ -151,3 +151,21 @@ def test_cli_reports_bad_scenario_with_file_and_key(tmp_path):
     )
     assert proc.returncode == 2
     assert str(bad) in proc.stderr and "what" in proc.stderr
+
+
+def test_cli_reports_bad_plugin_option_with_file_table_and_key(tmp_path):
+    bad = tmp_path / "mpm.toml"
+    bad.write_text(
+        '[analysis]\ndetector = "partial_correlation"\n'
+        "[analysis.detectors.partial_correlation]\nthreshhold = 0.3\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "monitor.cli", "study", "nominal", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert str(bad) in proc.stderr
+    assert "analysis.detectors.partial_correlation" in proc.stderr
+    assert "threshhold" in proc.stderr
