@@ -19,7 +19,10 @@ from typing import Any
 import numpy as np
 
 from monitor.config import Config
-from monitor.study import run_study
+from monitor.plugin_manager import get_plugin_manager
+from monitor.study import run_streams, run_study, simulate_run
+from monitor.window import Window
+from sim.model import paper_model
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.plant import LinearPlant
@@ -33,8 +36,6 @@ def _mpc_closed_loop(config: Config, steps: int, warmup: int, seed: int) -> dict
     """Drive the plant with the default back end; replay its measurements to the others."""
     op = PAPER_OPERATING_POINT
     scenario = load_scenario("gain-g21")
-    from sim.model import paper_model
-
     model = paper_model()
     plant_model = scenario.plant_model(model)
     T = model.sample_time_h
@@ -95,11 +96,6 @@ def _mpc_closed_loop(config: Config, steps: int, warmup: int, seed: int) -> dict
 
 def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]:
     """Median time of each detector on a 5 h window and of each updater on its flags."""
-    from monitor.plugin_manager import get_plugin_manager
-    from monitor.study import run_streams, simulate_run
-    from monitor.window import Window
-    from sim.model import paper_model
-
     model = paper_model()
     host = get_plugin_manager()
     check = host.build_excitation_check(
@@ -114,8 +110,7 @@ def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]
         )
         windows[name] = (Window.from_trajectory(traj, model, PAPER_OPERATING_POINT), scenario)
     window, _ = windows["gain-g21"]
-    excitation = check.check(window)
-    detection: dict[str, float] = {}
+    detection: dict[str, float] = {}  # each figure includes the excitation check
     for name in sorted(host.detectors):
         detector = host.build_detector(name, config.analysis.options_for("detectors", name))
         times = []
@@ -124,7 +119,6 @@ def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]
             detector.detect(window, check.check(window))
             times.append(time.perf_counter() - t0)
         detection[name] = statistics.median(times)
-    del excitation
     update: dict[str, dict[str, float]] = {}
     for name in sorted(host.updaters):
         updater = host.build_updater(name, config.analysis.options_for("updaters", name))

@@ -1,0 +1,34 @@
+"""``mpm bench --json`` keeps its contract (figures only, no timed assertions)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_json_has_the_promised_fields() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "monitor.cli", "bench", "--json", "--steps", "500"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    bench = json.loads(proc.stdout)
+    assert bench["default_backend"] == "daqp"
+    assert set(bench["backends"]) == {"daqp", "osqp"}
+    for figures in bench["backends"].values():
+        assert 0 < figures["mpc_step_ms_median"] <= figures["mpc_step_ms_p95"]
+        # LOAD's bound (equal to its set-point) must be active in part of the loop.
+        assert 0 < figures["qp_solved_fraction"] < 1
+    assert bench["mpc_step_ms_median"] == bench["backends"]["daqp"]["mpc_step_ms_median"]
+    assert bench["mpc_steps_timed"] >= 500
+    assert bench["qp"]["variables"] == 63
+    assert bench["qp"]["constraints"] == 3 + 60 + 2 * bench["qp"]["cv_rows_per_side"]
+    assert set(bench["detection_s_by_detector"]) >= {"sensitivity", "partial_correlation"}
+    assert bench["detection_s"] == bench["detection_s_by_detector"]["sensitivity"]
+    assert set(bench["update_s"]) == {"sqp", "closed_loop_id"}
+    assert all(v > 0 for v in bench["update_s"].values())
+    assert bench["study_wall_s"] > 0
