@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from monitor.errors import ConfigError
+from monitor.plugin_options import choice, number, read_options
 from monitor.types import Curve, ElementVerdict
 
 __all__ = [
@@ -49,7 +49,6 @@ __all__ = [
 ]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
-Check = Callable[[Any], Any]
 
 Z99 = 2.5758293035489004
 """Two-sided 99 % quantile of the standard normal."""
@@ -196,55 +195,6 @@ def insufficient_verdict(threshold: float, reason: str) -> ElementVerdict:
     return ElementVerdict(
         "insufficient_excitation", None, None, threshold, details={"reason": reason}
     )
-
-
-def read_options(
-    detector: str, options: Mapping[str, Any], checks: Mapping[str, tuple[Any, Check]]
-) -> dict[str, Any]:
-    """Defaults overridden by ``options``; ``checks[key] = (default, check)``.
-
-    A check returns the value to use or raises ``ValueError``/``TypeError``. Unknown keys
-    and failed checks raise :class:`~monitor.errors.ConfigError` naming detector and key.
-    """
-    out = {key: default for key, (default, _check) in checks.items()}
-    for key, value in options.items():
-        if key not in checks:
-            known = ", ".join(sorted(checks))
-            raise ConfigError(f"{detector}: unknown option {key!r} (known: {known})")
-        try:
-            out[key] = checks[key][1](value)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{detector}: option {key!r}: {err}") from err
-    return out
-
-
-def number(
-    lo: float, hi: float = np.inf, *, integer: bool = False, optional: bool = False
-) -> Check:
-    """A check for a number (an integer if ``integer``) in ``[lo, hi]``, or ``None``."""
-
-    def check(value: Any) -> float | int | None:
-        if value is None and optional:
-            return None
-        kinds = int if integer else int | float
-        if isinstance(value, bool) or not isinstance(value, kinds):
-            raise TypeError(f"expected {'an integer' if integer else 'a number'}, got {value!r}")
-        if not lo <= value <= hi:
-            raise ValueError(f"expected a value in [{lo}, {hi}], got {value!r}")
-        return int(value) if integer else float(value)
-
-    return check
-
-
-def choice(*values: str) -> Check:
-    """A check for one of ``values``."""
-
-    def check(value: Any) -> str:
-        if value not in values:
-            raise ValueError(f"expected one of {values}, got {value!r}")
-        return str(value)
-
-    return check
 
 
 def lag_range(value: Any) -> tuple[int, int]:

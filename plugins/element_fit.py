@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from monitor.errors import ConfigError
+from monitor.plugin_options import Check, read_options
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
 from plugins.noise_model import apply_prefilter, hac_covariance, sandwich, select_noise_model
@@ -95,16 +95,20 @@ def parse_options(
     options: Mapping[str, Any], defaults: Mapping[str, Any], updater: str
 ) -> dict[str, Any]:
     """Merge ``options`` over ``defaults``; unknown keys and bad values raise ConfigError."""
-    out = dict(defaults)
-    for key, value in options.items():
-        if key not in defaults:
-            known = ", ".join(sorted(defaults))
-            raise ConfigError(f"updater {updater}: unknown option {key!r}; known: {known}")
+
+    def check(key: str) -> Check:
         ok, what = OPTION_CHECKS[key]
-        if not ok(value):
-            raise ConfigError(f"updater {updater}: option {key!r} must be {what}, got {value!r}")
-        out[key] = value
-    return out
+
+        def run(value: Any) -> Any:
+            if not ok(value):
+                raise ValueError(f"must be {what}, got {value!r}")
+            return value
+
+        return run
+
+    return read_options(
+        f"updater {updater}", options, {key: (d, check(key)) for key, d in defaults.items()}
+    )
 
 
 def element_response(

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from monitor import hookimpl
-from monitor.errors import ConfigError
+from monitor.plugin_options import number, read_options
 from monitor.types import ExcitationCheckSpec, ExcitationResult, MVExcitation
 from monitor.window import Window
 from plugins.setpoint_driven import project_on_setpoints
@@ -42,16 +42,9 @@ DEFAULTS: dict[str, float] = {
 }
 
 
-def parse_options(options: Mapping[str, Any], defaults: Mapping[str, float]) -> dict[str, float]:
-    """Numeric plugin options over ``defaults``; unknown keys and non-numbers are errors."""
-    out = dict(defaults)
-    for key, value in options.items():
-        if key not in defaults:
-            raise ConfigError(f"{key}: unknown option (known: {', '.join(defaults)})")
-        if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
-            raise ConfigError(f"{key}: expected a number >= 0, got {value!r}")
-        out[key] = float(value)
-    return out
+def numeric_checks(defaults: Mapping[str, float]) -> dict[str, tuple[float, Any]]:
+    """Option checks for plugins whose options are all numbers >= 0."""
+    return {key: (value, number(0.0)) for key, value in defaults.items()}
 
 
 class SetpointEnergyCheck:
@@ -60,7 +53,7 @@ class SetpointEnergyCheck:
     name = "setpoint_energy"
 
     def __init__(self, **options: float) -> None:
-        self.options = parse_options(options, DEFAULTS)
+        self.options: dict[str, float] = read_options(self.name, options, numeric_checks(DEFAULTS))
 
     def check(self, window: Window) -> ExcitationResult:
         o = self.options

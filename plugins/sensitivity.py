@@ -39,9 +39,10 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from monitor import hookimpl
+from monitor.plugin_options import read_options
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
-from plugins.excitation import parse_options
+from plugins.excitation import numeric_checks
 from plugins.row_regression import Block, RowSelection, select_row
 from plugins.setpoint_driven import project_on_setpoints
 from sim.model import Element, ModelMatrix, element_index
@@ -139,7 +140,7 @@ class SensitivityDetector:
     name = "sensitivity"
 
     def __init__(self, **options: float) -> None:
-        self.options = parse_options(options, DEFAULTS)
+        self.options: dict[str, float] = read_options(self.name, options, numeric_checks(DEFAULTS))
 
     def row_blocks(self, window: Window, row: int, usable_mv: set[int]) -> list[Block]:
         """The regression blocks of CV ``row``: one per element whose MV is usable."""
