@@ -48,7 +48,6 @@ class Config:
     controller: ControllerSettings
     analysis: AnalysisConfig
     source: str
-    controller_table: dict[str, Any]
 
 
 def default_config_text() -> str:
@@ -174,5 +173,4 @@ def load_config(path: str | Path | None = None) -> Config:
         controller=controller,
         analysis=analysis,
         source=source,
-        controller_table=dict(data["controller"]),
     )

@@ -31,10 +31,6 @@ class OperatingPoint:
     y_min: NDArray[np.float64]
     y_max: NDArray[np.float64]
 
-    def miw(self, mfs: NDArray[np.float64] | float) -> NDArray[np.float64] | float:
-        """Mill inlet water (m3/h) for a solids feed (t/h), at the nominal ratio."""
-        return MIW_PER_MFS * np.asarray(mfs) if np.ndim(mfs) else MIW_PER_MFS * float(mfs)
-
 
 def _a(*values: float) -> NDArray[np.float64]:
     return np.array(values, dtype=float)

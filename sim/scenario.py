@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader, read_toml
-from sim.model import CV_NAMES, ELEMENT_NAMES, Element, ModelMatrix
+from sim.model import CV_NAMES, ELEMENT_NAMES, Element, ModelMatrix, paper_model
 
 __all__ = [
     "Disturbance",
@@ -216,8 +216,6 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
 
 
 def _check_delays(scenario: Scenario, source: str) -> None:
-    from sim.model import paper_model
-
     model = paper_model()
     for n, m in enumerate(scenario.mismatches):
         th = model[m.element].th * m.delay + m.delay_add_h
