@@ -1,4 +1,4 @@
-"""The configuration file (``mpm.toml``): ``[controller]`` and ``[analysis]`` tables.
+"""The configuration file (``mpm.toml``): ``[controller]``, ``[analysis]``, ``[zenoh]`` tables.
 
 The package ships the defaults in ``monitor/data/mpm.toml``; a user file overrides
 any subset of keys. Every key is checked: unknown keys and wrong types raise
@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from monitor.service.transport import ZenohSettings, parse_zenoh_table
 from monitor.tomlcheck import TableReader, read_toml
 from sim.model import CV_NAMES, MV_NAMES
 from sim.mpc import ControllerSettings
@@ -48,6 +49,7 @@ class Config:
     controller: ControllerSettings
     analysis: AnalysisConfig
     source: str
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
 
 def default_config_text() -> str:
@@ -160,7 +162,7 @@ def load_config(path: str | Path | None = None) -> Config:
         user = read_toml(path)
         source = str(path)
         top = TableReader(user, source)
-        for key in ("controller", "analysis"):
+        for key in ("controller", "analysis", "zenoh"):
             top.table(key)
         top.done()
         data = _merge(data, user)
@@ -168,9 +170,11 @@ def load_config(path: str | Path | None = None) -> Config:
     controller_tab = top.table("controller")
     controller = _controller(controller_tab)
     analysis = _analysis(top.table("analysis"))
+    zenoh = parse_zenoh_table(top.table("zenoh"))
     top.done()
     return Config(
         controller=controller,
         analysis=analysis,
         source=source,
+        zenoh=zenoh,
     )
