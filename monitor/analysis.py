@@ -8,13 +8,16 @@ reported in the result instead of stopping the caller.
 
 from __future__ import annotations
 
+import json
+import re
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from monitor.config import AnalysisConfig
 from monitor.errors import ConfigError, PluginError
+from monitor.output import non_finite_path
 from monitor.plugin_manager import (
     GuardedDetector,
     GuardedExcitationCheck,
@@ -22,10 +25,13 @@ from monitor.plugin_manager import (
     PluginHost,
     get_plugin_manager,
 )
+from monitor.plugin_options import OptionError
 from monitor.types import DetectionResult, UpdateResult
 from monitor.window import Window
 
-__all__ = ["Analysis", "DetectionOutcome", "UpdateOutcome", "build_analysis"]
+__all__ = ["Analysis", "DetectionOutcome", "UpdateOutcome", "build_analysis", "check_plugin_tables"]
+
+_BARE = re.compile(r"[A-Za-z0-9_-]+")
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,7 @@ class Analysis:
         try:
             excitation = self.excitation.check(window)
             result = self.detector.detect(window, excitation)
+            _finite_result(self.config.detector, result.as_dict())
         except PluginError as err:
             return DetectionOutcome(self.config.detector, None, str(err), time.perf_counter() - t0)
         return DetectionOutcome(self.config.detector, result, None, time.perf_counter() - t0)
@@ -93,26 +100,98 @@ class Analysis:
         t0 = time.perf_counter()
         try:
             result = self.updater.update(window, flagged, hints or None)
+            _finite_result(self.config.updater, result.as_dict())
         except PluginError as err:
             return UpdateOutcome(self.config.updater, None, str(err), time.perf_counter() - t0)
         return UpdateOutcome(self.config.updater, result, None, time.perf_counter() - t0)
 
 
-def build_analysis(
-    config: AnalysisConfig, host: PluginHost | None = None, *, source: str = "<config>"
-) -> Analysis:
-    """Build the configured plugins.
+def _finite_result(plugin: str, figures: dict[str, Any]) -> None:
+    """A plugin result holding NaN or inf counts as that plugin's failure."""
+    bad = non_finite_path(figures)
+    if bad is not None:
+        raise PluginError(f"{plugin} returned a value that is not finite at {bad}")
 
-    A bad plugin option raises :class:`~monitor.errors.ConfigError` naming the
-    configuration file (``source``), the plugin's table and the key.
+
+_KINDS = {
+    "excitation_checks": ("excitation", "excitation check"),
+    "detectors": ("detector", "detector"),
+    "updaters": ("updater", "updater"),
+}
+
+
+def _registered(host: PluginHost, kind: str) -> dict[str, Any]:
+    return dict(getattr(host, kind))
+
+
+def _option_error(source: str, kind: str, name: str, err: ConfigError) -> ConfigError:
+    if isinstance(err, OptionError):
+        key = err.key if _BARE.fullmatch(err.key) else json.dumps(err.key)
+        return ConfigError(f"{source}: analysis.{kind}.{name}.{key}: {err.problem}")
+    return ConfigError(f"{source}: analysis.{kind}.{name}: {err}")
+
+
+def check_plugin_tables(
+    config: AnalysisConfig, host: PluginHost | None = None, *, source: str = "<config>"
+) -> None:
+    """Check every ``[analysis.<kind>.<name>]`` table, selected or not.
+
+    A table for a plugin that is not registered, or an option its plugin rejects,
+    raises :class:`~monitor.errors.ConfigError` naming the file, the table and the
+    key. A plugin that fails to build for another reason is left to the plugin host,
+    which records it (``mpm plugins``); it only matters if it is selected.
     """
     host = host or get_plugin_manager()
+    for kind, tables in config.options.items():
+        _selector, label = _KINDS[kind]
+        registered = _registered(host, kind)
+        builder = getattr(host, f"build_{kind[:-1]}")
+        for name, options in tables.items():
+            if name not in registered:
+                known = ", ".join(sorted(registered)) or "none"
+                raise ConfigError(
+                    f"{source}: analysis.{kind}.{name}: no {label} named {name!r} is "
+                    f"registered (registered: {known}; see `mpm plugins`)"
+                )
+            try:
+                builder(name, dict(options))
+            except ConfigError as err:
+                raise _option_error(source, kind, name, err) from err
+            except PluginError:
+                continue
+
+
+def build_analysis(
+    config: AnalysisConfig,
+    host: PluginHost | None = None,
+    *,
+    source: str = "<config>",
+    where: Mapping[str, str] | None = None,
+) -> Analysis:
+    """Build the configured plugins, after checking every plugin table.
+
+    A bad plugin option raises :class:`~monitor.errors.ConfigError` naming the
+    configuration file (``source``), the plugin's table and the key; a selected
+    plugin that is not registered names ``analysis.<selector>`` (or the flag that
+    chose it, from ``where``, e.g. ``{"detector": "--detector"}``).
+    """
+    host = host or get_plugin_manager()
+    check_plugin_tables(config, host, source=source)
+    where = where or {}
 
     def build(kind: str, name: str, builder: Any) -> Any:
+        selector, label = _KINDS[kind]
+        registered = _registered(host, kind)
+        if name not in registered:
+            key = where.get(selector, f"{source}: analysis.{selector}")
+            known = ", ".join(sorted(registered)) or "none"
+            raise ConfigError(
+                f"{key}: no {label} named {name!r} (registered: {known}; see `mpm plugins`)"
+            )
         try:
             return builder(name, config.options_for(kind, name))
         except ConfigError as err:
-            raise ConfigError(f"{source}: analysis.{kind}.{name}: {err}") from err
+            raise _option_error(source, kind, name, err) from err
 
     return Analysis(
         excitation=build("excitation_checks", config.excitation, host.build_excitation_check),

@@ -1,4 +1,4 @@
-"""``mpm bench``: medians of the timings that SPEC section 8 sets targets for.
+"""``mpm bench``: medians of the timings the README sets targets for.
 
 * The MPC step on the full problem, in closed loop on the noisy ``gain-g21`` plant
   (LOAD's upper bound, equal to its set-point, is active part of the time), for
@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_info
 
 from monitor.config import Config
 from monitor.plugin_manager import get_plugin_manager
@@ -134,11 +136,25 @@ def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]
 
 
 def run_bench(
-    config: Config, *, steps: int = 600, warmup: int = 100, study_repeats: int = 3, seed: int = 7
+    config: Config,
+    *,
+    steps: int = 600,
+    warmup: int = 100,
+    study_repeats: int = 3,
+    seed: int = 7,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """All benchmark figures as one JSON-ready object."""
+    """All benchmark figures as one JSON-ready object.
+
+    ``progress`` is called after each of four stages: the MPC steps, detection and
+    updates, the whole studies, and the end. ``blas_threads`` records the BLAS
+    libraries loaded and their thread counts, so a figure says what it ran with.
+    """
+    tell = progress or (lambda _stage: None)
     mpc = _mpc_closed_loop(config, steps, warmup, seed)
+    tell(f"MPC step, {steps} steps per back end")
     analysis = _analysis_timings(config, repeats=5, seed=seed)
+    tell("detection and updates")
     default = config.controller.backend
     walls = []
     scenario = load_scenario("gain-g21")
@@ -146,7 +162,12 @@ def run_bench(
         t0 = time.perf_counter()
         run_study(scenario, config)
         walls.append(time.perf_counter() - t0)
+    tell(f"{study_repeats} studies")
+    limits = threadpool_info()
+    blas = sorted({f"{lib['internal_api']} {lib['num_threads']}" for lib in limits})
+    tell("done")
     return {
+        "blas_threads": ", ".join(blas) or "no BLAS loaded",
         "default_backend": default,
         "mpc_step_ms_median": mpc["backends"][default]["mpc_step_ms_median"],
         "mpc_step_ms_p95": mpc["backends"][default]["mpc_step_ms_p95"],

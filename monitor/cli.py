@@ -3,87 +3,124 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import os
 import sys
+import traceback
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
-from typing import Any
+from typing import NoReturn, cast
 
 from monitor import __version__
 from monitor.compare import add_compare_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
+from monitor.threads import limit_threads
+from sim import limits
 
 __all__ = ["main"]
 
 
-def _fmt_h(value: float | None) -> str:
-    return "not settled (> 9 h)" if value is None else f"{value:.2f} h"
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``mpm study: error: ...``), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _study_summary(report: dict[str, Any]) -> str:
-    lines = [
-        f"scenario {report['scenario']} (seed {report['seed']}): "
-        f"truth {report['truth']['mismatched']}"
-    ]
-    for name, run in report["runs"].items():
-        exc = ", ".join(f"{k} {v:.1f}" for k, v in run["mv_excursion"].items())
-        lines.append(
-            f"  {name:9s} LOAD settling {_fmt_h(run['load_settling_h'])}; MV excursion {exc}"
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= limits.MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2**63 - 1], got {text!r}")
+    return value
+
+
+def _noise_scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0.0 <= value <= limits.MAX_NOISE_SCALE):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number in [0, {limits.MAX_NOISE_SCALE:g}], got {text!r}"
         )
-        det = run["detection"]
-        if "error" in det:
-            lines.append(f"            detector {det['detector']} failed: {det['error']}")
-        else:
-            ok = "ok" if det["excitation"]["ok"] else "INSUFFICIENT"
-            flagged = ", ".join(det["flagged"]) or "nothing"
-            lines.append(f"            excitation {ok}; {det['detector']} flags {flagged}")
-        if "update" in run:
-            upd = run["update"]
-            for el, p in upd["elements"].items():
-                lines.append(
-                    f"            update ({upd['updater']}) {el}: "
-                    f"k={p['k']:.6g} a={p['a']:.6g} th={p['th']:.6g}"
-                )
-    t = report["timing"]
-    lines.append(f"  wall {t['wall_s']:.2f} s; MPC step median {t['mpc_step_ms_median']:.3f} ms")
-    return "\n".join(lines)
+    return value
+
+
+def _steps(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not MIN_BENCH_STEPS <= value <= MAX_BENCH_STEPS:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer in [{MIN_BENCH_STEPS}, {MAX_BENCH_STEPS}] (at least "
+            f"{MIN_BENCH_STEPS} for a meaningful p95), got {text!r}"
+        )
+    return value
+
+
+MIN_BENCH_STEPS = 500
+MAX_BENCH_STEPS = 100_000
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from monitor.config import load_config
-    from monitor.study import run_study
+    from monitor.output import check_output_path, dumps, write_text
+    from monitor.progress import Progress
+    from monitor.study import STUDY_STAGES, run_study
+    from monitor.summary import study_summary
     from sim.scenario import load_scenario
 
+    if args.out:
+        check_output_path(args.out)
     config = load_config(args.config)
     overrides = {k: v for k, v in (("detector", args.detector), ("updater", args.updater)) if v}
     if overrides:
         config = replace(config, analysis=replace(config.analysis, **overrides))
     scenario = load_scenario(args.scenario)
-    if args.noise_scale < 0:
-        raise MpmError(f"--noise-scale must be >= 0, got {args.noise_scale}")
-    result = run_study(scenario, config, seed=args.seed, noise_scale=args.noise_scale)
-    text = json.dumps(result.report, indent=2)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
-        print(_study_summary(result.report), file=sys.stderr)
-        print(f"report written to {args.out}", file=sys.stderr)
-    else:
+    from monitor.analysis import build_analysis
+
+    analysis = build_analysis(
+        config.analysis,
+        source=config.source,
+        where={k: f"--{k}" for k in overrides},
+    )
+    with Progress(f"mpm study {scenario.name}", STUDY_STAGES, enabled=not args.quiet) as bar:
+        result = run_study(
+            scenario,
+            config,
+            seed=args.seed,
+            noise_scale=args.noise_scale,
+            analysis=analysis,
+            progress=bar,
+        )
+    text = dumps(result.report)
+    if args.json:
         print(text)
-        print(_study_summary(result.report), file=sys.stderr)
+        return 0
+    if args.out:
+        write_text(args.out, text + "\n")
+    print(study_summary(result.report))
+    if args.out:
+        print(f"report written to {args.out}")
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from monitor.bench import run_bench
     from monitor.config import load_config
+    from monitor.output import dumps
+    from monitor.progress import Progress
 
-    if args.steps < 500:
-        raise MpmError(f"--steps must be >= 500 for a meaningful p95, got {args.steps}")
-    result = run_bench(load_config(args.config), steps=args.steps)
+    config = load_config(args.config)
+    with Progress("mpm bench", BENCH_STAGES, enabled=not args.quiet) as bar:
+        result = run_bench(config, steps=args.steps, progress=bar)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(dumps(result))
         return 0
     q = result["qp"]
     print(
@@ -109,7 +146,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"mpm study gain-g21: median wall {result['study_wall_s']:.2f} s "
         f"over {result['study_repeats']} runs"
     )
+    print(f"BLAS threads: {result['blas_threads']}")
     return 0
+
+
+BENCH_STAGES = 4
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -121,30 +162,47 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mpm", description="model-plant mismatch monitor for MPC")
+    parser = _Parser(prog="mpm", description="model-plant mismatch monitor for MPC")
     parser.add_argument("--version", action="version", version=f"mpm-monitor {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    # Subparsers are _Parser too (one-line errors); typed as the plain parser they extend.
+    sub = cast(
+        "argparse._SubParsersAction[argparse.ArgumentParser]",
+        parser.add_subparsers(dest="command", required=True),
+    )
 
     study = sub.add_parser(
         "study", help="run a scenario's nominal / mismatch / updated runs offline"
     )
     study.add_argument("scenario", help="bundled scenario name or path to a scenario .toml")
     study.add_argument("--config", help="mpm.toml with [controller] / [analysis] overrides")
-    study.add_argument("--seed", type=int, help="override the scenario's seed")
+    study.add_argument("--seed", type=_seed, help="override the scenario's seed (>= 0)")
     study.add_argument(
-        "--noise-scale", type=float, default=1.0, help="multiply noise and disturbances"
+        "--noise-scale",
+        type=_noise_scale,
+        default=1.0,
+        help=f"multiply noise and disturbances (0 ... {limits.MAX_NOISE_SCALE:g})",
     )
     study.add_argument("--detector", help="detector plugin (overrides [analysis] detector)")
     study.add_argument("--updater", help="updater plugin (overrides [analysis] updater)")
-    study.add_argument("--out", help="write the JSON report here instead of stdout")
+    study.add_argument(
+        "--out", help="write the JSON report to this file (the summary still goes to stdout)"
+    )
+    study.add_argument(
+        "--json", action="store_true", help="print the JSON report on stdout instead of a summary"
+    )
+    study.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     study.set_defaults(func=_cmd_study)
 
     bench = sub.add_parser("bench", help="benchmark the MPC step and a whole study (medians)")
     bench.add_argument("--config", help="mpm.toml with overrides")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument(
-        "--steps", type=int, default=600, help="MPC steps timed after warm-up (>= 500)"
+        "--steps",
+        type=_steps,
+        default=600,
+        help=f"MPC steps timed after warm-up ({MIN_BENCH_STEPS} ... {MAX_BENCH_STEPS})",
     )
+    bench.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     bench.set_defaults(func=_cmd_bench)
 
     scen = sub.add_parser("scenarios", help="list the bundled scenarios")
@@ -155,14 +213,41 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mpm``; the exit code: 0 done, 1 a failure to report, 2 bad input (one line)."""
+    try:
+        limit_threads()
+    except ValueError as err:
+        print(f"mpm: error: {err}", file=sys.stderr)
+        return 2
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help, --version, or a bad flag (already printed)
+        return stop.code if isinstance(stop.code, int) else 2
     try:
         code: int = args.func(args)
         return code
     except MpmError as err:
-        print(f"mpm: error: {err}", file=sys.stderr)
+        print(f"mpm: error: {_one_line(str(err))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("mpm: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 1
+    except Exception as err:  # a bug: say so in one line; the traceback on request
+        if os.environ.get("MPM_DEBUG"):
+            traceback.print_exc()
+        print(
+            f"mpm: internal error: {type(err).__name__}: {_one_line(str(err))} "
+            "(please report it; MPM_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split("\n")).strip()
 
 
 if __name__ == "__main__":

@@ -14,12 +14,17 @@ from typing import Any
 
 from monitor.service.transport import ZenohSettings, parse_zenoh_table
 from monitor.tomlcheck import TableReader, read_toml
+from sim import limits
 from sim.model import CV_NAMES, MV_NAMES
 from sim.mpc import ControllerSettings
+from sim.operating_point import PAPER_OPERATING_POINT
 
 __all__ = ["AnalysisConfig", "Config", "default_config_text", "load_config"]
 
 PERCENT_CVS = ("PSE", "LOAD")
+MAX_WEIGHT = 1e4
+"""Largest CV or MV weight (per unit; the defaults are at most 100): beyond it the QP's
+Hessian loses the precision of float64."""
 
 
 @dataclass(frozen=True)
@@ -69,7 +74,7 @@ def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 def _per_name(tab: TableReader, key: str, names: tuple[str, ...]) -> tuple[float, ...]:
     sub = tab.table(key)
-    values = tuple(sub.number(n, minimum=0.0) for n in names)
+    values = tuple(sub.number(n, minimum=0.0, maximum=MAX_WEIGHT) for n in names)
     sub.done()
     return values
 
@@ -84,7 +89,11 @@ def _controller(tab: TableReader) -> ControllerSettings:
     rate = _per_name(tab, "mv_rate_weights", MV_NAMES)
     extra = _per_name(tab, "mv_target_weights", MV_NAMES)
     targets = tab.table("mv_targets")
-    u_target = tuple(targets.number(n) for n in MV_NAMES)
+    op = PAPER_OPERATING_POINT
+    u_target = tuple(
+        targets.number(n, minimum=float(op.u_min[j]), maximum=float(op.u_max[j]))
+        for j, n in enumerate(MV_NAMES)
+    )
     targets.done()
     if reading == "rate":
         wdu, wu = paper_w, extra
@@ -93,25 +102,16 @@ def _controller(tab: TableReader) -> ControllerSettings:
         wu = tuple(w + e for w, e in zip(paper_w, extra, strict=True))
     if not any(wdu):
         raise tab.error("mv_rate_weights", "at least one MV-move weight must be > 0")
-    steps_raw = tab.raw("cv_constraint_steps")
-    steps: list[int] = []
-    if not isinstance(steps_raw, list):
-        raise tab.error("cv_constraint_steps", "expected a list of [first, last, stride]")
-    for seg in steps_raw:
-        if (
-            not isinstance(seg, list)
-            or len(seg) != 3
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in seg)
-        ):
-            raise tab.error(
-                "cv_constraint_steps", f"segment {seg!r} is not [first, last, stride] > 0"
-            )
-        steps.extend(range(seg[0], seg[1] + 1, seg[2]))
-    horizon = tab.integer("prediction_horizon", minimum=1)
-    control_horizon = tab.integer("control_horizon", minimum=1)
-    block = tab.integer("block", minimum=1)
-    if control_horizon > horizon:
-        raise tab.error("control_horizon", "must not exceed prediction_horizon")
+    horizon = tab.integer("prediction_horizon", minimum=1, maximum=limits.MAX_PREDICTION_HORIZON)
+    control_horizon = tab.integer("control_horizon", minimum=1, maximum=horizon)
+    block = tab.integer("block", minimum=1, maximum=control_horizon)
+    if -(-control_horizon // block) > limits.MAX_FREE_MOVES:
+        raise tab.error(
+            "block",
+            f"control_horizon / block gives {-(-control_horizon // block)} free moves per MV; "
+            f"expected at most {limits.MAX_FREE_MOVES} (raise block or lower control_horizon)",
+        )
+    steps = _constraint_steps(tab, horizon)
     gain = tab.number("offset_gain", minimum=0.0, maximum=1.0)
     settings = ControllerSettings(
         prediction_horizon=horizon,
@@ -123,15 +123,43 @@ def _controller(tab: TableReader) -> ControllerSettings:
         u_target=u_target,
         offset=tab.string("offset", choices=("bias", "filtered")),
         offset_gain=(gain,) * len(CV_NAMES),
-        soft_quadratic=tab.number("cv_soft_quadratic", exclusive_minimum=0.0),
-        soft_linear=tab.number("cv_soft_linear", minimum=0.0),
-        constrained_steps=tuple(sorted(set(s for s in steps if s <= horizon))),
+        soft_quadratic=tab.number("cv_soft_quadratic", exclusive_minimum=0.0, maximum=1e20),
+        soft_linear=tab.number("cv_soft_linear", minimum=0.0, maximum=1e12),
+        constrained_steps=steps,
         backend=tab.string("qp_backend", choices=("daqp", "osqp")),
-        tolerance=tab.number("qp_tolerance", exclusive_minimum=0.0),
-        osqp_tolerance=tab.number("osqp_tolerance", exclusive_minimum=0.0),
+        tolerance=tab.number("qp_tolerance", exclusive_minimum=0.0, maximum=1e-2),
+        osqp_tolerance=tab.number("osqp_tolerance", exclusive_minimum=0.0, maximum=1e-2),
     )
     tab.done()
     return settings
+
+
+def _constraint_steps(tab: TableReader, horizon: int) -> tuple[int, ...]:
+    """The ``[first, last, stride]`` segments as sorted prediction steps within the horizon."""
+    raw = tab.raw("cv_constraint_steps")
+    if not isinstance(raw, list):
+        raise tab.error(
+            "cv_constraint_steps", "expected a list of [first, last, stride] integer segments"
+        )
+    steps: set[int] = set()
+    for seg in raw:
+        if (
+            not isinstance(seg, list)
+            or len(seg) != 3
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in seg)
+        ):
+            raise tab.error(
+                "cv_constraint_steps",
+                f"segment {seg!r} is not [first, last, stride] of integers > 0",
+            )
+        steps.update(range(seg[0], min(seg[1], horizon) + 1, seg[2]))
+        if len(steps) > limits.MAX_CONSTRAINED_STEPS:
+            raise tab.error(
+                "cv_constraint_steps",
+                f"more than {limits.MAX_CONSTRAINED_STEPS} constrained prediction steps; "
+                "use a larger stride",
+            )
+    return tuple(sorted(steps))
 
 
 def _analysis(tab: TableReader) -> AnalysisConfig:

@@ -7,6 +7,8 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
+from monitor.output import non_finite_path
+
 __all__ = ["REPORT_SCHEMA_VERSION", "report_schema", "validate_report"]
 
 REPORT_SCHEMA_VERSION = 1
@@ -21,7 +23,15 @@ def report_schema(version: int = REPORT_SCHEMA_VERSION) -> dict[str, Any]:
 
 
 def validate_report(report: dict[str, Any]) -> None:
-    """Raise ``jsonschema.ValidationError`` if ``report`` breaks its schema."""
+    """Raise ``jsonschema.ValidationError`` if ``report`` breaks its schema.
+
+    JSON Schema cannot say "finite", and Python's ``float('nan')`` passes as a number,
+    so ``NaN`` and ``inf`` are looked for first (``ValueError`` with the field's path).
+    """
     import jsonschema
+
+    bad = non_finite_path(report)
+    if bad is not None:
+        raise ValueError(f"report field {bad} is not a finite number")
 
     jsonschema.validate(report, report_schema(int(report.get("schema", REPORT_SCHEMA_VERSION))))

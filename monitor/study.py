@@ -16,6 +16,7 @@ window and its model only, never the scenario or its truth.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,19 +24,30 @@ import numpy as np
 
 from monitor.analysis import Analysis, DetectionOutcome, UpdateOutcome, build_analysis
 from monitor.config import Config
+from monitor.errors import ConfigError
 from monitor.metrics import bounds_summary, load_settling_h, mv_excursion
 from monitor.report import REPORT_SCHEMA_VERSION, validate_report
 from monitor.window import Window
 from sim.closed_loop import Trajectory, run_closed_loop, sample_times, step_test
-from sim.model import Element, ModelMatrix, paper_model
+from sim.model import CV_NAMES, Element, ModelMatrix, paper_model
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 from sim.plant import LinearPlant
-from sim.scenario import Scenario
+from sim.scenario import Scenario, check_delays
 
-__all__ = ["RUN_NAMES", "RunRecord", "StudyResult", "run_streams", "run_study", "simulate_run"]
+__all__ = [
+    "RUN_NAMES",
+    "STUDY_STAGES",
+    "RunRecord",
+    "StudyResult",
+    "run_streams",
+    "run_study",
+    "simulate_run",
+]
 
 RUN_NAMES = ("nominal", "mismatch", "updated")
+STUDY_STAGES = 3 * len(RUN_NAMES) + 1
+"""Stages reported to ``run_study``'s ``progress``: three per run, and the update."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +93,27 @@ def simulate_run(
     disturbance = scenario.disturbance_signal(t_h, rng, noise_scale)
     plant = LinearPlant(plant_model, op, noise, disturbance)
     controller = MPC(controller_model, config.controller, op)
-    return run_closed_loop(plant, controller, scenario.setpoint_schedule(op.y0, t_h), t_h)
+    trajectory = run_closed_loop(plant, controller, scenario.setpoint_schedule(op.y0, t_h), t_h)
+    check_finite(trajectory, scenario.source)
+    return trajectory
+
+
+DIVERGED = 1e6
+"""A CV this many ranges away from its limits means the closed loop diverged."""
+
+
+def check_finite(trajectory: Trajectory, source: str) -> None:
+    """Raise :class:`ConfigError` naming ``source`` if the closed loop blew up."""
+    y = trajectory.y_true
+    op = PAPER_OPERATING_POINT
+    scale = DIVERGED * (op.y_max - op.y_min)
+    bad = ~np.isfinite(y) | (np.abs(y - op.y0) > scale)
+    if np.any(bad) or not np.all(np.isfinite(trajectory.u)):
+        n, i = np.argwhere(bad)[0] if np.any(bad) else (0, 0)
+        raise ConfigError(
+            f"{source}: mismatch: the closed loop diverged ({CV_NAMES[i]} = {y[n, i]:.3g} at "
+            f"{trajectory.t_h[n]:.2f} h); the plant is too far from the model for this controller"
+        )
 
 
 def run_study(
@@ -92,11 +124,22 @@ def run_study(
     noise_scale: float = 1.0,
     op: OperatingPoint = PAPER_OPERATING_POINT,
     analysis: Analysis | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> StudyResult:
-    """Run the three runs of ``scenario`` and build the report (SPEC section 5)."""
+    """Run the three runs of ``scenario`` and build the report (README "Report format").
+
+    ``progress``, if given, is called with a short description after each of the
+    :data:`STUDY_STAGES` stages (closed loop, detection, step test per run; update).
+    """
     t_start = time.perf_counter()
     seed = scenario.seed if seed is None else seed
+    check_delays(
+        scenario,
+        config.controller.prediction_horizon,
+        f"{config.source}: controller.prediction_horizon",
+    )
     analysis = analysis or build_analysis(config.analysis, source=config.source)
+    tell = progress or (lambda _stage: None)
     model = paper_model()
     plant = scenario.plant_model(model)
     streams = run_streams(seed)
@@ -124,9 +167,13 @@ def run_study(
             noise_scale=noise_scale,
             op=op,
         )
+        tell(f"{name} run: closed loop")
         window = Window.from_trajectory(trajectory, controller_model, op)
         detection = analysis.detect(window)
+        tell(f"{name} run: detection")
         step = step_test(plant_model, controller_model, config.controller, op)
+        check_finite(step, scenario.source)
+        tell(f"{name} run: step test")
         records[name] = RunRecord(
             name, plant_model, controller_model, trajectory, step, window, detection
         )
@@ -140,6 +187,7 @@ def run_study(
         }
         if name == "mismatch":
             update = analysis.update(window, detection)
+            tell("update")
             if update is not None:
                 runs[name]["update"] = update.as_dict()
 

@@ -1,8 +1,11 @@
-"""Scenario files (SPEC section 4): what a study runs and how the plant differs.
+"""Scenario files: what a study runs and how the plant differs from the model.
 
 A scenario is a TOML file; the six of the paper ship in ``sim/scenarios``. Loading
-is strict: unknown keys, wrong types, unknown elements or CVs and negative durations
-raise :class:`~monitor.errors.ConfigError` naming the key and the file.
+is strict: unknown keys, wrong types, unknown elements or CVs, values outside the
+bounds of :mod:`sim.limits`, set-points outside the CV limits (unless the entry says
+``outside_limits = true``), two mismatch entries for one element and events after
+the end of the run raise :class:`~monitor.errors.ConfigError` naming the file, the
+key and what is allowed.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from numpy.typing import NDArray
 
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader, read_toml
-from sim.model import CV_NAMES, ELEMENT_NAMES, Element, ModelMatrix, paper_model
+from sim import limits
+from sim.model import CV_NAMES, CV_UNITS, ELEMENT_NAMES, Element, ModelMatrix, paper_model
+from sim.operating_point import PAPER_OPERATING_POINT
 
 __all__ = [
     "Disturbance",
@@ -34,7 +39,7 @@ DISTURBANCE_KINDS = ("step", "ramp", "random_walk")
 
 @dataclass(frozen=True)
 class Mismatch:
-    """How one element of the plant differs from the model (factors of SPEC section 4)."""
+    """How one element of the plant differs from the model (factors, README "Scenario files")."""
 
     element: str
     gain: float = 1.0
@@ -152,38 +157,66 @@ class Scenario:
 
 
 def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
-    """Build a :class:`Scenario` from parsed TOML, checking every key and type."""
+    """Build a :class:`Scenario` from parsed TOML, checking every key, type and bound."""
     top = TableReader(data, source)
     name = top.string("name")
     description = top.string("description", "")
-    duration_h = top.number("duration_h", exclusive_minimum=0.0)
-    seed = top.integer("seed", minimum=0)
+    duration_h = top.number(
+        "duration_h", minimum=limits.MIN_DURATION_H, maximum=limits.MAX_DURATION_H
+    )
+    seed = top.integer("seed", minimum=0, maximum=limits.MAX_SEED)
+    op = PAPER_OPERATING_POINT
+    span = {cv: float(op.y_max[i] - op.y_min[i]) for i, cv in enumerate(CV_NAMES)}
 
     noise_tab = top.table("noise")
-    noise = {cv: noise_tab.number(cv, 0.0, minimum=0.0) for cv in CV_NAMES}
+    noise = {cv: noise_tab.number(cv, 0.0, minimum=0.0, maximum=span[cv]) for cv in CV_NAMES}
     noise_tab.done()
 
     setpoints = []
     for tab in top.array_of_tables("setpoint"):
-        at_h = tab.number("at_h", minimum=0.0)
+        at_h = _event_time(tab, duration_h, default=None)
         values = {cv: tab.number(cv) for cv in CV_NAMES if tab.has(cv)}
+        outside = tab.boolean("outside_limits", False)
         tab.done()
         if not values:
             raise ConfigError(f"{source}: {tab.where}: names no CV ({', '.join(CV_NAMES)})")
+        for cv, value in values.items():
+            i = CV_NAMES.index(cv)
+            lo, hi = float(op.y_min[i]), float(op.y_max[i])
+            if not outside and not lo <= value <= hi:
+                raise tab.error(
+                    cv,
+                    f"set-point {value:g} is outside the CV limits [{lo:g}, {hi:g}] "
+                    f"({CV_UNITS[cv]}); add outside_limits = true if that is meant",
+                )
+            if abs(value - float(op.y0[i])) > 10 * span[cv]:
+                raise tab.error(
+                    cv,
+                    f"set-point {value:g} is more than 10 ranges from the limits; expected "
+                    f"{lo - 10 * span[cv]:g} ... {hi + 10 * span[cv]:g}",
+                )
         setpoints.append(SetpointChange(at_h=at_h, values=values))
 
     mismatches = []
+    seen: dict[str, str] = {}
+    factor = {"minimum": limits.FACTOR_MIN, "maximum": limits.FACTOR_MAX}
     for tab in top.array_of_tables("mismatch"):
-        element = tab.string("element")
-        if element not in ELEMENT_NAMES:
-            raise tab.error("element", f"unknown element {element!r} (expected g11 ... g33)")
+        element = tab.string("element", choices=ELEMENT_NAMES)
+        if element in seen:
+            raise tab.error(
+                "element",
+                f"{element} already has an entry ({seen[element]}); "
+                "one [[mismatch]] per element: put all its factors in that entry",
+            )
+        seen[element] = tab.where
+        max_delay = limits.MAX_PREDICTION_HORIZON * limits.SAMPLE_TIME_H
         m = Mismatch(
             element=element,
-            gain=tab.number("gain", 1.0, exclusive_minimum=0.0),
-            pole=tab.number("pole", 1.0, exclusive_minimum=0.0),
-            delay=tab.number("delay", 1.0, minimum=0.0),
-            delay_add_h=tab.number("delay_add_h", 0.0),
-            time_constant=tab.number("time_constant", 1.0, exclusive_minimum=0.0),
+            gain=tab.number("gain", 1.0, **factor),
+            pole=tab.number("pole", 1.0, **factor),
+            delay=tab.number("delay", 1.0, minimum=0.0, maximum=limits.FACTOR_MAX),
+            delay_add_h=tab.number("delay_add_h", 0.0, minimum=-max_delay, maximum=max_delay),
+            time_constant=tab.number("time_constant", 1.0, **factor),
         )
         tab.done()
         mismatches.append(m)
@@ -192,10 +225,9 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
     for tab in top.array_of_tables("disturbance"):
         cv = tab.string("cv", choices=CV_NAMES)
         kind = tab.string("kind", choices=DISTURBANCE_KINDS)
-        at_h = tab.number("at_h", 0.0, minimum=0.0)
-        size = tab.number("size")
-        if kind == "random_walk" and size < 0:
-            raise tab.error("size", f"a random walk's std must be >= 0, got {size}")
+        at_h = _event_time(tab, duration_h, default=0.0)
+        low = 0.0 if kind == "random_walk" else -10 * span[cv]
+        size = tab.number("size", minimum=low, maximum=10 * span[cv])
         tab.done()
         disturbances.append(Disturbance(cv=cv, kind=kind, at_h=at_h, size=size))
     top.done()
@@ -211,18 +243,43 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
         disturbances=tuple(disturbances),
         source=source,
     )
-    _check_delays(scenario, source)
+    check_delays(scenario, limits.MAX_PREDICTION_HORIZON)
     return scenario
 
 
-def _check_delays(scenario: Scenario, source: str) -> None:
+def _event_time(tab: TableReader, duration_h: float, default: float | None) -> float:
+    at_h = tab.number("at_h", default, minimum=0.0)
+    if at_h >= duration_h:
+        raise tab.error(
+            "at_h",
+            f"{at_h:g} h is not within the run (expected 0 <= at_h < duration_h = "
+            f"{duration_h:g} h)",
+        )
+    return at_h
+
+
+def check_delays(scenario: Scenario, horizon: int, horizon_key: str = "") -> None:
+    """Every mismatched delay must be >= 0 and within ``horizon`` samples.
+
+    ``horizon_key`` names where the horizon comes from (e.g. a config file's
+    ``controller.prediction_horizon``) in the message.
+    """
     model = paper_model()
+    max_h = horizon * model.sample_time_h
+    where = f" ({horizon_key})" if horizon_key else ""
     for n, m in enumerate(scenario.mismatches):
         th = model[m.element].th * m.delay + m.delay_add_h
+        key = "delay_add_h" if m.delay_add_h else "delay"
         if th < 0:
             raise ConfigError(
-                f"{source}: mismatch[{n}].delay_add_h: "
-                f"gives a negative delay for {m.element} ({th} h)"
+                f"{scenario.source}: mismatch[{n}].{key}: "
+                f"gives a negative delay for {m.element} ({th:g} h); expected >= 0"
+            )
+        if th > max_h:
+            raise ConfigError(
+                f"{scenario.source}: mismatch[{n}].{key}: gives {m.element} a delay of "
+                f"{th:g} h, beyond the prediction horizon of {horizon} samples{where}: "
+                f"expected at most {max_h:g} h"
             )
 
 
@@ -246,8 +303,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         source = f"<bundled>/{text_name}.toml"
         return parse_scenario(read_toml(source, text=bundled.read_text()), source)
     if is_path or path.exists():
-        if not path.is_file():
-            raise ConfigError(f"{path}: no such scenario file")
         return parse_scenario(read_toml(path), str(path))
     raise ConfigError(
         f"unknown scenario {text_name!r}: not a file, and the bundled ones are "

@@ -137,7 +137,7 @@ def test_cli_study_writes_a_valid_report(tmp_path):
     report = json.loads(out.read_text())
     validate_report(report)
     assert report["noise_scale"] == 0.0
-    assert "LOAD settling" in proc.stderr
+    assert "LOAD settling" in proc.stdout
 
 
 def test_cli_reports_bad_scenario_with_file_and_key(tmp_path):
