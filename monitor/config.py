@@ -1,4 +1,5 @@
-"""The configuration file (``mpm.toml``): ``[controller]``, ``[analysis]``, ``[zenoh]`` tables.
+"""The configuration file (``mpm.toml``): ``[controller]``, ``[analysis]``, ``[zenoh]``,
+``[monitor]`` tables.
 
 The package ships the defaults in ``monitor/data/mpm.toml``; a user file overrides
 any subset of keys. Every key is checked: unknown keys and wrong types raise
@@ -19,7 +20,7 @@ from sim.model import CV_NAMES, MV_NAMES
 from sim.mpc import ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT
 
-__all__ = ["AnalysisConfig", "Config", "default_config_text", "load_config"]
+__all__ = ["AnalysisConfig", "Config", "MonitorSettings", "default_config_text", "load_config"]
 
 PERCENT_CVS = ("PSE", "LOAD")
 MAX_WEIGHT = 1e4
@@ -48,6 +49,28 @@ PLUGIN_KINDS = ("excitation_checks", "detectors", "updaters")
 
 
 @dataclass(frozen=True)
+class MonitorSettings:
+    """The daemon's schedule and window (``[monitor]``), plant time in hours.
+
+    ``window_h``: the analysis window; ``warmup_h``: how long the model state must
+    be propagated from an unknown start before it is trusted (and the extra MV
+    history the ring buffer keeps before the window); ``check_interval_h``: the
+    cadence of the excitation check; ``min_response_h``: response needed after the
+    last set-point move before a window is analysed; ``max_interval_h``: analyse at
+    least this often while excitation passes, even without a new move.
+    """
+
+    window_h: float = 5.0
+    warmup_h: float = 6.0
+    check_interval_h: float = 1.0 / 6.0
+    min_response_h: float = 0.5
+    max_interval_h: float = 1.0
+    reorder_samples: int = 6
+    plants: str = "*"
+    approver: str = ""
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration, resolved to model units."""
 
@@ -55,6 +78,7 @@ class Config:
     analysis: AnalysisConfig
     source: str
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    monitor: MonitorSettings = field(default_factory=MonitorSettings)
 
 
 def default_config_text() -> str:
@@ -182,6 +206,24 @@ def _analysis(tab: TableReader) -> AnalysisConfig:
     )
 
 
+def _monitor(tab: TableReader) -> MonitorSettings:
+    d = MonitorSettings()
+    settings = MonitorSettings(
+        window_h=tab.number("window_h", d.window_h, exclusive_minimum=0.0),
+        warmup_h=tab.number("warmup_h", d.warmup_h, minimum=0.0),
+        check_interval_h=tab.number("check_interval_h", d.check_interval_h, exclusive_minimum=0.0),
+        min_response_h=tab.number("min_response_h", d.min_response_h, minimum=0.0),
+        max_interval_h=tab.number("max_interval_h", d.max_interval_h, exclusive_minimum=0.0),
+        reorder_samples=tab.integer("reorder_samples", d.reorder_samples, minimum=1),
+        plants=tab.string("plants", d.plants),
+        approver=tab.string("approver", d.approver),
+    )
+    if settings.min_response_h >= settings.window_h:
+        raise tab.error("min_response_h", "must be shorter than window_h")
+    tab.done()
+    return settings
+
+
 def load_config(path: str | Path | None = None) -> Config:
     """The packaged defaults, overridden by the file at ``path`` if given."""
     data = read_toml("<bundled>/mpm.toml", text=default_config_text())
@@ -190,7 +232,7 @@ def load_config(path: str | Path | None = None) -> Config:
         user = read_toml(path)
         source = str(path)
         top = TableReader(user, source)
-        for key in ("controller", "analysis", "zenoh"):
+        for key in ("controller", "analysis", "zenoh", "monitor"):
             top.table(key)
         top.done()
         data = _merge(data, user)
@@ -199,10 +241,12 @@ def load_config(path: str | Path | None = None) -> Config:
     controller = _controller(controller_tab)
     analysis = _analysis(top.table("analysis"))
     zenoh = parse_zenoh_table(top.table("zenoh"))
+    monitor = _monitor(top.table("monitor"))
     top.done()
     return Config(
         controller=controller,
         analysis=analysis,
         source=source,
         zenoh=zenoh,
+        monitor=monitor,
     )
