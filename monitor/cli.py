@@ -17,6 +17,7 @@ from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 from monitor.threads import limit_threads
 from sim import limits
+from monitor.service.commands import add_gate_command, add_monitor_command
 
 __all__ = ["main"]
 
@@ -209,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     scen.set_defaults(func=_cmd_scenarios)
     add_plugins_command(sub)
     add_compare_command(sub)
+    add_monitor_command(sub)
+    add_gate_command(sub)
     return parser
 
 

@@ -1,0 +1,307 @@
+"""CLI of the live monitor: ``mpm monitor``, ``mpm status`` and the gate commands.
+
+``mpm proposals``, ``mpm show``, ``mpm approve`` and ``mpm reject`` work on the store
+under ``--state-dir`` (default: the user's data directory); ``mpm approve`` also puts
+the approved model on the bus, after checking that a controller listens for it.
+Heavy modules are imported inside the commands so ``mpm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_gate_command", "add_monitor_command"]
+
+
+def _state_dir(args: argparse.Namespace) -> Path:
+    from monitor.service.store import default_state_dir
+
+    return Path(args.state_dir) if args.state_dir else default_state_dir()
+
+
+def _add_state_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--state-dir", help="directory of the monitor's SQLite store (default: user data dir)"
+    )
+
+
+def _zenoh(args: argparse.Namespace) -> Any:
+    from monitor.config import load_config
+    from monitor.service.transport import settings_from_args
+
+    config = load_config(args.config)
+    return config, settings_from_args(config.zenoh, args)
+
+
+# -- mpm monitor / mpm status -------------------------------------------------------------
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from monitor.service.daemon import Daemon
+    from monitor.service.sinks import JsonLinesSink
+    from monitor.service.store import Store
+    from monitor.service.transport import open_session
+
+    config, settings = _zenoh(args)
+    config = replace(config, zenoh=settings)
+    plants = args.plants or config.monitor.plants
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    sink = JsonLinesSink(sys.stdout)
+    try:
+        with Store(_state_dir(args)) as store, open_session(settings) as session:
+            daemon = Daemon(
+                session, config, store, plants=plants, auto_approve=args.auto_approve, sinks=[sink]
+            )
+            daemon.start()
+            sink.write(
+                {
+                    "event": "ready",
+                    "plants": plants,
+                    "monitor": daemon.id,
+                    "state_dir": str(store.dir),
+                    "auto_approve": args.auto_approve,
+                }
+            )
+            try:
+                daemon.run(stop)
+            finally:
+                daemon.close()
+                sink.write({"event": "stopped", "monitor": daemon.id})
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from monitor.service.transport import open_session
+
+    _config, settings = _zenoh(args)
+    found: list[dict[str, Any]] = []
+    with open_session(settings) as session:
+        deadline = time.monotonic() + args.timeout
+        while True:
+            replies = session.get(
+                f"{settings.prefix}/{args.plants}/monitor/health",
+                timeout=min(args.timeout, 2.0),
+                consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            found = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+            if found or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+    found.sort(key=lambda h: h["plant"])
+    if args.json:
+        print(json.dumps(found, indent=2))
+        return 0 if found else 1
+    if not found:
+        print("no monitor answered", file=sys.stderr)
+        return 1
+    for h in found:
+        v = h.get("last_verdict") or {}
+        drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
+        print(
+            f"{h['plant']}: model v{h['model_version']}, samples {h['samples_in']}, "
+            f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
+            f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
+            f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {h['lag_s']} s"
+        )
+    return 0
+
+
+def add_monitor_command(subparsers: Any) -> None:
+    """``mpm monitor`` and ``mpm status``."""
+    from monitor.service.transport import add_zenoh_arguments
+
+    p = subparsers.add_parser("monitor", help="run the monitor daemon")
+    p.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+    p.add_argument("--plants", help="plant ids to serve, a key expression chunk (default '*')")
+    _add_state_dir(p)
+    add_zenoh_arguments(p)
+    p.add_argument(
+        "--auto-approve",
+        action="store_true",
+        help="approve the first pending proposal through the gate (demo only)",
+    )
+    p.set_defaults(func=_cmd_monitor)
+
+    s = subparsers.add_parser("status", help="health of every plant a monitor serves")
+    s.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+    s.add_argument("--plants", default="*", help="plant ids (key expression chunk)")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
+    add_zenoh_arguments(s)
+    s.set_defaults(func=_cmd_status)
+
+
+# -- the gate ------------------------------------------------------------------------------
+
+
+def _cmd_proposals(args: argparse.Namespace) -> int:
+    from monitor.service.store import Store
+
+    with Store(_state_dir(args)) as store:
+        rows = store.proposals(plant=args.plant, all_states=args.all)
+        if args.json:
+            print(json.dumps([p.as_dict() for p in rows], indent=2))
+            return 0
+        if not rows:
+            print("no proposals" if args.all else "no pending proposals")
+        for p in rows:
+            print(
+                f"{p.id}  {p.plant}  {p.state:8s}  against v{p.base_version}  "
+                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}"
+            )
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from monitor.config import load_config
+    from monitor.service.gate import predicted_effect
+    from monitor.service.store import Store
+
+    with Store(_state_dir(args)) as store:
+        p = store.proposal(args.id)
+        evidence = store.evidence(p.id)
+        audit = store.decisions(p.id)
+    base = p.base_model["model"]["elements"]
+    params = {
+        n: {"before": base[n], "after": {k: e[k] for k in ("k", "a", "th")}, "se": e["se"]}
+        for n, e in p.elements.items()
+    }
+    out: dict[str, Any] = {
+        **p.as_dict(),
+        "parameters": params,
+        "evidence": evidence[-1] if evidence else None,
+        "evidence_windows": [e["window_to_seq"] for e in evidence],
+        "audit": audit,
+    }
+    if not args.no_effect:
+        out["predicted_effect"] = predicted_effect(p, load_config(args.config).controller)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+    for n, v in params.items():
+        se = v["se"]
+        print(
+            f"  {n}: k {v['before']['k']:.6g} -> {v['after']['k']:.6g} (se {se.get('k')}), "
+            f"a {v['before']['a']:.6g} -> {v['after']['a']:.6g} (se {se.get('a')}), "
+            f"th {v['before']['th']:.6g} -> {v['after']['th']:.6g} (se {se.get('th')})"
+        )
+    if evidence:
+        det = evidence[-1]["detection"]
+        for n in p.flagged:
+            el = det.get("elements", {}).get(n, {})
+            print(f"  evidence {n}: score {el.get('score')}, bound {el.get('bound')}")
+    if "predicted_effect" in out:
+        e = out["predicted_effect"]
+        print(
+            f"  LOAD step settling: current controller {e['current_controller_h']} h, "
+            f"redesigned {e['redesigned_controller_h']} h ({e['meaning']})"
+        )
+    for d in audit:
+        print(
+            f"  {time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(d['at']))}Z {d['action']} "
+            f"by {d['who']}: {d['note']}"
+        )
+    return 0
+
+
+def _cmd_approve(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from monitor.service import gate
+    from monitor.service.daemon import approved_message
+    from monitor.service.payload import encode_approved
+    from monitor.service.store import Store, StoreError
+    from monitor.service.transport import keys, open_session
+
+    config, settings = _zenoh(args)
+    who = gate.approver_identity(config.monitor.approver)
+    with Store(_state_dir(args)) as store:
+        p = store.proposal(args.id)
+        if p.state != "pending":
+            # Refused before touching the bus; gate.approve records the attempt.
+            gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
+        with open_session(settings) as session:
+            pub = session.declare_publisher(
+                keys(settings.prefix, p.plant).approved,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            deadline = time.monotonic() + args.timeout
+            while not pub.matching_status.matching:  # type: ignore[attr-defined]
+                if time.monotonic() > deadline:
+                    raise StoreError(
+                        f"no controller listens on {keys(settings.prefix, p.plant).approved} "
+                        f"(waited {args.timeout} s); proposal {p.id} left pending"
+                    )
+                time.sleep(0.02)
+
+            def publish(proposal: Any, who_: str, note: str) -> None:
+                pub.put(encode_approved(approved_message(proposal, who_, note)))
+
+            approved = gate.approve(store, p.id, who=who, note=args.note, publish=publish)
+            pub.undeclare()
+    print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
+    return 0
+
+
+def _cmd_reject(args: argparse.Namespace) -> int:
+    from monitor.config import load_config
+    from monitor.service import gate
+    from monitor.service.store import Store
+
+    who = gate.approver_identity(load_config(args.config).monitor.approver)
+    with Store(_state_dir(args)) as store:
+        p = gate.reject(store, args.id, who=who, note=args.note)
+    print(f"rejected {p.id} for {p.plant} by {who}")
+    return 0
+
+
+def add_gate_command(subparsers: Any) -> None:
+    """``mpm proposals``, ``mpm show``, ``mpm approve``, ``mpm reject``."""
+    from monitor.service.transport import add_zenoh_arguments
+
+    p = subparsers.add_parser("proposals", help="proposals of the monitor (pending by default)")
+    p.add_argument("--plant", help="only this plant")
+    p.add_argument("--all", action="store_true", help="every state, not only pending")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    _add_state_dir(p)
+    p.set_defaults(func=_cmd_proposals)
+
+    s = subparsers.add_parser("show", help="one proposal: parameters, evidence, predicted effect")
+    s.add_argument("id")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.add_argument("--config", help="mpm.toml (controller settings for the predicted effect)")
+    s.add_argument("--no-effect", action="store_true", help="skip the predicted step responses")
+    _add_state_dir(s)
+    s.set_defaults(func=_cmd_show)
+
+    for name, func, what in (
+        ("approve", _cmd_approve, "approve a pending proposal and send it to the controller"),
+        ("reject", _cmd_reject, "reject a pending proposal"),
+    ):
+        a = subparsers.add_parser(name, help=what)
+        a.add_argument("id")
+        a.add_argument("--note", default="", help="why (kept in the audit trail)")
+        a.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+        _add_state_dir(a)
+        if name == "approve":
+            add_zenoh_arguments(a)
+            a.add_argument(
+                "--timeout", type=float, default=5.0, help="seconds to wait for the controller"
+            )
+        a.set_defaults(func=func)

@@ -1,0 +1,174 @@
+"""One served plant: its streams, schedule, model history and counters.
+
+Shared by the Zenoh callback thread (which only decodes samples and writes them into
+the ring under :attr:`LivePlant.lock`, or keeps them aside until the plant is ready)
+and the daemon's main loop (which seals rows, tracks the model, decides analyses).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from monitor.config import MonitorSettings
+from monitor.service.payload import HistoryReply, ModelMessage, PayloadError, decode_sample
+from monitor.service.scheduler import ModelInForce, PlantSchedule
+from monitor.service.streams import PlantStreams, signal_names
+
+__all__ = ["LivePlant"]
+
+PENDING_MAX = 200_000
+MAX_AHEAD = 360
+
+
+@dataclass
+class LivePlant:
+    """State of one plant (see the module docstring for who touches what)."""
+
+    id: str
+    settings: MonitorSettings
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    streams: PlantStreams | None = None
+    schedule: PlantSchedule | None = None
+    model: ModelMessage | None = None
+    incoming_models: list[ModelMessage] = field(default_factory=list)
+    pending: deque[tuple[str, bytes]] = field(default_factory=lambda: deque(maxlen=PENDING_MAX))
+    early_drops: Counter[str] = field(default_factory=Counter)
+    publisher_alive: bool | None = None
+    discovering: bool = False
+    next_discovery: float = 0.0
+    analyses: int = 0
+    last_verdict: dict[str, Any] | None = None
+    last_skip: str = ""
+    last_sample_wall: float = 0.0
+    last_sample_ts: float | None = None
+    resume_analysed: int = -1
+
+    @property
+    def ready(self) -> bool:
+        return self.streams is not None
+
+    # -- callback thread ---------------------------------------------------------------
+
+    def ingest(self, signal: str, payload: bytes, ts: float | None) -> None:
+        """Decode one sample and write it (caller holds no lock)."""
+        name = signal.partition("/")[2]
+        with self.lock:
+            self.last_sample_wall = time.time()
+            if ts is not None:
+                self.last_sample_ts = ts
+            if self.streams is None:
+                if len(self.pending) == self.pending.maxlen:
+                    self.early_drops["not_ready"] += 1
+                self.pending.append((signal, payload))
+                return
+            self._offer(signal, name, payload, count_old=True)
+
+    def _offer(self, signal: str, name: str, payload: bytes, *, count_old: bool) -> None:
+        assert self.streams is not None
+        try:
+            sample = decode_sample(payload, name)
+        except PayloadError as err:
+            self.streams.drop(err.reason)
+            return
+        if not count_old and sample.seq <= self.streams.sealed:
+            return  # already covered by the history backfill
+        self.streams.offer(signal, sample.seq, sample.t_h, sample.value)
+
+    def add_model(self, msg: ModelMessage) -> None:
+        with self.lock:
+            self.incoming_models.append(msg)
+
+    # -- main loop -----------------------------------------------------------------------
+
+    def build(self, model: ModelMessage, history: HistoryReply | None, first_live: int) -> int:
+        """(Re)start the plant on ``model`` with the history backfill; returns the first seq."""
+        sch = PlantSchedule(self.settings, model.sample_time_h, len(model.mvs))
+        streams = PlantStreams(
+            signal_names(model.mvs, model.cvs),
+            sch.ring_rows + MAX_AHEAD + 2 * self.settings.reorder_samples + 16,
+            model.sample_time_h,
+            reorder=self.settings.reorder_samples,
+            max_ahead=MAX_AHEAD,
+        )
+        first = history.seq_from if history is not None else first_live
+        sch.set_model(_in_force(model))
+        sch.start(first)
+        streams.start(first)
+        self.schedule, self.model = sch, model
+        with self.lock:
+            self.streams = streams
+        return first
+
+    def history_rows(self, history: HistoryReply) -> np.ndarray:
+        """The history reply as rows in the plant's column order (NaN where absent)."""
+        assert self.model is not None
+        n = history.seq_to - history.seq_from
+        cols = []
+        for kind, names in (("mv", self.model.mvs), ("cv", self.model.cvs), ("sp", self.model.cvs)):
+            group = getattr(history, kind)
+            for name in names:
+                vals = group.get(name)
+                cols.append(np.asarray(vals, dtype=float) if vals else np.full(n, np.nan))
+        return np.column_stack(cols) if cols else np.empty((n, 0))
+
+    def replay_pending(self) -> None:
+        with self.lock:
+            items = list(self.pending)
+            self.pending.clear()
+            for signal, payload in items:
+                self._offer(signal, signal.partition("/")[2], payload, count_old=False)
+
+    def health(self) -> dict[str, Any]:
+        with self.lock:
+            s = self.streams
+            drops = dict(s.counters()) if s else {}
+            for k, v in self.early_drops.items():
+                drops[k] = drops.get(k, 0) + v
+            lag_s = None
+            if self.last_sample_ts is not None:
+                lag_s = max(time.time() - self.last_sample_ts, 0.0)
+            sch = self.schedule
+            return {
+                "schema": 1,
+                "plant": self.id,
+                "ready": s is not None,
+                "samples_in": s.accepted if s else 0,
+                "dropped": drops,
+                "dropped_total": sum(drops.values()),
+                "pending": len(self.pending),
+                "head_seq": s.head if s else None,
+                "sealed_seq": s.sealed if s else None,
+                "gaps": sch.gap_rows if sch else 0,
+                "analyses_run": self.analyses,
+                "last_verdict": _summary(self.last_verdict),
+                "last_skip": self.last_skip,
+                "model_version": self.model.version if self.model else None,
+                "state_trusted_from_seq": sch.anchor.trusted_from if sch and sch.anchor else None,
+                "publisher_alive": self.publisher_alive,
+                "lag_s": lag_s,
+                "seconds_since_sample": (
+                    time.time() - self.last_sample_wall if self.last_sample_wall else None
+                ),
+            }
+
+
+def _in_force(model: ModelMessage) -> ModelInForce:
+    op = model.to_operating_point()
+    return ModelInForce(model.to_matrix(), model.active_from_seq, op.u0, op.y0)
+
+
+def in_force(model: ModelMessage) -> ModelInForce:
+    """The scheduler's view of a model message."""
+    return _in_force(model)
+
+
+def _summary(v: dict[str, Any] | None) -> dict[str, Any] | None:
+    if v is None:
+        return None
+    return {k: v.get(k) for k in ("status", "flagged", "t_h", "window", "model_version")}
