@@ -15,9 +15,9 @@ from monitor import __version__
 from monitor.compare import add_compare_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
+from monitor.service.commands import add_gate_command, add_monitor_command
 from monitor.threads import limit_threads
 from sim import limits
-from monitor.service.commands import add_gate_command, add_monitor_command
 
 __all__ = ["main"]
 

@@ -151,13 +151,12 @@ class PlantStreams:
     def seal(self) -> tuple[int, int]:
         """Seal what is final; returns the newly sealed seq range ``[a, b)`` (maybe empty)."""
         old = self.sealed
-        target = self.head - self.reorder
+        self.sealed = max(self.sealed, self.head - self.reorder)
         if self.head > self.sealed:
             seqs = np.arange(self.sealed + 1, self.head + 1, dtype=np.int64)
             complete = ~np.isnan(self.values[seqs % self.capacity]).any(axis=1)
-            lead = int(np.argmin(complete)) if not complete.all() else len(seqs)
-            target = max(target, self.sealed + lead)
-        self.sealed = max(self.sealed, target)
+            lead = len(seqs) if complete.all() else int(np.argmin(complete))
+            self.sealed += lead
         return old + 1, self.sealed + 1
 
     def rows(self, a: int, b: int) -> FloatArray:

@@ -1,0 +1,127 @@
+"""The monitor's SQLite store and the gate, on a real database file."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from monitor.service import gate
+from monitor.service.store import SCHEMA_VERSION, Proposal, Store, StoreError, proposal_id
+from sim.model import paper_model
+from sim.operating_point import PAPER_OPERATING_POINT as OP
+
+BASE = {
+    "model": paper_model().as_dict(),
+    "operating_point": {
+        k: getattr(OP, k).tolist() for k in ("u0", "u_min", "u_max", "y0", "y_min", "y_max")
+    },
+}
+G21 = {"g21": {"k": 0.00107, "a": 1e-6, "th": 0.0, "se": {"k": 1e-5, "a": None, "th": None}}}
+
+
+def file_finding(store: Store, to_seq: int = 540, version: int = 1, **kw: Any) -> Proposal:
+    proposal, _ = store.upsert_proposal(
+        plant=kw.get("plant", "mill"),
+        base_version=version,
+        flagged=kw.get("flagged", ["g21"]),
+        window=(0, to_seq),
+        t_h=to_seq / 360,
+        elements=kw.get("elements", G21),
+        base_model=BASE,
+        detection={"flagged": ["g21"], "to": to_seq},
+        update={"elements": G21},
+    )
+    return proposal
+
+
+def test_schema_versioned_wal_and_refuses_unknown_version(tmp_path: Path) -> None:
+    with Store(tmp_path) as store:
+        assert store.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        assert store.conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    conn = sqlite3.connect(tmp_path / "monitor.sqlite3")
+    conn.execute("PRAGMA user_version=99")
+    conn.close()
+    with pytest.raises(StoreError, match="schema version 99"):
+        Store(tmp_path)
+
+
+def test_repeated_finding_refreshes_one_proposal_across_reopen(tmp_path: Path) -> None:
+    with Store(tmp_path) as store:
+        first = file_finding(store, 540)
+        again = file_finding(store, 540)  # the same window replayed: nothing new
+        assert again.findings == 1
+    with Store(tmp_path) as store:  # a restarted daemon
+        later = file_finding(store, 900, elements={"g21": {**G21["g21"], "k": 0.00108}})
+        assert later.id == first.id == proposal_id("mill", 1, ["g21"])
+        assert later.findings == 2 and later.window_to_seq == 900
+        assert later.elements["g21"]["k"] == 0.00108
+        assert len(store.proposals()) == 1
+        assert [e["window_to_seq"] for e in store.evidence(first.id)] == [540, 900]
+        other = file_finding(store, 900, flagged=["g23", "g21"])
+        assert other.id != first.id and other.flagged == ["g21", "g23"]
+        assert len(store.proposals()) == 2
+
+
+def test_gate_transitions_are_guarded_and_audited(tmp_path: Path) -> None:
+    published: list[str] = []
+    with Store(tmp_path) as store:
+        store.record_model("mill", 1, 0, paper_model().as_dict())
+        p = file_finding(store)
+        rejected = gate.reject(store, p.id, who="alice", note="looks odd")
+        assert rejected.state == "rejected"
+        with pytest.raises(StoreError, match="rejected"):
+            gate.approve(store, p.id, who="bob", publish=lambda *a: published.append(a[0].id))
+        with pytest.raises(StoreError, match="rejected"):
+            gate.reject(store, p.id, who="bob")
+        assert published == []
+        # a rejected finding stays rejected when it is found again
+        assert file_finding(store, 900).state == "rejected"
+        q = file_finding(store, 900, flagged=["g23"])
+        approved = gate.approve(
+            store, q.id, who="carol", note="ok", publish=lambda p, w, n: published.append(p.id)
+        )
+        assert approved.state == "approved" and published == [q.id]
+        store.record_model("mill", 2, 1000, paper_model().as_dict(), proposal=q.id)
+        assert store.proposal(q.id).state == "applied"
+        assert store.proposal(q.id).applied_version == 2
+        actions = [(d["action"], d["who"]) for d in store.decisions(p.id)]
+        assert actions == [
+            ("filed", "monitor"),
+            ("reject", "alice"),
+            ("approve_refused", "bob"),
+            ("reject", "bob"),
+        ] or actions[:3] == [("filed", "monitor"), ("reject", "alice"), ("approve_refused", "bob")]
+        assert [d["action"] for d in store.decisions(q.id)] == ["filed", "approve", "applied"]
+
+
+def test_stale_proposal_cannot_be_approved(tmp_path: Path) -> None:
+    with Store(tmp_path) as store:
+        store.record_model("mill", 1, 0, paper_model().as_dict())
+        p = file_finding(store)
+        other = file_finding(store, flagged=["g23"])
+        store.record_model("mill", 2, 2000, paper_model().as_dict())
+        assert store.proposal(p.id).state == "stale"  # marked when v2 was seen
+        with pytest.raises(StoreError, match="stale"):
+            gate.approve(store, p.id, who="dave", publish=lambda *a: None)
+        with pytest.raises(StoreError, match="stale"):
+            gate.approve(store, other.id, who="dave", publish=lambda *a: None)
+        assert "stale" in [d["action"] for d in store.decisions(p.id)]
+
+
+def test_approved_message_has_nine_elements_and_predicted_effect(
+    tmp_path: Path, config: Any
+) -> None:
+    from monitor.service.daemon import approved_message
+
+    with Store(tmp_path) as store:
+        p = file_finding(store, elements={"g21": {**G21["g21"], "k": 7.15e-4 * 1.5}})
+    msg = approved_message(p, "erin", "note")
+    assert sorted(msg.elements) == sorted(paper_model().as_dict()["elements"])
+    assert msg.elements["g21"].k == pytest.approx(7.15e-4 * 1.5)
+    assert msg.elements["g11"].k == paper_model()["g11"].k
+    effect = gate.predicted_effect(p, config.controller)
+    # with the true g21 as the plant, the current controller is slow, the redesign is fast
+    assert effect["redesigned_controller_h"] < 0.5 * effect["current_controller_h"]
