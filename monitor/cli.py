@@ -16,6 +16,7 @@ from monitor.compare import add_compare_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 from monitor.service.commands import add_gate_command, add_monitor_command
+from monitor.sim_cli import add_sim_command
 from monitor.threads import limit_threads
 from sim import limits
 
@@ -212,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_command(sub)
     add_monitor_command(sub)
     add_gate_command(sub)
+    add_sim_command(sub)
     return parser
 
 

@@ -76,7 +76,7 @@ def run_closed_loop(
     used = np.zeros(N, dtype=bool)
     for n in range(N):
         y_true[n] = plant.true_output()
-        y[n] = y_true[n] + plant.noise[n]
+        y[n] = y_true[n] + plant.current_noise()
         step = controller.step(y[n], setpoints[n])
         u[n] = step.u
         slack[n] = step.slack

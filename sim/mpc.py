@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
+from scipy import linalg, signal
 
 from monitor.errors import SolverError
-from sim.lti import StateSpace
+from sim.lti import ElementState, StateSpace, simulate_elements
 from sim.model import ModelMatrix
 from sim.operating_point import OperatingPoint
 from sim.qp import QPBackend, make_backend
@@ -203,6 +203,42 @@ class MPC:
         self.u_prev = np.zeros(self.n_mv)
         self.bias = np.zeros(self.n_cv)
         self.solver_failures = 0
+
+    def restart_from(self, u: FloatArray, y: FloatArray) -> None:
+        """Set the estimator as if this controller had run over a recorded history.
+
+        Used when the controller is redesigned with a new model mid-run: its internal
+        model state and offset correction are those its own model gives on what really
+        happened, so it takes over from the old controller without a bump.
+
+        Parameters
+        ----------
+        u : (m, n_mv) absolute MVs applied at samples ``0..m-1`` (MV units).
+        y : (m, n_cv) absolute CVs measured at those samples (CV units).
+            The plant is at rest at the operating point before sample 0.
+        """
+        u_dev = np.asarray(u, float) - self.op.u0
+        y_dev = np.asarray(y, float) - self.op.y0
+        m = len(u_dev)
+        self.reset()
+        if m == 0:
+            return
+        # Element outputs at samples 0..m (the output at m needs inputs up to m-1 only).
+        el = simulate_elements(self.model, np.vstack([u_dev, np.zeros((1, self.n_mv))]))
+        n_hist = self.ss.n_hist
+        past = np.zeros((self.n_mv, n_hist))
+        k = min(n_hist, m)
+        past[:, :k] = u_dev[m - 1 :: -1][:k].T if m > k else u_dev[::-1].T
+        self.x = self.ss.state_from(ElementState(el[m], past))
+        raw = y_dev - el[:m].sum(axis=2)
+        if self.settings.offset == "bias":
+            self.bias = raw[-1].copy()
+        else:
+            g = np.asarray(self.settings.offset_gain, float)
+            self.bias = np.array(
+                [signal.lfilter([g[i]], [1.0, g[i] - 1.0], raw[:, i])[-1] for i in range(self.n_cv)]
+            )
+        self.u_prev = u_dev[-1].copy()
 
     def step(self, y_measured: FloatArray, setpoint: FloatArray) -> MPCStep:
         """One controller sample: absolute CVs and set-points in, absolute MVs out."""

@@ -2,7 +2,9 @@
 
 The plant keeps its true noise-free output separately from what it reports, so a
 study can judge CV bounds on the noise-free signal (SPEC section 2) while the
-controller and the monitor see only the measurement.
+controller and the monitor see only the measurement. A study hands it the noise and
+disturbances of a fixed run; the live simulator appends them chunk by chunk
+(:meth:`LinearPlant.extend`) and runs for as long as it is asked to.
 """
 
 from __future__ import annotations
@@ -50,18 +52,37 @@ class LinearPlant:
         self.disturbance = disturbance
         self.x = np.zeros(self.ss.n_states)
         self.n = 0
+        self._first = 0  # sample index of row 0 of noise and disturbance
 
     @property
     def n_samples(self) -> int:
-        return int(self.noise.shape[0])
+        """Samples the plant holds noise and disturbances for (counted from sample 0)."""
+        return self._first + int(self.noise.shape[0])
+
+    def extend(self, noise: FloatArray, disturbance: FloatArray) -> None:
+        """Append the noise and disturbance of the samples after :attr:`n_samples`.
+
+        Rows of samples already passed are dropped, so memory stays bounded on an
+        indefinite run.
+        """
+        if noise.shape != disturbance.shape or noise.shape[1:] != self.noise.shape[1:]:
+            raise ValueError("noise and disturbance chunks must both be (k, n_cv)")
+        keep = self.n - self._first
+        self.noise = np.concatenate([self.noise[keep:], noise])
+        self.disturbance = np.concatenate([self.disturbance[keep:], disturbance])
+        self._first = self.n
 
     def true_output(self) -> FloatArray:
         """Noise-free output at the current sample (absolute, CV units)."""
-        return self.op.y0 + self.ss.C @ self.x + self.disturbance[self.n]
+        return self.op.y0 + self.ss.C @ self.x + self.disturbance[self.n - self._first]
+
+    def current_noise(self) -> FloatArray:
+        """The measurement noise of the current sample (CV units)."""
+        return self.noise[self.n - self._first]
 
     def measure(self) -> FloatArray:
         """The measurement at the current sample: true output plus white noise."""
-        return self.true_output() + self.noise[self.n]
+        return self.true_output() + self.current_noise()
 
     def apply(self, u: FloatArray) -> None:
         """Hold the absolute MVs ``u`` for one sample and advance."""

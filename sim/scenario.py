@@ -10,7 +10,7 @@ key and what is allowed.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -28,6 +28,7 @@ __all__ = [
     "Disturbance",
     "Mismatch",
     "Scenario",
+    "ScenarioSignals",
     "SetpointChange",
     "bundled_scenarios",
     "load_scenario",
@@ -139,7 +140,44 @@ class Scenario:
         Random walks draw their increments from ``rng``; ``scale`` multiplies every
         disturbance (``--noise-scale``), so ``scale = 0`` gives a clean plant.
         """
+        times_h = np.asarray(times_h, dtype=float)
+        normals = [rng.normal(size=len(times_h)) for _ in self.random_walks]
+        out, _ = self.disturbance_chunk(
+            times_h, times_h[0] if len(times_h) else 0.0, np.zeros(len(normals)), normals, scale
+        )
+        return out
+
+    @property
+    def random_walks(self) -> tuple[Disturbance, ...]:
+        """The random-walk disturbances, in file order (each needs its own draws)."""
+        return tuple(d for d in self.disturbances if d.kind == "random_walk")
+
+    def disturbance_chunk(
+        self,
+        times_h: NDArray[np.float64],
+        prev_time_h: float,
+        levels: NDArray[np.float64],
+        normals: Sequence[NDArray[np.float64]],
+        scale: float = 1.0,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The disturbances over consecutive times that continue an earlier chunk.
+
+        Parameters
+        ----------
+        times_h : (N,) sample times, h, following ``prev_time_h``.
+        prev_time_h : time of the sample before ``times_h[0]`` (``times_h[0]`` itself
+            for the first chunk: the walk starts at zero there).
+        levels : (n_walks,) each random walk's value at ``prev_time_h`` (CV units).
+        normals : one (N,) array of standard normal draws per random walk.
+        scale : multiplies every disturbance.
+
+        Returns
+        -------
+        (N, n_cv) disturbance and the (n_walks,) random-walk levels at ``times_h[-1]``.
+        """
         out = np.zeros((len(times_h), len(CV_NAMES)))
+        new_levels = np.array(levels, dtype=float)
+        walk = 0
         for dist in self.disturbances:
             col = CV_NAMES.index(dist.cv)
             after = times_h >= dist.at_h - 1e-12
@@ -149,11 +187,55 @@ class Scenario:
                 out[after, col] += dist.size * scale * (times_h[after] - dist.at_h)
             else:
                 # Increment over (t_{n-1}, t_n] counted from at_h: zero at t = at_h itself.
-                prev = np.concatenate([[times_h[0]], times_h[:-1]])
+                prev = np.concatenate([[prev_time_h], times_h[:-1]])
                 elapsed = np.clip(times_h - np.maximum(prev, dist.at_h), 0.0, None)
-                steps = rng.normal(size=len(times_h)) * dist.size * scale * np.sqrt(elapsed)
-                out[:, col] += np.cumsum(steps)
-        return out
+                steps = normals[walk] * dist.size * scale * np.sqrt(elapsed)
+                # Summed from the carried level, in order: chunking cannot change a bit.
+                path = np.cumsum(np.concatenate([[levels[walk]], steps]))[1:]
+                out[:, col] += path
+                if len(path):
+                    new_levels[walk] = path[-1]
+                walk += 1
+        return out, new_levels
+
+
+class ScenarioSignals:
+    """Measurement noise and disturbances of a scenario, drawn chunk by chunk, forever.
+
+    Each random source has its own generator spawned from ``seed`` (the noise, then
+    each random walk), so the samples depend on the seed only, never on how the run is
+    cut into chunks: ``next(10)`` then ``next(5)`` equals ``next(15)``.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int,
+        sample_time_h: float,
+        noise_scale: float = 1.0,
+    ) -> None:
+        self.scenario = scenario
+        self.sample_time_h = sample_time_h
+        self.noise_scale = noise_scale
+        children = np.random.SeedSequence(seed).spawn(1 + len(scenario.random_walks))
+        self._noise_rng = np.random.default_rng(children[0])
+        self._walk_rngs = [np.random.default_rng(c) for c in children[1:]]
+        self._std = scenario.noise_std(noise_scale)
+        self._levels = np.zeros(len(self._walk_rngs))
+        self.n = 0
+
+    def next(self, count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Noise and disturbance, each (count, n_cv), for the next ``count`` samples."""
+        n0 = self.n
+        times = (n0 + np.arange(count)).astype(float) * self.sample_time_h
+        prev = (n0 - 1) * self.sample_time_h if n0 > 0 else 0.0
+        noise = self._noise_rng.normal(size=(count, len(CV_NAMES))) * self._std
+        normals = [rng.normal(size=count) for rng in self._walk_rngs]
+        disturbance, self._levels = self.scenario.disturbance_chunk(
+            times, prev, self._levels, normals, self.noise_scale
+        )
+        self.n = n0 + count
+        return noise, disturbance
 
 
 def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:

@@ -1,0 +1,316 @@
+"""``mpm sim``: a plant under MPC publishing its streams over Zenoh, sample by sample.
+
+One key per signal (``<prefix>/<plant>/{mv,cv,sp}/<NAME>``, reliable, blocking
+congestion control, timestamped), the active model on ``.../model`` (put on start and
+on every change, and answered as a queryable), a bounded ``.../history`` queryable
+standing in for the site historian, a liveliness token ``.../alive/controller``, and
+approved models taken from ``.../model/approved`` and applied at a sample boundary
+(events on ``.../model/events``).
+
+Zenoh callbacks only put what they receive on one queue; the main loop answers
+queries, checks approvals and steps the plant. Signals only set a flag, so SIGINT and
+SIGTERM end the run within a sample (at most 0.1 s when paced) and the session is
+closed on the way out. Lines on stdout are JSON objects, one per event; the first is
+``{"event": "ready", ...}`` once everything is declared.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any, Literal, TextIO
+
+import zenoh
+
+from monitor.service.payload import (
+    SCHEMA_VERSION,
+    ApprovedModel,
+    ControllerEvent,
+    PayloadError,
+    decode_approved,
+    encode_event,
+    encode_history,
+    encode_model,
+    encode_sample,
+)
+from monitor.service.transport import Keys, ZenohSettings, keys, open_session
+from sim.live import LiveLoop
+
+__all__ = ["SimOptions", "SimPublisher"]
+
+POLL_S = 0.1
+"""Longest wait of the main loop between looks at the stop flag (s)."""
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How ``mpm sim`` runs (see ``mpm sim --help``).
+
+    ``speed`` is the plant-time-to-wall-time ratio (1 = real time, 10 s a sample);
+    ``None`` runs as fast as the subscribers keep up. ``duration_h`` ``None`` runs
+    until a signal. ``history_h`` bounds what the history queryable serves.
+    """
+
+    plant: str = "mill"
+    speed: float | None = None
+    duration_h: float | None = None
+    history_h: float = 24.0
+    wait_for_subscribers: bool = False
+    linger: bool = False
+
+
+def _history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
+    def get(name: str, default: int) -> int:
+        value = parameters.get(name)
+        if value is None or value == "":
+            return default
+        try:
+            return int(value)
+        except ValueError:
+            raise ValueError(f"{name}={value!r} is not an integer") from None
+
+    return get("from_seq", 0), get("to_seq", 2**62)
+
+
+class SimPublisher:
+    """The plant side of the live service: a :class:`~sim.live.LiveLoop` on the bus."""
+
+    def __init__(
+        self,
+        loop: LiveLoop,
+        options: SimOptions,
+        zenoh_settings: ZenohSettings,
+        *,
+        out: TextIO = sys.stdout,
+    ) -> None:
+        self.loop = loop
+        self.options = options
+        self.zenoh_settings = zenoh_settings
+        self.keys: Keys = keys(zenoh_settings.prefix, options.plant)
+        self.out = out
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.stop_reason: str | None = None
+        self.published = 0
+
+    # -- outside world --------------------------------------------------------------------
+    def emit(self, event: str, **fields: Any) -> None:
+        """One JSON line on stdout (flushed: orchestrators and tests wait on them)."""
+        self.out.write(json.dumps({"event": event, **fields}) + "\n")
+        self.out.flush()
+
+    def request_stop(self, reason: str = "signal") -> None:
+        """Ask the main loop to finish (safe from a signal handler: it only sets a flag)."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self.request_stop(signal.Signals(signum).name)
+
+    # -- main -----------------------------------------------------------------------------
+    def run(self) -> int:
+        """Run until ``duration_h`` or a signal; returns the exit code (0)."""
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            with open_session(self.zenoh_settings) as session:
+                self._serve(session)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        self.emit("stopped", reason=self.stop_reason or "duration", samples=self.loop.n)
+        return 0
+
+    def _serve(self, session: zenoh.Session) -> None:
+        k = self.keys
+        loop = self.loop
+        put = self.inbox.put
+
+        def publisher(key: str) -> zenoh.Publisher:
+            return session.declare_publisher(
+                key,
+                encoding=JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+
+        m = loop.model
+        mv_pubs = [publisher(k.mv(name)) for name in m.mv_names]
+        cv_pubs = [publisher(k.cv(name)) for name in m.cv_names]
+        sp_pubs = [publisher(k.sp(name)) for name in m.cv_names]
+        model_pub = publisher(k.model)
+        event_pub = publisher(k.events)
+        session.declare_queryable(k.model, lambda q: put(("model", q)), complete=True)
+        session.declare_queryable(k.history, lambda q: put(("history", q)), complete=True)
+        session.declare_subscriber(k.approved, lambda s: put(("approved", s.payload.to_bytes())))
+        token = session.liveliness().declare_token(k.alive_controller)
+        model_pub.put(encode_model(loop.model_message()), timestamp=session.new_timestamp())
+        self.emit(
+            "ready",
+            plant=self.options.plant,
+            prefix=self.zenoh_settings.prefix,
+            scenario=loop.scenario.name,
+            model_version=loop.version,
+            listen=list(self.zenoh_settings.listen),
+            connect=list(self.zenoh_settings.connect),
+            zid=str(session.zid()),
+            sample_time_h=loop.sample_time_h,
+        )
+        try:
+            if self.options.wait_for_subscribers:
+                signal_pubs = mv_pubs + cv_pubs + sp_pubs
+                while self.stop_reason is None and not all(_matching(p) for p in signal_pubs):
+                    self._handle_inbox(session, model_pub, event_pub, timeout=0.01)
+            self._run_samples(session, mv_pubs, cv_pubs, sp_pubs, model_pub, event_pub)
+            if self.options.linger and self.stop_reason is None:
+                self.emit("done", samples=loop.n)
+                while self.stop_reason is None:
+                    self._handle_inbox(session, model_pub, event_pub, timeout=POLL_S)
+        finally:
+            token.undeclare()
+            self._drain_queries()
+
+    def _run_samples(
+        self,
+        session: zenoh.Session,
+        mv_pubs: list[zenoh.Publisher],
+        cv_pubs: list[zenoh.Publisher],
+        sp_pubs: list[zenoh.Publisher],
+        model_pub: zenoh.Publisher,
+        event_pub: zenoh.Publisher,
+    ) -> None:
+        loop = self.loop
+        T = loop.sample_time_h
+        total = None if self.options.duration_h is None else round(self.options.duration_h / T)
+        period = None if self.options.speed is None else T * 3600.0 / self.options.speed
+        start = time.monotonic()
+        inbox = self.inbox
+        new_ts = session.new_timestamp
+        while self.stop_reason is None and (total is None or loop.n < total):
+            if period is not None:
+                wait = start + loop.n * period - time.monotonic()
+                if wait > 0:
+                    self._handle_inbox(session, model_pub, event_pub, timeout=min(wait, POLL_S))
+                    continue
+            if not inbox.empty():
+                self._handle_inbox(session, model_pub, event_pub, timeout=None)
+            n, y, u, r = loop.step()
+            t_h = loop.time_of(n)
+            ts = new_ts()
+            for pubs, values in ((cv_pubs, y), (mv_pubs, u), (sp_pubs, r)):
+                for pub, value in zip(pubs, values, strict=True):
+                    pub.put(encode_sample(n, t_h, float(value)), timestamp=ts)
+            self.published += 9
+
+    # -- inbox ------------------------------------------------------------------------------
+    def _handle_inbox(
+        self,
+        session: zenoh.Session,
+        model_pub: zenoh.Publisher,
+        event_pub: zenoh.Publisher,
+        timeout: float | None,
+    ) -> None:
+        """Handle what the callbacks queued: wait up to ``timeout`` for the first item."""
+        handlers: dict[str, Callable[[Any], None]] = {
+            "model": self._answer_model,
+            "history": self._answer_history,
+            "approved": lambda raw: self._on_approved(session, raw, model_pub, event_pub),
+        }
+        try:
+            kind, item = self.inbox.get(timeout=timeout) if timeout else self.inbox.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            handlers[kind](item)
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+
+    def _answer_model(self, query: zenoh.Query) -> None:
+        with query:
+            query.reply(self.keys.model, encode_model(self.loop.model_message()), encoding=JSON)
+
+    def _answer_history(self, query: zenoh.Query) -> None:
+        with query:
+            try:
+                lo, hi = _history_range(query.parameters)
+            except ValueError as err:
+                query.reply_err(f"history: {err}")
+                return
+            cap = max(1, round(self.options.history_h / self.loop.sample_time_h))
+            reply = self.loop.history(lo, hi, cap)
+            query.reply(self.keys.history, encode_history(reply), encoding=JSON)
+
+    def _on_approved(
+        self,
+        session: zenoh.Session,
+        raw: bytes,
+        model_pub: zenoh.Publisher,
+        event_pub: zenoh.Publisher,
+    ) -> None:
+        loop = self.loop
+        proposal_id: str | None = None
+        approved: ApprovedModel | None
+        reason: str | None
+        try:
+            approved = decode_approved(raw)
+            proposal_id = approved.proposal_id
+            reason = loop.check(approved)
+        except PayloadError as err:
+            approved = None
+            proposal_id = _proposal_id_of(raw)
+            reason = f"{err.reason}: {err.detail}"
+        kind: Literal["applied", "refused"]
+        if approved is None or reason is not None:
+            kind = "refused"
+            version = loop.version
+            reason = reason or "refused"
+        else:
+            applied = loop.apply(approved)
+            version = applied.model.version
+            model_pub.put(encode_model(loop.model_message()), timestamp=session.new_timestamp())
+            kind, reason = "applied", f"redesigned from sample {applied.active_from_seq}"
+        event = ControllerEvent(
+            schema=SCHEMA_VERSION,
+            plant=self.options.plant,
+            kind=kind,
+            proposal_id=proposal_id,
+            version=version,
+            reason=reason,
+            t_h=loop.time_of(loop.n),
+            seq=loop.n,
+        )
+        event_pub.put(encode_event(event), timestamp=session.new_timestamp())
+        self.emit(kind, proposal_id=proposal_id, version=version, reason=reason, seq=loop.n)
+
+    def _drain_queries(self) -> None:
+        """Finish the queries still queued at shutdown (each must be finalised)."""
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if kind in ("model", "history"):
+                with item:
+                    item.reply_err("controller shutting down")
+
+
+def _matching(pub: zenoh.Publisher) -> bool:
+    """Whether ``pub`` has a subscriber (``matching_status`` is an object, not a bool)."""
+    return bool(pub.matching_status.matching)  # type: ignore[attr-defined]
+
+
+def _proposal_id_of(raw: bytes) -> str | None:
+    """Best-effort proposal id of an approval that failed to decode (for the event)."""
+    try:
+        data = json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    value = data.get("proposal_id") if isinstance(data, dict) else None
+    return value if isinstance(value, str) else None
