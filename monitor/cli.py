@@ -13,6 +13,7 @@ from typing import NoReturn, cast
 
 from monitor import __version__
 from monitor.compare import add_compare_command
+from monitor.deploy_cli import add_certs_command, add_router_command, add_router_config_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 from monitor.service.commands import add_gate_command, add_monitor_command
@@ -214,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_monitor_command(sub)
     add_gate_command(sub)
     add_sim_command(sub)
+    add_router_command(sub)
+    add_router_config_command(sub)
+    add_certs_command(sub)
     return parser
 
 
