@@ -8,7 +8,7 @@ stream), ``scheduler`` (when a window is worth analysing, and how its verdict is
 gated), ``daemon`` (the Zenoh glue and the analysis worker), ``store`` (SQLite),
 ``gate`` (proposals, approvals, rejections) and ``status`` (``mpm status``);
 deployment: ``router`` and ``router_config`` (``mpm router``, ``mpm router-config``) and
-``certs`` (test certificates). The
-daemon runs the same :class:`~monitor.window.Window` and
-:class:`~monitor.analysis.Analysis` objects as the offline study.
+``certs`` (test certificates). The daemon runs the same
+:class:`~monitor.window.Window` and :class:`~monitor.analysis.Analysis` objects as the
+offline study.
 """
