@@ -221,7 +221,7 @@ def compare_detectors(
     ``scenarios`` are bundled names or paths. An unknown detector raises
     :class:`PluginError` and a bad plugin option :class:`ConfigError`, both before
     anything is simulated; a detector whose factory or run fails is recorded in its
-    rows. ``progress`` gets one line per scenario.
+    rows. ``progress`` is called once per scenario and seed (both runs done).
     """
     from monitor.plugin_manager import get_plugin_manager
     from monitor.study import run_streams, simulate_run
@@ -265,9 +265,8 @@ def compare_detectors(
                 truth = truth_for(scenario, run)
                 blank = ComparisonRecord(scenario.name, seed, run, "", (), truth, False, 0.0)
                 records += _detect_all(window, check.check, built, blank)
-        if progress is not None:
-            runs = len(seeds) * len(COMPARED_RUNS)
-            progress(f"{scenario.name}: {runs} runs in {time.perf_counter() - t0:.1f} s")
+            if progress is not None:
+                progress(f"{scenario.name} seed {seed} ({time.perf_counter() - t0:.1f} s)")
     return ComparisonResult(
         detectors=names,
         scenarios=tuple(loaded),
@@ -330,18 +329,21 @@ def add_compare_command(
 
 def run_compare_command(args: argparse.Namespace) -> int:
     """Run the comparison; the table (or JSON) on stdout, progress on stderr. Exit code 0."""
+    from monitor.analysis import check_plugin_tables
     from monitor.config import load_config
+    from monitor.output import dumps
+    from monitor.progress import Progress
     from sim.scenario import bundled_scenarios
-
-    def progress(line: str) -> None:
-        sys.stderr.write(line + "\n")
 
     scenarios = _names(args.scenarios) if args.scenarios else bundled_scenarios()
     config = load_config(args.config)
-    result = compare_detectors(
-        _names(args.detectors), scenarios, args.seeds, config, progress=progress
-    )
-    text = json.dumps(result.as_dict(), indent=2) if args.json else result.to_markdown()
+    check_plugin_tables(config.analysis, source=config.source)
+    total = len(scenarios) * len(args.seeds)
+    with Progress("mpm compare", total) as bar:
+        result = compare_detectors(
+            _names(args.detectors), scenarios, args.seeds, config, progress=bar
+        )
+    text = dumps(result.as_dict()) if args.json else result.to_markdown()
     sys.stdout.write(text + "\n")
-    progress(f"{len(result.records)} detections; wall {result.wall_s:.1f} s")
+    sys.stderr.write(f"{len(result.records)} detections; wall {result.wall_s:.1f} s\n")
     return 0

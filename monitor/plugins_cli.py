@@ -5,10 +5,12 @@ command prints a listing (or one JSON object with ``--json``) built by
 :func:`plugins_report`, a pure function of a :class:`~monitor.plugin_manager.PluginHost`
 and the ``[analysis]`` table, so it is testable without a subprocess.
 
-Exit code: 0 when every plugin loaded and registered cleanly; 1 when any failure was
-recorded, so that a deployment check (``mpm plugins || alert``) catches a broken
-install. A bad ``--config`` raises :class:`~monitor.errors.ConfigError`, which ``mpm``
-maps to 2 like every other command.
+Exit code: 0 when every plugin loaded and registered cleanly and the configuration's
+selection and plugin tables are all usable; 1 when any failure or configuration
+problem was recorded (a selected detector no plugin provides, a table for an
+unregistered plugin, an option a plugin rejects), so that a deployment check (``mpm
+plugins || alert``) catches a broken install. A malformed ``--config`` file raises
+:class:`~monitor.errors.ConfigError`, which ``mpm`` maps to 2 like every other command.
 
 Plugins are imported only when the command runs, never when the subcommand is added,
 so a broken plugin cannot break ``mpm --help`` or the other commands.
@@ -60,7 +62,7 @@ def run_plugins_command(args: argparse.Namespace) -> int:
     report = plugins_report(get_plugin_manager(), config.analysis, config.source)
     text = json.dumps(report, indent=2) if args.json else format_report(report)
     sys.stdout.write(text + "\n")
-    return 1 if report["failures"] else 0
+    return 0 if report["ok"] else 1
 
 
 def configured_names(analysis: AnalysisConfig) -> dict[Kind, str | None]:
@@ -108,14 +110,42 @@ def plugins_report(host: PluginHost, analysis: AnalysisConfig, source: str) -> d
         }
         for kind, name in selected.items()
     }
+    problems = [
+        f"{source}: analysis.{_SELECTORS[kind]}: no {_LABELS[kind]} named {sel['name']!r}"
+        for kind, sel in configured.items()
+        if sel["name"] is not None and sel["plugin"] is None
+    ]
+    problems.extend(_table_problems(host, analysis, source))
     failures = [f.as_dict() for f in host.failures]
     return {
         "config": source,
-        "ok": not failures,
+        "ok": not failures and not problems,
         "plugins": plugins,
         "configured": configured,
+        "config_problems": problems,
         "failures": failures,
     }
+
+
+_SELECTORS = {"excitation_check": "excitation", "detector": "detector", "updater": "updater"}
+
+
+def _table_problems(host: PluginHost, analysis: AnalysisConfig, source: str) -> list[str]:
+    """Every plugin table's problem (unregistered plugin, rejected option), one per table."""
+    from dataclasses import replace
+
+    from monitor.analysis import check_plugin_tables
+    from monitor.errors import ConfigError
+
+    problems = []
+    for kind, tables in analysis.options.items():
+        for name, options in tables.items():
+            one = replace(analysis, options={kind: {name: options}})
+            try:
+                check_plugin_tables(one, host, source=source)
+            except ConfigError as err:
+                problems.append(str(err))
+    return problems
 
 
 def format_report(report: Mapping[str, Any]) -> str:
@@ -142,6 +172,9 @@ def format_report(report: Mapping[str, Any]) -> str:
         else:
             where = f"from plugin {sel['plugin']}"
         lines.append(f"  {_LABELS[kind]:16s} {sel['name'] or '-'}  ({where})")
+    problems = report["config_problems"]
+    lines.append(f"configuration problems ({len(problems)}):" if problems else "problems: none")
+    lines.extend(f"  {p}" for p in problems)
     failures = report["failures"]
     lines.append(f"failures ({len(failures)}):" if failures else "failures: none")
     lines.extend(f"  {f['plugin']} [{f['stage']}] {f['error']}" for f in failures)
