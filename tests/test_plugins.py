@@ -403,9 +403,13 @@ def flatline_config(tmp_path: Path) -> Path:
 def test_plugins_json_lists_provenance_and_selection(
     flatline_config: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert run_plugins(["plugins", "--json", "--config", str(flatline_config)]) == 0
+    # Only flatline is installed here: the configuration's excitation check and updater
+    # (the bundled defaults) are missing, a configuration problem (exit 1), not a failure.
+    assert run_plugins(["plugins", "--json", "--config", str(flatline_config)]) == 1
     report = json.loads(capsys.readouterr().out)
-    assert report["ok"] is True and report["failures"] == []
+    assert report["ok"] is False and report["failures"] == []
+    assert any("analysis.updater: no updater named 'sqp'" in p for p in report["config_problems"])
+    assert not any("analysis.detector:" in p for p in report["config_problems"])
     [row] = report["plugins"]
     assert (row["name"], row["distribution"], row["version"], row["module"]) == (
         "flatline",
