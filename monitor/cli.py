@@ -102,11 +102,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
             progress=bar,
         )
     text = dumps(result.report)
+    if args.out:
+        write_text(args.out, text + "\n")
     if args.json:
         print(text)
         return 0
-    if args.out:
-        write_text(args.out, text + "\n")
     print(study_summary(result.report))
     if args.out:
         print(f"report written to {args.out}")
