@@ -20,6 +20,7 @@ from monitor.service.commands import add_gate_command, add_monitor_command
 from monitor.sim_cli import add_sim_command
 from monitor.threads import limit_threads
 from sim import limits
+from monitor.review.options import add_review_arguments, review_sinks, review_study
 
 __all__ = ["main"]
 
@@ -85,6 +86,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     if overrides:
         config = replace(config, analysis=replace(config.analysis, **overrides))
     scenario = load_scenario(args.scenario)
+    review = review_sinks(args)
     from monitor.analysis import build_analysis
 
     analysis = build_analysis(
@@ -101,15 +103,18 @@ def _cmd_study(args: argparse.Namespace) -> int:
             analysis=analysis,
             progress=bar,
         )
+    finish_review = review_study(review, result)
     text = dumps(result.report)
     if args.out:
         write_text(args.out, text + "\n")
     if args.json:
         print(text)
+        finish_review()
         return 0
     print(study_summary(result.report))
     if args.out:
         print(f"report written to {args.out}")
+    finish_review()
     return 0
 
 
@@ -194,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the JSON report on stdout instead of a summary"
     )
     study.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_review_arguments(study)
     study.set_defaults(func=_cmd_study)
 
     bench = sub.add_parser("bench", help="benchmark the MPC step and a whole study (medians)")
