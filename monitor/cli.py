@@ -16,11 +16,11 @@ from monitor.compare import add_compare_command
 from monitor.deploy_cli import add_certs_command, add_router_command, add_router_config_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
+from monitor.review.options import add_review_arguments, review_sinks, review_study
 from monitor.service.commands import add_gate_command, add_monitor_command
 from monitor.sim_cli import add_sim_command
 from monitor.threads import limit_threads
 from sim import limits
-from monitor.review.options import add_review_arguments, review_sinks, review_study
 
 __all__ = ["main"]
 
