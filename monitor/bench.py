@@ -7,6 +7,8 @@
 * Each detector on a 5 h window (``gain-g21``) and each updater on the flagged
   elements of ``gain-g21`` (one gain) and ``g11-multi`` (gain, pole and delay).
 * One whole ``mpm study gain-g21``, repeated, median wall time.
+* ``mpm sim --speed max`` publishing to a subscriber in another process over loopback
+  (:mod:`monitor.service.sim_bench`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from threadpoolctl import threadpool_info
 
 from monitor.config import Config
 from monitor.plugin_manager import get_plugin_manager
+from monitor.service.sim_bench import sim_publish_rate
 from monitor.study import run_streams, run_study, simulate_run
 from monitor.window import Window
 from sim.model import paper_model
@@ -146,9 +149,10 @@ def run_bench(
 ) -> dict[str, Any]:
     """All benchmark figures as one JSON-ready object.
 
-    ``progress`` is called after each of four stages: the MPC steps, detection and
-    updates, the whole studies, and the end. ``blas_threads`` records the BLAS
-    libraries loaded and their thread counts, so a figure says what it ran with.
+    ``progress`` is called after each of five stages: the MPC steps, detection and
+    updates, the whole studies, the simulator's publish rate, and the end.
+    ``blas_threads`` records the BLAS libraries loaded and their thread counts, so a
+    figure says what it ran with.
     """
     tell = progress or (lambda _stage: None)
     mpc = _mpc_closed_loop(config, steps, warmup, seed)
@@ -163,6 +167,8 @@ def run_bench(
         run_study(scenario, config)
         walls.append(time.perf_counter() - t0)
     tell(f"{study_repeats} studies")
+    publish = sim_publish_rate()
+    tell("mpm sim publish rate")
     limits = threadpool_info()
     blas = sorted({f"{lib['internal_api']} {lib['num_threads']}" for lib in limits})
     tell("done")
@@ -180,4 +186,5 @@ def run_bench(
         "update_s_by_scenario": analysis["update_s"],
         "study_wall_s": statistics.median(walls),
         "study_repeats": study_repeats,
+        **publish,
     }

@@ -154,11 +154,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"mpm study gain-g21: median wall {result['study_wall_s']:.2f} s "
         f"over {result['study_repeats']} runs"
     )
+    print(
+        f"mpm sim --speed max to one subscriber (loopback, another process): median "
+        f"{result['sim_publish_samples_per_s']:.0f} samples/s "
+        f"({result['sim_publish_values_per_s']:.0f} values/s)"
+    )
     print(f"BLAS threads: {result['blas_threads']}")
     return 0
 
 
-BENCH_STAGES = 4
+BENCH_STAGES = 5
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:

@@ -32,3 +32,5 @@ def test_bench_json_has_the_promised_fields() -> None:
     assert set(bench["update_s"]) == {"sqp", "closed_loop_id"}
     assert all(v > 0 for v in bench["update_s"].values())
     assert bench["study_wall_s"] > 0
+    rate = bench["sim_publish_samples_per_s"]
+    assert rate > 0 and bench["sim_publish_values_per_s"] == 9 * rate
