@@ -48,10 +48,12 @@ class LivePlant:
     last_sample_wall: float = 0.0
     last_sample_ts: float | None = None
     resume_analysed: int = -1
+    backfilling: bool = False
 
     @property
     def ready(self) -> bool:
-        return self.streams is not None
+        """Built and backfilled: live samples go straight into the ring."""
+        return self.streams is not None and not self.backfilling
 
     # -- callback thread ---------------------------------------------------------------
 
@@ -62,7 +64,7 @@ class LivePlant:
             self.last_sample_wall = time.time()
             if ts is not None:
                 self.last_sample_ts = ts
-            if self.streams is None:
+            if self.streams is None or self.backfilling:
                 if len(self.pending) == self.pending.maxlen:
                     self.early_drops["not_ready"] += 1
                 self.pending.append((signal, payload))
@@ -103,6 +105,7 @@ class LivePlant:
         self.schedule, self.model = sch, model
         with self.lock:
             self.streams = streams
+            self.backfilling = True  # live samples wait in `pending` until replay_pending
         return first
 
     def history_rows(self, history: HistoryReply) -> np.ndarray:
@@ -118,11 +121,13 @@ class LivePlant:
         return np.column_stack(cols) if cols else np.empty((n, 0))
 
     def replay_pending(self) -> None:
+        """Offer the samples kept aside during the backfill; live ingest resumes."""
         with self.lock:
             items = list(self.pending)
             self.pending.clear()
             for signal, payload in items:
                 self._offer(signal, signal.partition("/")[2], payload, count_old=False)
+            self.backfilling = False
 
     def health(self) -> dict[str, Any]:
         with self.lock:

@@ -192,7 +192,9 @@ class Store:
         except OSError as err:
             raise StoreError(f"{self.dir}: cannot create the state directory: {err}") from err
         self.path = self.dir / DB_NAME
-        self.conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+        self.conn = sqlite3.connect(
+            self.path, timeout=10.0, isolation_level=None, check_same_thread=False
+        )
         self.conn.row_factory = sqlite3.Row
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA busy_timeout=10000")
