@@ -1,4 +1,4 @@
-"""Closed-loop performance figures the study reports (SPEC section 5)."""
+"""Closed-loop performance figures the study reports (README "Report format")."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Plugins register *specs* (name plus factory) at start-up through the hooks in
 :mod:`monitor.hookspecs`; the host builds the objects once from configuration and
 the analysis loop calls them directly. Results are plain dataclasses that turn into
-the report's JSON (SPEC section 5) with ``as_dict``.
+the report's JSON with ``as_dict``.
 """
 
 from __future__ import annotations

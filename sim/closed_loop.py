@@ -97,7 +97,7 @@ def step_test(
     at_h: float = 1.0,
     duration_h: float = 10.0,
 ) -> Trajectory:
-    """Noise-free, disturbance-free closed-loop set-point step (SPEC section 5)."""
+    """Noise-free, disturbance-free closed-loop set-point step (gives ``load_settling_h``)."""
     t_h = sample_times(duration_h, controller_model.sample_time_h)
     zeros = np.zeros((len(t_h), plant_model.shape[0]))
     plant = LinearPlant(plant_model, operating_point, zeros, zeros)

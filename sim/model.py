@@ -4,7 +4,7 @@ Element ``gij`` maps MV ``j`` to CV ``i`` as ``k / (s + a) * exp(-th s)`` with t
 hours. The paper's milling-circuit model (its eq. 15-17) is :func:`paper_model`; rows
 2 and 3 are near-integrators (``a = 1e-6``).
 
-Discretisation is exact (zero-order hold with a fractional delay, SPEC section 1),
+Discretisation is exact (zero-order hold with a fractional delay),
 so a delay of 3.996 samples stays 3.996 samples.
 """
 
@@ -106,7 +106,7 @@ class Element:
     def discretise(self, T: float = SAMPLE_TIME_H) -> DiscreteElement:
         """Exact zero-order-hold discretisation with a fractional delay.
 
-        With ``d = floor(th/T)`` and ``tau = th - d T`` (SPEC section 1)::
+        With ``d = floor(th/T)`` and ``tau = th - d T``::
 
             p  = exp(-a T)
             b1 = (k/a) (1 - exp(-a (T - tau)))

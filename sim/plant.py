@@ -1,7 +1,7 @@
 """The simulated plant: a (perturbed) model matrix plus noise and disturbances.
 
 The plant keeps its true noise-free output separately from what it reports, so a
-study can judge CV bounds on the noise-free signal (SPEC section 2) while the
+study can judge CV bounds on the noise-free signal while the
 controller and the monitor see only the measurement. A study hands it the noise and
 disturbances of a fixed run; the live simulator appends them chunk by chunk
 (:meth:`LinearPlant.extend`) and runs for as long as it is asked to.

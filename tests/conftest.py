@@ -15,7 +15,12 @@ os.environ.setdefault("RERUN", "off")
 
 from monitor.config import Config, load_config
 from monitor.study import StudyResult, run_study
+from monitor.threads import limit_threads
 from sim.scenario import load_scenario
+
+# Like the CLI: one BLAS/OpenMP thread unless MPM_BLAS_THREADS says otherwise (the
+# suite is small dense problems; see monitor/threads.py).
+limit_threads()
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Exact ZOH discretisation with fractional delays (SPEC section 1).
+"""Exact ZOH discretisation with fractional delays.
 
 Reference: the continuous step response of ``k/(s+a) exp(-th s)``,
 

@@ -1,4 +1,4 @@
-"""Localisation by the default detector (SPEC section 8): bundled scenarios, seeds 101-105.
+"""Localisation by the default detector : bundled scenarios, seeds 101-105.
 
 Windows are simulated exactly as ``mpm study`` does (same seeding, same closed loop)
 and cached per module; the detector sees only the window and the model.

@@ -1,4 +1,4 @@
-"""The MPC of SPEC section 2: hard MV bounds, soft CV bounds, back ends, fast path, offset.
+"""The MPC: hard MV bounds, soft CV bounds, back ends, fast path, offset.
 
 Closed loops use the paper's plant = model (``sim.plant.LinearPlant``), noise drawn from
 an explicit ``np.random.default_rng(seed)``, and the paper's LOAD set-point step

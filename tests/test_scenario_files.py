@@ -1,4 +1,4 @@
-"""Scenario files (SPEC section 4): bundled scenarios, strict loading, signal semantics."""
+"""Scenario files: bundled scenarios, strict loading, signal semantics."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from sim.scenario import Mismatch, Scenario, bundled_scenarios, load_scenario, p
 
 T = SAMPLE_TIME_H
 
-# SPEC section 4's table: the bundled files and the elements each one perturbs.
-SPEC_TRUTH = {
+# The bundled files and the elements each one perturbs.
+BUNDLED_TRUTH = {
     "nominal": [],
     "tau-g21-g23": ["g21", "g23"],
     "gain-g21": ["g21"],
@@ -68,16 +68,16 @@ def _bundled_file(name: str) -> Path:
 
 
 def test_bundled_names_are_the_spec_table() -> None:
-    assert sorted(bundled_scenarios()) == sorted(SPEC_TRUTH)
+    assert sorted(bundled_scenarios()) == sorted(BUNDLED_TRUTH)
 
 
-@pytest.mark.parametrize("name", sorted(SPEC_TRUTH))
+@pytest.mark.parametrize("name", sorted(BUNDLED_TRUTH))
 def test_bundled_scenario_loads(name: str) -> None:
     sc = load_scenario(name)
     assert sc.name == name
     assert sc.duration_h > 0
     assert isinstance(sc.seed, int)
-    assert sc.mismatched_elements == SPEC_TRUTH[name]
+    assert sc.mismatched_elements == BUNDLED_TRUTH[name]
     # "every bundled scenario states its noise"
     raw = tomllib.loads(_bundled_file(name).read_text())
     assert isinstance(raw.get("noise"), dict) and raw["noise"]
@@ -87,7 +87,7 @@ def test_bundled_scenario_loads(name: str) -> None:
     assert plant.shape == (3, 3)
 
 
-@pytest.mark.parametrize("name", sorted(SPEC_TRUTH))
+@pytest.mark.parametrize("name", sorted(BUNDLED_TRUTH))
 def test_load_by_name_and_by_path_agree(name: str, tmp_path: Path) -> None:
     by_name = load_scenario(name)
     copy = tmp_path / f"{name}.toml"
@@ -112,7 +112,7 @@ def test_perturbed_parameters_match_spec_table() -> None:
     tau = load_scenario("tau-g21-g23").plant_model(model)
     sig4(tau["g21"].k, 5.500e-4)
     sig4(tau["g23"].k, -1.0692e-3)
-    # time_constant keeps the static gain k/a (SPEC section 4)
+    # time_constant keeps the static gain k/a (README "Scenario files")
     for e in ("g21", "g23"):
         assert tau[e].k / tau[e].a == pytest.approx(model[e].k / model[e].a, rel=1e-12)
         assert tau[e].th == model[e].th
@@ -130,7 +130,7 @@ def test_perturbed_parameters_match_spec_table() -> None:
     sig4(noexc.plant_model(model)["g21"].k, 1.0725e-3)
     assert noexc.setpoints == ()  # "no set-point change"
 
-    for name, truth in SPEC_TRUTH.items():
+    for name, truth in BUNDLED_TRUTH.items():
         plant = load_scenario(name).plant_model(model)
         for e in ELEMENT_NAMES:
             if e not in truth:
@@ -287,7 +287,7 @@ def test_unknown_bundled_name_lists_bundled_names() -> None:
         load_scenario("gain-g12")
     msg = str(info.value)
     assert "gain-g12" in msg
-    for name in SPEC_TRUTH:
+    for name in BUNDLED_TRUTH:
         assert name in msg, msg
 
 

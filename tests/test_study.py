@@ -21,7 +21,7 @@ LOAD = CV_NAMES.index("LOAD")
 
 
 def settling_or_inf(value: float | None) -> float:
-    """SPEC section 5: null reads as 'more than 9 h'."""
+    """Null reads as 'more than 9 h'."""
     return float("inf") if value is None else value
 
 

@@ -1,4 +1,4 @@
-"""The element updaters ``sqp`` and ``closed_loop_id`` (SPEC sections 4, 5 and 8).
+"""The element updaters ``sqp`` and ``closed_loop_id``.
 
 Windows are the study's own: the mismatch run of a scenario (plant = the scenario's
 perturbed model, controller = the paper's model), with the randomness the study uses
@@ -43,7 +43,7 @@ FACTORIES: dict[str, Callable[..., Updater]] = {
     "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
 }
 CASES = {"gain-g21": ["g21"], "tau-g21-g23": ["g21", "g23"], "g11-multi": ["g11"]}
-# SPEC section 4 / the issue: the true plant parameters the updaters must recover.
+# The true plant parameters the updaters must recover.
 PAPER_TRUTH = {
     ("gain-g21", "g21", "k"): 1.0725e-3,
     ("tau-g21-g23", "g21", "k"): 5.500e-4,
@@ -52,7 +52,7 @@ PAPER_TRUTH = {
     ("g11-multi", "g11", "a"): 0.47056,
     ("g11-multi", "g11", "th"): 0.01221,
 }
-NOISE_FREE_TOL = {"k": 0.005, "a": 0.005, "th": 0.02}  # SPEC section 8
+NOISE_FREE_TOL = {"k": 0.005, "a": 0.005, "th": 0.02}
 RANDOM_WALK_SCENARIO = """
 name = "gain-g21-load-walk"
 duration_h = 5.0
@@ -433,7 +433,7 @@ def test_result_is_report_ready_json(update, updater):
 
 
 def test_updates_are_fast(update):
-    """SPEC section 8 sets 2 s per update (a benchmark target, measured in the report);
+    """The README sets 2 s per update (a benchmark target, measured in the report);
     this only guards against an order-of-magnitude slip such as a per-sample loop."""
     times = [update(u, sc, seed, 1.0)[1] for u in UPDATERS for sc in CASES for seed in SEEDS]
     assert max(times) < 10.0
