@@ -1,4 +1,5 @@
-# The same checks as CI (.ci/run), run on every commit: `pre-commit install` once.
+# The same checks as CI (.ci/run), on the whole tree, on every commit: `pre-commit install`
+# once. Each hook runs exactly CI's command.
 # They run in the project's own environment (language: system), so the ruff and mypy
 # versions and the mypy configuration are exactly those `pip install -e ".[test]"` gives.
 repos:
@@ -6,17 +7,19 @@ repos:
     hooks:
       - id: ruff-check
         name: ruff check
-        entry: ruff check --force-exclude
+        entry: ruff check .
         language: system
-        types_or: [python, pyi]
+        pass_filenames: false
+        always_run: true
       - id: ruff-format
         name: ruff format --check
-        entry: ruff format --check --force-exclude
+        entry: ruff format --check .
         language: system
-        types_or: [python, pyi]
+        pass_filenames: false
+        always_run: true
       - id: mypy
         name: mypy
         entry: mypy
         language: system
         pass_filenames: false
-        types_or: [python, pyi]
+        always_run: true
