@@ -155,6 +155,15 @@ class Lines:
             return sum(1 for i in self.items if pred(i))
 
 
+def reap(proc: subprocess.Popen[str]) -> None:
+    """Kill ``proc`` if it still runs, wait for it and close its pipe."""
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(5)
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
 def start_monitor(state_dir: Path, connect: str, *extra: str) -> tuple[subprocess.Popen, Lines]:
     """``mpm monitor`` as a real process; returns it once its readiness line is out."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}

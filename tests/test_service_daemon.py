@@ -109,3 +109,37 @@ def test_gain_g21_stream_and_late_join_give_the_same_verdicts(
         if late is not None:
             late.close()
         plant.close()
+
+
+def test_one_monitor_serves_four_plants_without_mixing(
+    bus: tuple[str, Any], tmp_path: Path, config: Any
+) -> None:
+    endpoint, session = bus
+    truth = {
+        "a": ("gain-g21", {"g21"}),
+        "b": ("nominal", set()),
+        "c": ("tau-g21-g23", {"g21", "g23"}),
+        "d": ("g11-multi", {"g11"}),
+    }
+    plants = {
+        pid: RecordedPlant(session, pid, trajectory_rows(sc)) for pid, (sc, _) in truth.items()
+    }
+    mon = Running(endpoint, tmp_path, config)
+    try:
+        wait_for(lambda: all(p in mon.daemon.plants and mon.daemon.plants[p].ready for p in truth))
+        for plant in plants.values():
+            plant.publish(1800)
+        wait_for(lambda: len(mon.sink.verdicts) >= 16, timeout=90, what="16 verdicts")
+        for pid, (_, expected) in truth.items():
+            mine = [v for v in mon.sink.verdicts if v["plant"] == pid]
+            assert [v["window"]["to_seq"] for v in mine] == [540, 900, 1260, 1620]
+            for v in mine:
+                check_verdict(v, expected)
+                assert set(v["flagged"]) == expected, (pid, v["flagged"])
+            assert [p.flagged for p in mon.store.proposals(plant=pid)] == (
+                [sorted(expected)] if expected else []
+            )
+    finally:
+        mon.close()
+        for plant in plants.values():
+            plant.close()

@@ -14,7 +14,7 @@ import pytest
 
 from monitor.service.store import Store
 from monitor.service.transport import open_session
-from tests.live_helpers import RecordedPlant, hub, start_monitor, trajectory_rows
+from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
 from tests.test_service_daemon import check_verdict
 from tests.zenoh_helpers import free_endpoint
 
@@ -59,14 +59,6 @@ def stop(proc: subprocess.Popen[str]) -> float:
     proc.send_signal(signal.SIGTERM)
     proc.wait(10)
     return time.monotonic() - t0
-
-
-def reap(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait(5)
-    if proc.stdout is not None:
-        proc.stdout.close()
 
 
 def verdict_windows(state_dir: Path) -> list[dict[str, Any]]:

@@ -1,0 +1,56 @@
+"""End to end with real processes: ``mpm sim`` and ``mpm monitor --auto-approve`` over Zenoh."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from monitor.service.store import Store
+from tests.live_helpers import Lines, reap, start_monitor
+from tests.test_service_daemon import check_verdict
+from tests.zenoh_helpers import free_endpoint
+
+SIM = [sys.executable, "-m", "monitor.cli", "sim", "gain-g21", "--speed", "3000"]
+SIM += ["--duration-h", "6", "--setpoint", "3:LOAD=0.45", "--wait-for-subscribers", "--linger"]
+
+
+def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    sim = subprocess.Popen(
+        [*SIM, "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    mon = None
+    try:
+        assert sim.stdout is not None
+        sim_lines = Lines(sim.stdout)
+        sim_lines.wait(lambda i: i.get("event") == "ready")
+        mon, lines = start_monitor(tmp_path, endpoint, "--auto-approve")
+        lines.wait(lambda i: i.get("event") == "approved", timeout=60)
+        lines.wait(lambda i: i.get("event") == "verdict" and i["model_version"] == 2, timeout=60)
+        lines.wait(lambda i: i.get("event") == "verdict" and i["t_h"] >= 5.5, timeout=60)
+        verdicts = [i for i in lines.items if i.get("event") == "verdict"]
+    finally:
+        if mon is not None:
+            reap(mon)
+        reap(sim)
+    before = [v for v in verdicts if v["model_version"] == 1]
+    after = [v for v in verdicts if v["model_version"] == 2]
+    assert before and after
+    for v in before:
+        check_verdict(v, {"g21"})
+    assert before[0]["flagged"] == ["g21"]
+    for v in after:
+        check_verdict(v, set())  # the redesigned controller's model: nothing to flag
+        assert v["window"]["from_seq"] >= after[0]["window"]["from_seq"]
+    with Store(tmp_path) as store:
+        (proposal,) = store.proposals(all_states=True)
+        assert proposal.state == "applied" and proposal.applied_version == 2
+        actions = [d["action"] for d in store.decisions(proposal.id)]
+        assert actions[:2] == ["filed", "approve"] and actions[-1] == "applied"
+        assert [m["version"] for m in store.model_versions("mill")] == [1, 2]
