@@ -8,6 +8,7 @@ and client sessions on 127.0.0.1. Waits are bounded and event-driven.
 from __future__ import annotations
 
 import json
+import queue
 import socket
 import threading
 import time
@@ -205,3 +206,25 @@ def fence_queryable(receiver: zenoh.Session, inbox: Inbox, key: str) -> zenoh.Qu
         query.reply(query.key_expr, b"fence")
 
     return receiver.declare_queryable(key, answer)
+
+
+class Lines:
+    """A subprocess's stdout JSON lines, read by a thread, waited on with a bound."""
+
+    def __init__(self, stream: Any) -> None:
+        self.q: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.seen: list[dict[str, Any]] = []
+        self._t = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._t.start()
+
+    def _read(self, stream: Any) -> None:
+        for line in stream:
+            if line.startswith("{"):
+                self.q.put(json.loads(line))
+
+    def wait(self, event: str, timeout: float = 30.0) -> dict[str, Any]:
+        while True:
+            item = self.q.get(timeout=timeout)
+            self.seen.append(item)
+            if item["event"] == event:
+                return item

@@ -10,11 +10,8 @@ genuine approval is applied, once.
 
 from __future__ import annotations
 
-import json
-import queue
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +32,7 @@ from tests.secure_zenoh import (
     NAMES,
     PASSWORD,
     ZENOH_DIR,
+    Lines,
     client_config,
     free_port,
     router,
@@ -45,28 +43,6 @@ from tests.secure_zenoh import (
 
 MODEL_KEY = "mpm/mill/model"
 APPROVED_KEY = "mpm/mill/model/approved"
-
-
-class Lines:
-    """A subprocess's stdout JSON lines, read by a thread, waited on with a bound."""
-
-    def __init__(self, stream: Any) -> None:
-        self.q: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.seen: list[dict[str, Any]] = []
-        self._t = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._t.start()
-
-    def _read(self, stream: Any) -> None:
-        for line in stream:
-            if line.startswith("{"):
-                self.q.put(json.loads(line))
-
-    def wait(self, event: str, timeout: float = 30.0) -> dict[str, Any]:
-        while True:
-            item = self.q.get(timeout=timeout)
-            self.seen.append(item)
-            if item["event"] == event:
-                return item
 
 
 @pytest.fixture()
