@@ -32,7 +32,12 @@ __all__ = [
     "UpdaterSpec",
 ]
 
-VERDICTS = ("mismatch", "ok", "insufficient_excitation")
+VERDICTS = ("mismatch", "ok", "inconclusive", "insufficient_excitation")
+"""``mismatch``: material and significant; ``ok``: the window could have shown a
+material mismatch and did not; ``inconclusive``: the MVs moved but the window cannot
+judge the element (its bound is above the threshold, or another element explains the
+data as well); ``insufficient_excitation``: the element's MV failed the excitation
+check."""
 Options = Mapping[str, Any]
 
 
@@ -136,12 +141,28 @@ class DetectionResult:
     def flagged(self) -> list[str]:
         return [n for n in ELEMENT_NAMES if self.elements[n].verdict == "mismatch"]
 
+    @property
+    def inconclusive(self) -> list[str]:
+        return [n for n in ELEMENT_NAMES if self.elements[n].verdict == "inconclusive"]
+
+    @property
+    def immaterial(self) -> list[str]:
+        """Elements whose shift is significant but below the materiality threshold."""
+        return [
+            n
+            for n in ELEMENT_NAMES
+            if self.elements[n].verdict != "mismatch"
+            and self.elements[n].details.get("significant_immaterial")
+        ]
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "detector": self.detector,
             "score_meaning": self.score_meaning,
             "excitation": self.excitation.as_dict(),
             "flagged": self.flagged,
+            "inconclusive": self.inconclusive,
+            "immaterial": self.immaterial,
             "elements": {n: self.elements[n].as_dict() for n in ELEMENT_NAMES},
             "figures": dict(self.figures),
             "estimates": {k: dict(v) for k, v in self.estimates.items()},

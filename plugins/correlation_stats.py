@@ -178,7 +178,9 @@ def correlation_verdict(
     """Score, bound and verdict of one element from its residual side ``x`` and MV side ``y``.
 
     ``score`` is the largest ``|rho_xy(k)|`` over ``lags``, ``bound`` the 99 % bound at
-    that lag; "mismatch" when the score exceeds both ``threshold`` and ``bound``.
+    that lag; "mismatch" when the score exceeds both ``threshold`` and ``bound``, "ok"
+    when not and the bound is below the threshold (the window could have shown a
+    material correlation), else "inconclusive".
     """
     values = lagged_correlation(x, y, lags)
     bound = bartlett_bound(x, y, lags, max_lag=bartlett_max_lag)
@@ -186,7 +188,8 @@ def correlation_verdict(
     score, b = float(abs(values[at])), float(bound[at])
     flagged = score > threshold and score > b
     curve = Curve(list(lags), values.tolist(), bound.tolist())
-    verdict = "mismatch" if flagged else "ok"
+    # "ok" only when a correlation at the threshold would have been significant.
+    verdict = "mismatch" if flagged else ("ok" if b < threshold else "inconclusive")
     return ElementVerdict(verdict, score, b, threshold, int(lags[at]), curve, dict(details or {}))
 
 

@@ -13,7 +13,7 @@ smooth regressors did not (false-alarm rates of 7-27% at a nominal 1%).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 
 import numpy as np
@@ -27,6 +27,15 @@ Filter = Callable[[FloatArray], FloatArray]
 
 THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
 """MA coefficients tried for the drift model; 1.0 is "no drift"."""
+
+SWAP_MARGIN = 3.0
+"""Log-likelihood (BIC) lead a chosen element needs over a swap for another element of
+its row: odds of 20 to 1, "strong" evidence on Kass and Raftery's (1995) scale."""
+
+DRIFT_PENALTY = 2
+"""BIC parameters charged for the drift column: as many as the largest element block,
+so a drift and an element error compete as equals (a slow pole error and a ramp look
+alike over one set-point step)."""
 
 MAX_SHIFT = 1.5
 """Largest relative parameter shift the relinearised fit may reach (+150%)."""
@@ -73,11 +82,20 @@ class BlockStats:
 
 @dataclass(frozen=True)
 class RowSelection:
+    """The chosen elements of one row, every element's statistics, the noise model.
+
+    ``ambiguous`` maps a chosen element to the elements it could be swapped for with
+    about as good a fit; ``drift`` says whether the drift column was needed.
+    """
+
     selected: list[str]
     stats: dict[str, BlockStats]
     theta: float
     ar: FloatArray
     alpha: float
+    drift: bool = False
+    ambiguous: dict[str, list[str]] = field(default_factory=dict)
+    reference: float = 0.0
 
 
 def _ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -165,10 +183,26 @@ class _Fit:
     coef: FloatArray
     cov: FloatArray
     rss: float
+    n_nuisance: int
 
 
-def _gauss_newton(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int) -> _Fit:
-    """Fit ``e`` on a constant and ``blocks``, relinearising blocks that can be rebuilt.
+def nuisance_columns(n: int, trend: bool) -> FloatArray:
+    """The deterministic part of the disturbance model: a level and, if wanted, a drift.
+
+    The drift column is a straight line over the window (a ramp disturbance); after
+    the random-walk filter it is a constant, so ramps and random walks with drift
+    are both covered.
+    """
+    cols = [np.ones(n)]
+    if trend:
+        cols.append(np.arange(n, dtype=np.float64) / max(n - 1, 1))
+    return np.column_stack(cols)
+
+
+def _gauss_newton(
+    e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int, nuisance: FloatArray
+) -> _Fit:
+    """Fit ``e`` on the ``nuisance`` columns and ``blocks``, relinearising rebuildable blocks.
 
     Each step regresses ``e`` minus the blocks' exact output changes on their columns
     at the current shifts (whitened by ``whiten``) and moves the shifts; between steps
@@ -180,12 +214,14 @@ def _gauss_newton(e: FloatArray, blocks: list[Block], whiten: Filter, iterations
     offsets = [np.zeros(len(e)) for _ in blocks]
     relinearise = any(b.rebuild is not None for b in blocks)
     steps = iterations if relinearise else 1
+    m = nuisance.shape[1]
+    wn = whiten(nuisance)
     for step in range(steps):
-        target = whiten(e - sum(offsets))
-        X = whiten(np.hstack([np.ones((len(e), 1)), *columns]))
+        target = whiten(e - sum(offsets, np.zeros(len(e))))
+        X = np.hstack([wn, *(whiten(c) for c in columns)])
         coef, cov = _ols(target, X)
         rss = float(np.sum((target - X @ coef) ** 2))
-        start = 1
+        start = m
         for n, b in enumerate(blocks):
             width = b.X.shape[1]
             shifts[n] = shifts[n] + coef[start : start + width]
@@ -196,25 +232,14 @@ def _gauss_newton(e: FloatArray, blocks: list[Block], whiten: Filter, iterations
             if b.rebuild is not None:
                 shifts[n] = np.clip(shifts[n], -0.9, MAX_SHIFT)  # k keeps its sign, a > 0, th >= 0
                 columns[n], offsets[n] = b.rebuild(shifts[n])
-    return _Fit(shifts, columns, offsets, coef, cov, rss)
+    return _Fit(shifts, columns, offsets, coef, cov, rss, m)
 
 
-def block_stats(
-    e: FloatArray,
-    blocks: list[Block],
-    index: int,
-    alpha: float,
-    whiten: Filter | None = None,
-    iterations: int = 4,
+def _stats(
+    fit: _Fit, blocks: list[Block], index: int, alpha: float, reference: float
 ) -> BlockStats:
-    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all.
-
-    ``e`` and the blocks' columns are raw; ``whiten`` is the noise model's filter.
-    Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
-    steps), so large shifts are judged on the exact output change.
-    """
-    fit = _gauss_newton(e, blocks, whiten or (lambda x: x), iterations)
-    start = 1 + sum(b.X.shape[1] for b in blocks[:index])
+    """Joint Wald test and materiality of ``blocks[index]`` in ``fit`` (of all ``blocks``)."""
+    start = fit.n_nuisance + sum(b.X.shape[1] for b in blocks[:index])
     b = blocks[index]
     sl = slice(start, start + b.X.shape[1])
     d, C = fit.shifts[index], fit.cov[sl, sl]
@@ -223,7 +248,8 @@ def block_stats(
     crit = float(stats.chi2.isf(alpha, len(d)))
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
     change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
-    score = float(np.sqrt(np.mean(change**2)) / max(np.sqrt(np.mean(output**2)), 1e-300))
+    scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
+    score = float(np.sqrt(np.mean(change**2)) / scale)
     bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
     se = np.sqrt(np.maximum(np.diag(C), 0.0))
     shifted = {
@@ -233,22 +259,45 @@ def block_stats(
     return BlockStats(score, bound, wald, p_value, shifted)
 
 
-def _loglik(e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int = 4) -> float:
-    """Concentrated Gaussian log-likelihood of the (relinearised) fit of ``e`` on ``blocks``."""
-    rss = _gauss_newton(e, blocks, whiten, iterations).rss
-    return -0.5 * len(e) * np.log(max(rss, 1e-300) / len(e))
+def block_stats(
+    e: FloatArray,
+    blocks: list[Block],
+    index: int,
+    alpha: float,
+    whiten: Filter | None = None,
+    iterations: int = 4,
+    *,
+    reference: float = 0.0,
+    trend: bool = True,
+) -> BlockStats:
+    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all.
+
+    ``e`` and the blocks' columns are raw; ``whiten`` is the noise model's filter.
+    Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
+    steps), so large shifts are judged on the exact output change. ``reference`` is
+    the rms of the CV's predicted movement (see :func:`select_row`).
+    """
+    nuisance = nuisance_columns(len(e), trend)
+    fit = _gauss_newton(e, blocks, whiten or (lambda x: x), iterations, nuisance)
+    return _stats(fit, blocks, index, alpha, reference)
 
 
-def _relinearised_full_fit(
-    e: FloatArray, blocks: list[Block], iterations: int = 4
-) -> tuple[FloatArray, FloatArray]:
-    """``e`` minus the exact output changes and the columns at the full fit's estimate."""
-    fit = _gauss_newton(e, blocks, lambda x: x, iterations + 1)
-    return e - sum(fit.offsets), np.hstack([np.ones((len(e), 1)), *fit.columns])
+def _loglik(rss: float, n: int) -> float:
+    """Concentrated Gaussian log-likelihood of a fit with residual sum of squares ``rss``."""
+    return -0.5 * n * float(np.log(max(rss, 1e-300) / n))
 
 
-def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float]) -> RowSelection:
+def select_row(
+    e: FloatArray,
+    blocks: list[Block],
+    options: Mapping[str, float],
+    reference: float = 0.0,
+) -> RowSelection:
     """Which elements of one CV row explain its residual (best admissible subset).
+
+    Noise model: level and drift (:func:`nuisance_columns`; the drift only when the
+    full row fit's BIC wants it), the random-walk filter and an AR part, all fitted on
+    the full row fit so that a mismatch is not mistaken for drift or vice versa.
 
     A subset of the row's elements is admissible when each of its elements is material
     (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
@@ -257,36 +306,88 @@ def select_row(e: FloatArray, blocks: list[Block], options: Mapping[str, float])
     best Bayesian information criterion (the empty set included). A row has at most
     three elements, so all subsets are tried: collinear elements (CFF and SFW move
     together to hold SLEV) then neither share each other's error nor the blame for
-    it. Each verdict comes from the chosen fit.
+    it. An element of the chosen subset is *ambiguous* when swapping it for another
+    element of the row fits about as well (BIC within :data:`SWAP_MARGIN`): the window
+    cannot tell which of them is wrong.
+
+    The score's scale is the larger of the element's own output rms and
+    ``reference``, the rms of the CV's predicted movement over the window: an error
+    matters when it moves the controller's prediction by a fraction of what the CV
+    moves, so a weakly excited element with a large relative error is immaterial.
     """
-    # Noise model from the full row fit, relinearised so that a large shift's
-    # first-order misfit is not mistaken for a drifting disturbance.
-    e_ref, X_all = _relinearised_full_fit(e, blocks)
+    n = len(e)
+    alpha = (1.0 - options["confidence"]) / max(len(blocks), 1)
+    thr = options["threshold"]
+    ident: Filter = lambda x: x  # noqa: E731
+    use_trend = bool(options.get("drift_term", 1))
+    nuisances = [nuisance_columns(n, False)]
+    if use_trend:
+        nuisances.append(nuisance_columns(n, True))
+    # Noise model from the full row fit (with the drift column), relinearised so that a
+    # large shift's first-order misfit is not mistaken for a drifting disturbance.
+    full = _gauss_newton(e, blocks, ident, 5, nuisances[-1])
+    e_ref = e - sum(full.offsets, np.zeros(n))
+    X_all = np.hstack([nuisances[-1], *full.columns])
     theta, drift = fit_drift(e_ref, X_all)
     ar, ar_whiten = fit_ar(drift(e_ref), drift(X_all), int(options["ar_order"]))
 
     def whiten(x: FloatArray) -> FloatArray:
         return ar_whiten(drift(x))
 
-    alpha = (1.0 - options["confidence"]) / len(blocks)
-    thr = options["threshold"]
-    best: tuple[float, list[Block]] = (_loglik(e, [], whiten), [])
-    for size in range(1, len(blocks) + 1):
-        for subset in combinations(blocks, size):
-            chosen = list(subset)
-            if not all(block_stats(e, chosen, n, alpha, whiten).passes(thr) for n in range(size)):
-                continue
-            n_par = sum(b.X.shape[1] for b in chosen)
-            bic = _loglik(e, chosen, whiten) - 0.5 * n_par * np.log(len(e))
-            if bic > best[0]:
-                best = (bic, chosen)
-    selected = best[1]
-    result: dict[str, BlockStats] = {
-        b.element: block_stats(e, selected, n, alpha, whiten) for n, b in enumerate(selected)
-    }
-    for b in blocks:
-        if b not in selected:
-            result[b.element] = block_stats(e, [*selected, b], len(selected), alpha, whiten)
     order = [b.element for b in blocks]
-    names = sorted((b.element for b in selected), key=order.index)
-    return RowSelection(names, result, theta, ar, alpha)
+    fits: dict[tuple[tuple[str, ...], int], tuple[_Fit, list[Block]]] = {}
+
+    def fit_of(names: set[str], trend: int) -> tuple[_Fit, list[Block]]:
+        key = (tuple(nm for nm in order if nm in names), trend)
+        if key not in fits:
+            chosen = [b for b in blocks if b.element in names]
+            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisances[trend]), chosen)
+        return fits[key]
+
+    def stats_of(names: set[str], trend: int) -> dict[str, BlockStats]:
+        fit, chosen = fit_of(names, trend)
+        return {b.element: _stats(fit, chosen, k, alpha, reference) for k, b in enumerate(chosen)}
+
+    m = len(whiten(e))  # samples after whitening
+
+    def bic(names: set[str], trend: int) -> float:
+        fit, chosen = fit_of(names, trend)
+        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY * trend
+        return _loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
+
+    # The drift column is one more candidate: each subset with and without it.
+    best: tuple[float, set[str], int] = max(
+        ((bic(set(), t), set(), t) for t in range(len(nuisances))), key=lambda b: b[0]
+    )
+    for size in range(1, len(blocks) + 1):
+        for subset in combinations(order, size):
+            names = set(subset)
+            for t in range(len(nuisances)):
+                if not all(st.passes(thr) for st in stats_of(names, t).values()):
+                    continue
+                value = bic(names, t)
+                if value > best[0]:
+                    best = (value, names, t)
+    _, chosen_set, trend = best
+    result = stats_of(chosen_set, trend)
+    for nm in order:
+        if nm not in chosen_set:
+            result[nm] = stats_of(chosen_set | {nm}, trend)[nm]
+    margin = SWAP_MARGIN
+    ambiguous: dict[str, list[str]] = {}
+    for x in sorted(chosen_set, key=order.index):
+        for y in order:
+            if y in chosen_set:
+                continue
+            swapped = (chosen_set - {x}) | {y}
+            rival = max(bic(swapped, t) for t in range(len(nuisances)))
+            if best[0] - rival < margin:
+                ambiguous.setdefault(x, []).append(y)
+    selected = [nm for nm in order if nm in chosen_set]
+    return RowSelection(selected, result, theta, ar, alpha, bool(trend), ambiguous, reference)
+
+
+def _ll_of(e: FloatArray, X: FloatArray, f: Filter) -> float:
+    ew, Xw = f(e), f(X)
+    coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
+    return _loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))

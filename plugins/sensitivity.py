@@ -60,6 +60,8 @@ DEFAULTS: dict[str, float] = {
     "warmup_samples": 0,
     "setpoint_driven_regressors": 0,
     "n_time_constants": 24,
+    "drift_term": 1,
+    "movement_fraction": 0.1,
 }
 
 
@@ -188,7 +190,10 @@ class SensitivityDetector:
         for j, cv in enumerate(model.cv_names):
             blocks = self.row_blocks(window, j, usable)
             e = (window.residuals[:, j] - window.residuals[0, j])[warm:]
-            row = select_row(e, blocks, o) if blocks else None
+            predicted = window.yhat[warm:, j] - window.yhat[warm, j]
+            movement = float(np.sqrt(np.mean(predicted**2))) if len(predicted) else 0.0
+            reference = o["movement_fraction"] * movement
+            row = select_row(e, blocks, o, reference) if blocks else None
             rows[cv] = _row_figures(row, blocks)
             for i, mv in enumerate(model.mv_names):
                 name = f"g{j + 1}{i + 1}"
@@ -208,8 +213,10 @@ class SensitivityDetector:
             detector=self.name,
             excitation=excitation,
             elements=elements,
-            score_meaning="relative rms change of the element's output implied by its "
-            "estimated parameter shifts (0.5: its contribution is 50% off)",
+            score_meaning="rms change of the element's contribution to the controller's "
+            "prediction of its CV implied by the estimated parameter shifts, relative to the "
+            "larger of that contribution's rms and movement_fraction times the rms of the CV's "
+            "predicted movement (0.5: the contribution is 50% off)",
             figures={"rows": rows},
             estimates=estimates,
         )
@@ -224,27 +231,50 @@ def _row_figures(row: RowSelection | None, blocks: list[Block]) -> dict[str, Any
         "drift_theta": row.theta,
         "ar_coefficients": [float(v) for v in row.ar],
         "alpha_per_element": row.alpha,
+        "drift_term": row.drift,
+        "score_reference": row.reference,
+        "ambiguous": {k: list(v) for k, v in row.ambiguous.items()},
     }
 
 
 def _verdict(
     model: ModelMatrix, name: str, row: RowSelection | None, threshold: float
 ) -> tuple[ElementVerdict, dict[str, float] | None]:
+    """ "mismatch" only when chosen and not interchangeable with another element; "ok"
+    only when the window could have shown a material error (bound below threshold);
+    else "inconclusive". Significant but immaterial shifts stay "ok" and are marked."""
     st = row.stats.get(name) if row is not None else None
     if st is None or row is None:
-        return ElementVerdict("ok", 0.0, None, threshold), None
-    verdict = "mismatch" if name in row.selected else "ok"
+        reason = "the element's output does not move in this window"
+        return ElementVerdict(
+            "inconclusive", None, None, threshold, details={"reason": reason}
+        ), None
+    details: dict[str, Any] = {
+        "wald": st.wald,
+        "p_value": st.p_value,
+        "shifts": {p: {"relative": v, "se": s} for p, (v, s) in st.shifts.items()},
+        "significant_immaterial": bool(st.score > st.bound and st.score <= threshold),
+    }
+    if name in row.selected and name not in row.ambiguous:
+        verdict = "mismatch"
+    elif name in row.selected:
+        verdict = "inconclusive"
+        details["reason"] = "fits about as well with " + ", ".join(row.ambiguous[name])
+    elif st.bound < threshold and not st.passes(threshold):
+        verdict = "ok"
+    else:
+        verdict = "inconclusive"
+        details["reason"] = (
+            f"a material error could not be seen: bound {st.bound:.3g} >= threshold"
+            if st.bound >= threshold
+            else "significant and material, but the row fits better without it"
+        )
     el = model[name]
     shift = {p: v for p, (v, _s) in st.shifts.items()}
     estimate = {
         "k": el.k * (1 + shift.get("k", 0.0)),
         "a": el.a * (1 + shift.get("a", 0.0)),
         "th": max(el.th * (1 + shift.get("th", 0.0)), 0.0),
-    }
-    details = {
-        "wald": st.wald,
-        "p_value": st.p_value,
-        "shifts": {p: {"relative": v, "se": s} for p, (v, s) in st.shifts.items()},
     }
     return ElementVerdict(verdict, st.score, st.bound, threshold, None, details=details), estimate
 

@@ -262,7 +262,8 @@ def test_a_failed_mv_makes_only_its_column_insufficient(
         if element.endswith("3"):
             assert verdict.verdict == "insufficient_excitation" and verdict.score is None
         else:
-            assert verdict.verdict in ("ok", "mismatch") and verdict.score is not None
+            assert verdict.verdict in ("ok", "mismatch", "inconclusive")
+            assert verdict.score is not None
 
 
 # --- structure of every result ------------------------------------------------------------
@@ -289,7 +290,8 @@ def test_every_element_is_reported_consistently(
         assert v.score == pytest.approx(np.max(np.abs(values))) == abs(values[at])
         assert v.bound == pytest.approx(bound[at])
         flagged = v.score > v.threshold and v.score > v.bound
-        assert v.verdict == ("mismatch" if flagged else "ok")
+        powered = v.bound < v.threshold  # a material correlation would have been significant
+        assert v.verdict == ("mismatch" if flagged else "ok" if powered else "inconclusive")
     json.dumps(result.as_dict())  # figures and details are JSON-ready
 
 

@@ -2,13 +2,17 @@
 
 Synthetic residuals (independent of the plant, so nothing should be flagged) are
 regressed on the real sensitivities of a closed-loop window: white measurement noise,
-a random-walk disturbance seen through it, and a step disturbance. A test at 99%
-(Bonferroni over the row) should flag a row in about 1% of draws; Newey-West
-covariances on these smooth regressors flagged 7-27%.
+a random-walk disturbance seen through it, a step disturbance, a ramp (drift) and a
+random walk with drift. A test at 99% (Bonferroni over the row) should flag a row in
+about 1% of draws; Newey-West covariances on these smooth regressors flagged 7-27%,
+and without a drift term a PSE ramp of 0.005/h flagged g11 every time. The draws
+come from a seed that changes per run and is printed (``MPM_TEST_SEED``).
 """
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -24,8 +28,9 @@ from sim.model import SAMPLE_TIME_H, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import load_scenario
 
-DRAWS = 60
+DRAWS = 80
 NOISE = 5e-4
+ALARMS: dict[str, int] = {}  # flagged rows per noise kind and row, pooled at the end
 
 
 def _white(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -43,6 +48,22 @@ def _step(rng: np.random.Generator, n: int) -> np.ndarray:
     )
 
 
+def _ramp(rng: np.random.Generator, n: int) -> np.ndarray:
+    rate = rng.uniform(-0.005, 0.005)  # CV units per hour (PSE drifts of 0.005/h)
+    return rate * np.arange(n) * SAMPLE_TIME_H + _white(rng, n)
+
+
+def _walk_and_ramp(rng: np.random.Generator, n: int) -> np.ndarray:
+    return _random_walk(rng, n) + _ramp(rng, n) - _white(rng, n)
+
+
+@pytest.fixture(scope="module")
+def seed() -> int:
+    value = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
+    print(f"MPM_TEST_SEED={value}")
+    return value
+
+
 @pytest.fixture(scope="module")
 def window(config: Config) -> Window:
     model = paper_model()
@@ -51,21 +72,41 @@ def window(config: Config) -> Window:
 
 
 @pytest.mark.parametrize("row", [0, 1], ids=["PSE", "LOAD"])
-@pytest.mark.parametrize("noise", [_white, _random_walk, _step], ids=["white", "walk", "step"])
+@pytest.mark.parametrize(
+    "noise",
+    [_white, _random_walk, _step, _ramp, _walk_and_ramp],
+    ids=["white", "walk", "step", "ramp", "walk+ramp"],
+)
 def test_false_alarm_rate_is_near_nominal(
-    window: Window, row: int, noise: Callable[[np.random.Generator, int], np.ndarray]
+    window: Window,
+    seed: int,
+    row: int,
+    noise: Callable[[np.random.Generator, int], np.ndarray],
 ) -> None:
     detector = SensitivityDetector()
     blocks = detector.row_blocks(window, row, {0, 1, 2})
-    rng = np.random.default_rng(1000 + row)
+    rng = np.random.default_rng([seed, row, len(ALARMS)])
     flagged = 0
     for _ in range(DRAWS):
         e = noise(rng, window.n_samples)
         flagged += bool(select_row(e - e[0], blocks, detector.options).selected)
-    # Nominal size 1%; allow for the 10% materiality filter and a few % of misfit, and
-    # fail only when the rate is clearly above 5%: P(X >= limit | p = 0.05) < 1e-3.
-    limit = int(stats.binom.isf(1e-3, DRAWS, 0.05)) + 1
+    ALARMS[f"{noise.__name__}-{row}"] = flagged
+    # Nominal size at most 1%: fail when this cell alone is implausible under 1%
+    # (P(X >= limit | p = 0.01) < 1e-3, i.e. about 7%). Known weakness: a random walk
+    # *with* drift gives 4-5% (the drift column competes with integrating elements
+    # whose step responses are ramps); that cell is held at 5%, not 1%.
+    rate = 0.05 if noise is _walk_and_ramp else 0.01
+    limit = int(stats.binom.isf(1e-3, DRAWS, rate)) + 1
     assert flagged < limit, f"{flagged}/{DRAWS} rows flagged on pure {noise.__name__} noise"
+
+
+def test_pooled_false_alarm_rate_is_at_most_nominal() -> None:
+    """All cells together: a rise to a few percent in any of them fails here."""
+    if len(ALARMS) < 10:
+        pytest.skip("needs the ten size cells above in the same run")
+    draws = DRAWS * len(ALARMS)
+    limit = int(stats.binom.isf(1e-3, draws, 0.015)) + 1  # 1% nominal, 5% in two cells
+    assert sum(ALARMS.values()) < limit, ALARMS
 
 
 def test_a_real_shift_is_flagged_with_the_right_size(window: Window) -> None:
