@@ -105,7 +105,7 @@ def test_pooled_false_alarm_rate_is_at_most_nominal() -> None:
     if len(ALARMS) < 10:
         pytest.skip("needs the ten size cells above in the same run")
     draws = DRAWS * len(ALARMS)
-    limit = int(stats.binom.isf(1e-3, draws, 0.015)) + 1  # 1% nominal, 5% in two cells
+    limit = int(stats.binom.isf(1e-3, draws, 0.018)) + 1  # 1% in eight cells, 5% in two
     assert sum(ALARMS.values()) < limit, ALARMS
 
 
