@@ -45,9 +45,7 @@ def analysis(config: Config) -> Analysis:
 
 def _drift_scenario(kind: str, rate: float, seed: int) -> Scenario:
     cv = {"pse": "PSE", "slev": "SLEV"}[kind.split("+")[0]]
-    disturbances: list[dict[str, object]] = [
-        {"cv": cv, "kind": "ramp", "at_h": 0.0, "size": rate}
-    ]
+    disturbances: list[dict[str, object]] = [{"cv": cv, "kind": "ramp", "at_h": 0.0, "size": rate}]
     if kind.endswith("+load"):
         disturbances.append({"cv": "LOAD", "kind": "step", "at_h": 2.0, "size": 0.005})
     data = {
