@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from monitor.errors import ConfigError
 from monitor.service.transport import DEFAULT_PLANT, add_zenoh_arguments
@@ -30,8 +31,10 @@ def parse_speed(text: str) -> float | None:
 
 
 def parse_setpoint(text: str) -> tuple[float, dict[str, float]]:
-    """``AT_H:CV=VALUE[,CV=VALUE...]`` into ``(at_h, {cv: value})``."""
-    from sim.model import CV_NAMES
+    """``AT_H:CV=VALUE[,CV=VALUE...]`` into ``(at_h, {cv: value})``; values within the
+    CV's limits."""
+    from sim.model import CV_NAMES, CV_UNITS
+    from sim.operating_point import PAPER_OPERATING_POINT as OP
 
     at, sep, rest = text.partition(":")
     problem = f"--setpoint {text!r}: expected AT_H:CV=VALUE, e.g. 3.0:LOAD=0.45"
@@ -52,8 +55,13 @@ def parse_setpoint(text: str) -> tuple[float, dict[str, float]]:
             number = float(value)
         except ValueError:
             raise ConfigError(problem) from None
-        if not math.isfinite(number):
-            raise ConfigError(f"--setpoint {text!r}: the value must be finite")
+        i = CV_NAMES.index(cv.strip())
+        lo, hi = float(OP.y_min[i]), float(OP.y_max[i])
+        if not lo <= number <= hi:  # also refuses nan
+            raise ConfigError(
+                f"--setpoint {text!r}: {cv.strip()} = {value.strip()} is outside the CV "
+                f"limits [{lo:g}, {hi:g}] ({CV_UNITS[cv.strip()]})"
+            )
         values[cv.strip()] = number
     return at_h, values
 
@@ -108,6 +116,10 @@ def add_sim_command(
         action="store_true",
         help="after --duration-h, keep answering the model and history queries until a signal",
     )
+    parser.add_argument(
+        "--state-file",
+        help="remember the run here; a restarted sim resumes after the last sample recorded",
+    )
     parser.add_argument("--config", help="mpm.toml with [controller] / [zenoh] overrides")
     add_zenoh_arguments(parser)
     parser.set_defaults(func=run_sim_command)
@@ -144,5 +156,7 @@ def run_sim_command(args: argparse.Namespace) -> int:
         history_h=args.history_h,
         wait_for_subscribers=args.wait_for_subscribers,
         linger=args.linger,
+        state_file=Path(args.state_file) if args.state_file else None,
+        scenario_source=scenario.source,
     )
     return SimPublisher(loop, options, settings).run()

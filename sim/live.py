@@ -148,9 +148,8 @@ class LiveLoop:
             scenario, setpoints=tuple(scenario.setpoints) + tuple(extra_setpoints)
         )
         self.sample_time_h = model.sample_time_h
-        self.signals = ScenarioSignals(
-            self.scenario, scenario.seed if seed is None else seed, self.sample_time_h, noise_scale
-        )
+        self.seed = scenario.seed if seed is None else seed
+        self.signals = ScenarioSignals(self.scenario, self.seed, self.sample_time_h, noise_scale)
         n_cv, n_mv = model.shape
         empty = np.empty((0, n_cv))
         self.plant = LinearPlant(scenario.plant_model(model), operating_point, empty, empty)

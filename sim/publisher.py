@@ -17,12 +17,14 @@ closed on the way out. Lines on stdout are JSON objects, one per event; the firs
 from __future__ import annotations
 
 import json
+import math
 import queue
 import signal
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any, Literal, TextIO
 
@@ -41,11 +43,14 @@ from monitor.service.payload import (
 )
 from monitor.service.transport import Keys, ZenohSettings, keys, open_session
 from sim.live import LiveLoop
+from sim.resume import RunState, load_state, replay, run_identity, save_state
 
 __all__ = ["SimOptions", "SimPublisher"]
 
 POLL_S = 0.1
 """Longest wait of the main loop between looks at the stop flag (s)."""
+SAVE_EVERY_S = 1.0
+"""How often the state file (if any) records the run's progress, wall seconds."""
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 
@@ -56,6 +61,7 @@ class SimOptions:
     ``speed`` is the plant-time-to-wall-time ratio (1 = real time, 10 s a sample);
     ``None`` runs as fast as the subscribers keep up. ``duration_h`` ``None`` runs
     until a signal. ``history_h`` bounds what the history queryable serves.
+    ``state_file`` makes a restarted simulator resume where it stopped (:mod:`sim.resume`).
     """
 
     plant: str = "mill"
@@ -64,6 +70,8 @@ class SimOptions:
     history_h: float = 24.0
     wait_for_subscribers: bool = False
     linger: bool = False
+    state_file: Path | None = None
+    scenario_source: str = ""
 
 
 def _history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
@@ -98,6 +106,8 @@ class SimPublisher:
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.stop_reason: str | None = None
         self.published = 0
+        self.state: RunState | None = None
+        self.resumed_from = 0
 
     # -- outside world --------------------------------------------------------------------
     def emit(self, event: str, **fields: Any) -> None:
@@ -118,13 +128,31 @@ class SimPublisher:
         """Run until ``duration_h`` or a signal; returns the exit code (0)."""
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
+            self._resume()
             with open_session(self.zenoh_settings) as session:
                 self._serve(session)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+            self._save()
         self.emit("stopped", reason=self.stop_reason or "duration", samples=self.loop.n)
         return 0
+
+    def _resume(self) -> None:
+        path = self.options.state_file
+        if path is None:
+            return
+        identity = run_identity(self.loop, self.options.scenario_source)
+        saved = load_state(path, identity)
+        if saved is not None:
+            replay(self.loop, saved)
+            self.resumed_from = self.loop.n
+        self.state = saved or RunState(identity=identity)
+
+    def _save(self) -> None:
+        if self.state is not None and self.options.state_file is not None:
+            self.state.next_seq = self.loop.n
+            save_state(self.options.state_file, self.state)
 
     def _serve(self, session: zenoh.Session) -> None:
         k = self.keys
@@ -160,6 +188,8 @@ class SimPublisher:
             connect=list(self.zenoh_settings.connect),
             zid=str(session.zid()),
             sample_time_h=loop.sample_time_h,
+            next_seq=loop.n,
+            resumed=self.resumed_from > 0,
         )
         try:
             if self.options.wait_for_subscribers:
@@ -188,9 +218,10 @@ class SimPublisher:
         T = loop.sample_time_h
         total = None if self.options.duration_h is None else round(self.options.duration_h / T)
         period = None if self.options.speed is None else T * 3600.0 / self.options.speed
-        start = time.monotonic()
+        start = time.monotonic() - (0.0 if period is None else loop.n * period)
         inbox = self.inbox
         new_ts = session.new_timestamp
+        next_save = time.monotonic() + SAVE_EVERY_S if self.state is not None else math.inf
         while self.stop_reason is None and (total is None or loop.n < total):
             if period is not None:
                 wait = start + loop.n * period - time.monotonic()
@@ -206,6 +237,9 @@ class SimPublisher:
                 for pub, value in zip(pubs, values, strict=True):
                     pub.put(encode_sample(n, t_h, float(value)), timestamp=ts)
             self.published += 9
+            if time.monotonic() >= next_save:
+                self._save()
+                next_save = time.monotonic() + SAVE_EVERY_S
 
     # -- inbox ------------------------------------------------------------------------------
     def _handle_inbox(
@@ -274,6 +308,9 @@ class SimPublisher:
         else:
             applied = loop.apply(approved)
             version = applied.model.version
+            if self.state is not None:
+                self.state.approvals.append((applied.active_from_seq, approved))
+                self._save()
             model_pub.put(encode_model(loop.model_message()), timestamp=session.new_timestamp())
             kind, reason = "applied", f"redesigned from sample {applied.active_from_seq}"
         event = ControllerEvent(

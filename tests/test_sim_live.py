@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from monitor.config import Config
+from monitor.errors import ConfigError
 from monitor.service.payload import ApprovedModel, ElementParams, approved_from_matrix
 from sim.live import LiveLoop, check_approved
 from sim.model import Element, paper_model
@@ -126,3 +128,45 @@ def test_history_is_bounded_and_lists_models(config: Config) -> None:
     assert [m.version for m in capped.model_versions] == [1, 2]
     late = loop.history(130, 10**9, max_samples=10_000)
     assert [m.version for m in late.model_versions] == [2]
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
+        (["--speed", "0"], "--speed"),
+        (["--speed", "fast"], "--speed"),
+        (["--setpoint", "3:LOAD=0.7"], "outside the CV limits"),
+        (["--setpoint", "LOAD=0.45"], "AT_H:CV=VALUE"),
+        (["--duration-h", "-1"], "--duration-h"),
+        (["--history-h", "nan"], "--history-h"),
+        (["--plant", "a/b"], "plant"),
+        (["--listen", "nowhere"], "--listen"),
+    ],
+)
+def test_sim_flags_are_checked(
+    flags: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from monitor.cli import main
+
+    assert main(["sim", "nominal", *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_state_file_of_another_run_is_refused(config: Config, tmp_path: Path) -> None:
+    from sim.resume import RunState, load_state, replay, run_identity, save_state
+
+    loop = LiveLoop(load_scenario("gain-g21"), config.controller, seed=2)
+    path = tmp_path / "state.json"
+    identity = run_identity(loop, "gain-g21.toml")
+    save_state(path, RunState(identity=identity, next_seq=25))
+    state = load_state(path, identity)
+    assert state is not None and state.next_seq == 25
+    replay(loop, state)
+    assert loop.n == 25
+    other = run_identity(LiveLoop(load_scenario("gain-g21"), config.controller, seed=3), "x")
+    with pytest.raises(ConfigError, match="another run"):
+        load_state(path, other)
+    path.write_text("{broken")
+    with pytest.raises(ConfigError, match="state file"):
+        load_state(path, identity)

@@ -225,3 +225,85 @@ def test_paced_sim_stops_on_a_signal_within_two_seconds(sig: str) -> None:
         assert sim.wait_event("stopped", timeout=2.0)["reason"] == sig
     finally:
         sim.kill()
+
+
+def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any) -> None:
+    """SIGKILL mid-run, restart: the run continues where it was, redesign included."""
+    state = tmp_path / "sim-state.json"
+    seed = 4
+    args = ("gain-g21", "--speed", "600", "--seed", str(seed), "--state-file", str(state))
+    first_ep, second_ep = free_endpoint(), free_endpoint()
+    sim = SimProcess(*args, "--listen", first_ep, "--wait-for-subscribers")
+    try:
+        assert sim.wait_event("ready")["resumed"] is False
+        got = Collector()
+        events: queue.SimpleQueue[pl.ControllerEvent] = queue.SimpleQueue()
+        with open_session(peer(connect=first_ep)) as session:
+            subs = [
+                session.declare_subscriber(f"{K.root}/*/*", got.callback),
+                session.declare_subscriber(
+                    K.events, lambda s: events.put(pl.decode_event(s.payload.to_bytes()))
+                ),
+            ]
+            pub = session.declare_publisher(K.approved)
+            wait_for(lambda: bool(pub.matching_status.matching), 10.0, "the sim's subscriber")
+            got.wait_count(9 * 30)
+            true_g21 = load_scenario("gain-g21").plant_model(paper_model())["g21"]
+            good = _approval("resume", g21=true_g21)
+            pub.put(pl.encode_approved(good))
+            applied = events.get(timeout=10.0)
+            assert applied.kind == "applied"
+
+            def saved_beyond_switch() -> bool:
+                doc = json.loads(state.read_text()) if state.exists() else {}
+                return bool(doc.get("approvals")) and doc["next_seq"] > applied.seq + 20
+
+            wait_for(saved_beyond_switch, 15.0, "a state save after the redesign")
+            sim.proc.kill()  # SIGKILL: no chance to save anything more
+            sim.proc.wait(timeout=5)
+            for s in subs:
+                s.undeclare()
+        got.drain()
+        before = {k: list(v) for k, v in got.by_key.items()}
+    finally:
+        sim.kill()
+
+    sim = SimProcess(*args, "--listen", second_ep, "--wait-for-subscribers")
+    try:
+        ready = sim.wait_event("ready")
+        resumed_at = ready["next_seq"]
+        assert ready["resumed"] is True and ready["model_version"] == 2
+        # Samples still in flight at the kill may be lost; the history has them.
+        assert resumed_at > applied.seq + 20
+        got = Collector()
+        with open_session(peer(connect=second_ep)) as session:
+            sub = session.declare_subscriber(f"{K.root}/*/*", got.callback)
+            model = pl.decode_model(_get_one(session, K.model))
+            assert (model.version, model.active_from_seq) == (2, applied.seq)
+
+            def far_enough() -> bool:
+                got.drain()
+                seqs = [s.seq for s in got.by_key[("mv", "CFF")]]
+                return bool(seqs) and max(seqs) >= resumed_at + 40
+
+            wait_for(far_enough, 20.0, "40 samples after the restart")
+            hist = pl.decode_history(
+                _get_one(session, f"{K.history}?from_seq=0;to_seq={resumed_at}")
+            )
+            sub.undeclare()
+        code, took = sim.terminate()
+        assert code == 0 and took < 2.0
+    finally:
+        sim.kill()
+    # The replayed record is what the first process published ...
+    first_cff = [s.value for s in before[("mv", "CFF")] if s.seq < resumed_at]
+    assert hist.mv["CFF"][: len(first_cff)] == first_cff
+    # ... and the resumed stream is the undisturbed run with the same redesign.
+    loop = LiveLoop(load_scenario("gain-g21"), config.controller, seed=seed)
+    rows = [loop.step() for _ in range(applied.seq)]
+    loop.apply(good)
+    rows += [loop.step() for _ in range(resumed_at + 40 - applied.seq)]
+    after = {s.seq: s.value for s in got.by_key[("mv", "CFF")]}
+    seqs = [n for n in range(resumed_at, resumed_at + 40)]
+    assert all(n in after for n in seqs)
+    assert max(abs(after[n] - rows[n][2][0]) for n in seqs) <= 1e-9
