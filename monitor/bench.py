@@ -6,17 +6,22 @@
   their moves can be compared.
 * Each detector on a 5 h window (``gain-g21``) and each updater on the flagged
   elements of ``gain-g21`` (one gain) and ``g11-multi`` (gain, pole and delay).
-* One whole ``mpm study gain-g21``, repeated, median wall time.
+* One whole ``mpm study gain-g21``, repeated, median wall time; and the same study
+  recorded for Rerun (``--rrd``, into a temporary file), interleaved with the plain
+  runs, with the logging time alone and the overhead relative to the plain study.
 * ``mpm sim --speed max`` publishing to a subscriber in another process over loopback
   (:mod:`monitor.service.sim_bench`).
 """
 
 from __future__ import annotations
 
+import os
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,7 +37,7 @@ from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.plant import LinearPlant
 from sim.qp import BACKENDS
-from sim.scenario import load_scenario
+from sim.scenario import Scenario, load_scenario
 
 __all__ = ["run_bench"]
 
@@ -138,6 +143,29 @@ def _analysis_timings(config: Config, repeats: int, seed: int) -> dict[str, Any]
     return {"detection_s": detection, "update_s": update}
 
 
+def _recorded_study(scenario: Scenario, config: Config) -> tuple[float, float]:
+    """Wall time of a study recorded to a temporary ``.rrd``, and of its logging alone."""
+    from monitor.review.sinks import SinkOptions
+    from monitor.review.study import record_study
+
+    previous = os.environ.get("RERUN")
+    os.environ["RERUN"] = "on"  # measure the logging even where Rerun is switched off
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            result = run_study(scenario, config)
+            t1 = time.perf_counter()
+            rec, _ = record_study(result, SinkOptions(rrd=Path(tmp) / "bench.rrd"))
+            rec.disconnect()
+            t2 = time.perf_counter()
+    finally:
+        if previous is None:
+            del os.environ["RERUN"]
+        else:
+            os.environ["RERUN"] = previous
+    return t2 - t0, t2 - t1
+
+
 def run_bench(
     config: Config,
     *,
@@ -160,13 +188,16 @@ def run_bench(
     analysis = _analysis_timings(config, repeats=5, seed=seed)
     tell("detection and updates")
     default = config.controller.backend
-    walls = []
+    walls, recorded, logging = [], [], []
     scenario = load_scenario("gain-g21")
     for _ in range(study_repeats):
         t0 = time.perf_counter()
         run_study(scenario, config)
         walls.append(time.perf_counter() - t0)
-    tell(f"{study_repeats} studies")
+        wall, log_s = _recorded_study(scenario, config)
+        recorded.append(wall)
+        logging.append(log_s)
+    tell(f"{study_repeats} studies, with and without a recording")
     publish = sim_publish_rate()
     tell("mpm sim publish rate")
     limits = threadpool_info()
@@ -187,4 +218,7 @@ def run_bench(
         "study_wall_s": statistics.median(walls),
         "study_repeats": study_repeats,
         **publish,
+        "study_rrd_wall_s": statistics.median(recorded),
+        "review_logging_s": statistics.median(logging),
+        "review_overhead": statistics.median(logging) / statistics.median(walls),
     }

@@ -159,6 +159,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"{result['sim_publish_samples_per_s']:.0f} samples/s "
         f"({result['sim_publish_values_per_s']:.0f} values/s)"
     )
+    print(
+        f"mpm study gain-g21 --rrd: median wall {result['study_rrd_wall_s']:.2f} s; "
+        f"Rerun logging {result['review_logging_s']:.3f} s "
+        f"(+{100 * result['review_overhead']:.1f}% of the study)"
+    )
     print(f"BLAS threads: {result['blas_threads']}")
     return 0
 

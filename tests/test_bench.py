@@ -34,3 +34,5 @@ def test_bench_json_has_the_promised_fields() -> None:
     assert bench["study_wall_s"] > 0
     rate = bench["sim_publish_samples_per_s"]
     assert rate > 0 and bench["sim_publish_values_per_s"] == 9 * rate
+    assert 0 < bench["review_logging_s"] < bench["study_rrd_wall_s"]
+    assert bench["review_overhead"] == bench["review_logging_s"] / bench["study_wall_s"]

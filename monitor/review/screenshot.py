@@ -3,8 +3,8 @@
 Uses the native viewer without a window (``rerun --headless``); on a machine without
 a GPU it needs a software Vulkan driver (Debian: ``mesa-vulkan-drivers``). The
 viewer listens on a free loopback port for the duration and is always shut down.
-``python -m monitor.review.screenshot REC.rrd OUT.png [--time-h H]`` regenerates the
-README's picture.
+``python -m monitor.review.screenshot REC.rrd docs/review.png --time-h 5 --width 1280``
+regenerates the README's picture (downscaled to a 256-colour palette, about 90 kB).
 """
 
 from __future__ import annotations
@@ -69,8 +69,17 @@ def main() -> None:
     parser.add_argument("png", type=Path)
     parser.add_argument("--time-h", type=float, default=None)
     parser.add_argument("--window-size", default="1600x1500")
+    parser.add_argument("--width", type=int, help="downscale to this width, 256 colours")
     args = parser.parse_args()
     render(args.rrd, args.png, window_size=args.window_size, time_h=args.time_h)
+    if args.width:
+        from PIL import Image
+
+        img = Image.open(args.png).convert("RGB")
+        size = (args.width, round(img.height * args.width / img.width))
+        small = img.resize(size, Image.Resampling.LANCZOS)
+        palette = small.quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+        palette.save(args.png, optimize=True)
 
 
 if __name__ == "__main__":
