@@ -307,3 +307,31 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
     seqs = [n for n in range(resumed_at, resumed_at + 40)]
     assert all(n in after for n in seqs)
     assert max(abs(after[n] - rows[n][2][0]) for n in seqs) <= 1e-9
+
+
+def test_stream_through_a_router_session() -> None:
+    """Sim and subscriber both connect to a router-mode session (zenohd's stand-in)."""
+    from monitor.service.transport import ZenohSettings
+
+    endpoint = free_endpoint()
+    n = 120
+    with open_session(ZenohSettings(mode="router", listen=(endpoint,))):
+        sim = SimProcess(
+            "nominal", "--speed", "max", "--duration-h", str(n * T), "--connect", endpoint,
+            "--wait-for-subscribers", "--plant", "mill2",
+        )  # fmt: skip
+        try:
+            sim.wait_event("ready")
+            got = Collector()
+            client = ZenohSettings(mode="client", connect=(endpoint,))
+            with open_session(client) as session:
+                sub = session.declare_subscriber("mpm/mill2/*/*", got.callback)
+                got.wait_count(9 * n)
+                sub.undeclare()
+            assert sim.wait_event("stopped")["samples"] == n
+            assert sim.proc.wait(timeout=5) == 0
+        finally:
+            sim.kill()
+    assert got.stamped
+    for kind, name in SIGNALS:
+        assert [s.seq for s in got.by_key[(kind, name)]] == list(range(n))
