@@ -59,9 +59,25 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     sink = JsonLinesSink(sys.stdout)
     try:
         with Store(_state_dir(args)) as store, open_session(settings) as session:
+            membership = None
+            if args.member:
+                from monitor.service.membership import Membership
+
+                membership = Membership(
+                    session, args.member, prefix=settings.prefix, group=args.group
+                )
             daemon = Daemon(
-                session, config, store, plants=plants, auto_approve=args.auto_approve, sinks=[sink]
+                session,
+                config,
+                store,
+                plants=plants,
+                auto_approve=args.auto_approve,
+                sinks=[sink],
+                membership=membership,
             )
+            if membership is not None:
+                membership.on_change = lambda _members: daemon.events.put(("members", ""))
+                membership.start()
             daemon.start()
             sink.write(
                 {
@@ -70,12 +86,16 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                     "monitor": daemon.id,
                     "state_dir": str(store.dir),
                     "auto_approve": args.auto_approve,
+                    "member": args.member,
+                    "group": args.group if args.member else None,
                 }
             )
             try:
                 daemon.run(stop)
             finally:
                 daemon.close()
+                if membership is not None:
+                    membership.close()
                 sink.write({"event": "stopped", "monitor": daemon.id})
     finally:
         for s, h in previous.items():
@@ -135,6 +155,11 @@ def add_monitor_command(subparsers: Any) -> None:
         action="store_true",
         help="approve the first pending proposal through the gate (demo only)",
     )
+    p.add_argument(
+        "--member",
+        help="share the plants with the other monitors of --group (this monitor's unique name)",
+    )
+    p.add_argument("--group", default="default", help="monitor group for --member (default)")
     p.set_defaults(func=_cmd_monitor)
 
     s = subparsers.add_parser("status", help="health of every plant a monitor serves")

@@ -40,6 +40,7 @@ import zenoh
 from monitor.analysis import Analysis, DetectionOutcome, UpdateOutcome, build_analysis
 from monitor.config import Config
 from monitor.service import gate
+from monitor.service.membership import Membership
 from monitor.service.payload import (
     ApprovedModel,
     ElementParams,
@@ -108,8 +109,12 @@ class Daemon:
         auto_approve: bool = False,
         sinks: Sequence[Sink] = (),
         analysis: Analysis | None = None,
+        membership: Membership | None = None,
     ) -> None:
         self.session = session
+        # Several monitors sharing plants: serve only the plants the membership assigns
+        # to this one, release those it hands over (see monitor/service/membership.py).
+        self.membership = membership
         self.config = config
         self.settings = config.monitor
         self.prefix = config.zenoh.prefix
@@ -166,9 +171,14 @@ class Daemon:
 
     # -- Zenoh callbacks (no Zenoh calls here) -------------------------------------------
 
+    def _serves(self, plant_id: str) -> bool:
+        return self.membership is None or self.membership.owns(plant_id)
+
     def _plant(self, plant_id: str) -> LivePlant | None:
         p = self.plants.get(plant_id)
         if p is None:
+            if not self._serves(plant_id):
+                return None
             with self.plants_lock:
                 p = self.plants.get(plant_id)
                 if p is None:
@@ -184,7 +194,8 @@ class Daemon:
             return
         plant = self._plant(parts[0])
         if plant is None:
-            self.unknown_plant_drops += 1
+            if self._serves(parts[0]):
+                self.unknown_plant_drops += 1
             return
         kind = parts[1:]
         if kind[0] in ("mv", "cv", "sp") and len(kind) == 2:
@@ -262,6 +273,9 @@ class Daemon:
 
     def _handle_event(self, ev: tuple[Any, ...]) -> None:
         kind, plant_id = ev[0], ev[1]
+        if kind == "members":
+            self._release_unowned()
+            return
         plant = self._plant(plant_id)
         if plant is None:
             return
@@ -297,6 +311,24 @@ class Daemon:
                         note=msg.reason,
                         allowed_from=("approved",),
                     )
+
+    def _release_unowned(self) -> None:
+        """Hand over the plants the membership now assigns to another monitor."""
+        for plant in list(self.plants.values()):
+            if self._serves(plant.id):
+                continue
+            if plant.streams is not None and plant.schedule is not None:
+                self.store.save_resume(
+                    plant.id, plant.streams.sealed, max(plant.resume_analysed, -1)
+                )
+            token = self.tokens.pop(plant.id, None)
+            if token is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    token.undeclare()
+            with self.plants_lock:
+                self.plants.pop(plant.id, None)
+            assert self.membership is not None
+            self._emit(plant.id, {"event": "released", "owner": self.membership.owner(plant.id)})
 
     # -- discovery and backfill -------------------------------------------------------------
 
@@ -484,7 +516,9 @@ class Daemon:
             if not fut.done():
                 still.append((plant_id, fut, refresh))
                 continue
-            plant = self.plants[plant_id]
+            plant = self.plants.get(plant_id)
+            if plant is None:  # released to another monitor meanwhile
+                continue
             plant.discovering = False
             try:
                 model, history = fut.result()
@@ -499,7 +533,8 @@ class Daemon:
         self.found = still
         while self.running and self.running[0][1].done():
             task, fut = self.running.pop(0)
-            self._finished(task, *fut.result())
+            if task.plant in self.plants:
+                self._finished(task, *fut.result())
 
     # -- results -------------------------------------------------------------------------------
 

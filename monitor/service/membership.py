@@ -88,11 +88,21 @@ class Membership:
         self._members: set[str] = {member}
         self._cond = threading.Condition()
         self._declared: list[Any] = []
+        self._owned: dict[str, bool] = {}  # plant -> owned, for the current member set
         self.changes = 0
 
-    def start(self) -> Membership:
-        """Declare this member's token and watch the group's."""
+    def start(self, timeout: float = 2.0) -> Membership:
+        """Declare this member's token, learn the live members, watch the group's tokens.
+
+        The members already there are asked for once (bounded by ``timeout``) before this
+        returns, so a monitor joining a running group does not first claim every plant.
+        """
         live = self.session.liveliness()
+        for reply in live.get(f"{self.base}/*", timeout=timeout):
+            if reply.ok is not None:
+                with self._cond:
+                    self._members.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+                    self._owned.clear()
         self._declared = [
             live.declare_token(f"{self.base}/{self.member}"),
             live.declare_subscriber(f"{self.base}/*", self._on_token, history=True),
@@ -122,6 +132,7 @@ class Membership:
                 self._members.discard(name)
             if self._members == before:
                 return
+            self._owned.clear()
             self.changes += 1
             members = frozenset(self._members)
             self._cond.notify_all()
@@ -141,8 +152,12 @@ class Membership:
         return result
 
     def owns(self, plant: str) -> bool:
-        """Whether this member serves ``plant`` now."""
-        return self.owner(plant) == self.member
+        """Whether this member serves ``plant`` now (cached until the members change)."""
+        with self._cond:
+            cached = self._owned.get(plant)
+            if cached is None:
+                cached = self._owned[plant] = owner(plant, self._members) == self.member
+            return cached
 
     def mine(self, plants: Iterable[str]) -> set[str]:
         """The plants of ``plants`` this member serves now."""

@@ -1,0 +1,153 @@
+"""Two ``mpm monitor --member`` processes share four plants; one is SIGKILLed mid-run.
+
+Each plant is served by exactly one monitor (the rendezvous-hash owner); when its
+owner dies the survivor takes its plants over, rebuilds their windows from the plant's
+history queryable and reaches the right verdicts; each mismatched plant gets exactly
+one proposal (ids derive from the finding, and both monitors share one store).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from monitor.service.membership import assignment
+from monitor.service.store import Store
+from monitor.service.transport import open_session
+from tests.live_helpers import RecordedPlant, hub, trajectory_rows
+from tests.secure_zenoh import Lines
+from tests.zenoh_helpers import free_endpoint
+
+PLANTS = {"p0": "gain-g21", "p1": "gain-g21", "p2": "nominal", "p3": "nominal"}
+TRUTH = {"gain-g21": {"g21"}, "nominal": set()}
+MEMBERS = ("monitor-1", "monitor-2")
+SPLIT = 540  # samples published before the kill (1.5 h: after the 1 h LOAD step)
+
+
+class Monitor:
+    def __init__(self, stack: ExitStack, endpoint: str, member: str, state: Path) -> None:
+        self.member = member
+        # client mode: liveliness tokens of peers that reach each other only through a
+        # router are not forwarded between them (zenoh 1.x), so members would not meet
+        config = state.parent / f"{member}.toml"
+        config.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
+        argv = ["monitor", "--config", str(config), "--state-dir", str(state)]
+        argv += ["--member", member, "--group", "test"]
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "monitor.cli", *argv],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+        )
+        stack.callback(self.stop)
+        self.lines = Lines(self.p.stdout)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        assert self.p.stdout is not None
+        self.p.stdout.close()
+
+    def drain(self) -> list[dict[str, Any]]:
+        while not self.lines.q.empty():
+            self.lines.seen.append(self.lines.q.get_nowait())
+        return self.lines.seen
+
+    def served(self) -> set[str]:
+        """The plants this monitor serves now: built ("plant") and not since "released"."""
+        now: set[str] = set()
+        for e in self.drain():
+            if e["event"] == "plant":
+                now.add(e["plant"])
+            elif e["event"] == "released":
+                now.discard(e["plant"])
+        return now
+
+    def wait_served(self, plants: set[str], timeout: float) -> None:
+        """Until this monitor serves exactly ``plants``."""
+        end = time.monotonic() + timeout
+        while self.served() != plants:
+            assert time.monotonic() < end, f"{self.member} serves {self.served()}, not {plants}"
+            time.sleep(0.02)
+
+
+@pytest.fixture()
+def bus() -> Iterator[tuple[str, Any]]:
+    endpoint = free_endpoint()
+    with open_session(hub(endpoint)) as session:
+        yield endpoint, session
+
+
+def test_two_monitors_share_plants_and_take_over(bus: tuple[str, Any], tmp_path: Path) -> None:
+    endpoint, session = bus
+    rows = {p: trajectory_rows(s) for p, s in PLANTS.items()}
+    owners = assignment(PLANTS, MEMBERS)
+    assert set(owners.values()) == set(MEMBERS), "the test needs both monitors to own plants"
+    state = tmp_path / "state"
+    with ExitStack() as stack:
+        mons = {m: Monitor(stack, endpoint, m, state) for m in MEMBERS}
+        for mon in mons.values():
+            mon.lines.wait("ready")
+        end = time.monotonic() + 10.0
+        while len(list(session.liveliness().get("mpm/@monitors/test/*", timeout=2.0))) < 2:
+            assert time.monotonic() < end, "the monitors never saw each other"
+        plants = {p: RecordedPlant(session, p, r) for p, r in rows.items()}
+        for plant in plants.values():
+            plant.publish(SPLIT)
+        # exactly one monitor serves each plant: its rendezvous owner
+        for m, mon in mons.items():
+            mon.wait_served({p for p, o in owners.items() if o == m}, 60.0)
+        victim, survivor = mons[owners["p0"]], mons[next(m for m in MEMBERS if m != owners["p0"])]
+        lost = {p for p, o in owners.items() if o == victim.member}
+        before_kill = len(survivor.drain())
+        killed = time.monotonic()
+        victim.p.send_signal(signal.SIGKILL)
+        victim.p.wait(10)
+        # the survivor hears of it through liveliness and rebuilds the plants on their next
+        # samples from the history queryable
+        for plant in plants.values():
+            plant.publish(SPLIT + 6)
+        survivor.wait_served(set(PLANTS), 10.0)
+        takeover_s = time.monotonic() - killed
+        print(f"takeover of {sorted(lost)} after SIGKILL: {takeover_s:.2f} s")
+        assert takeover_s < 10.0
+        for plant in plants.values():
+            plant.publish(plant.rows.shape[0])
+        end = time.monotonic() + 60.0
+        while True:
+            verdicts = [e for e in survivor.drain() if e["event"] == "verdict"]
+            last = {
+                p: max((v["window"]["to_seq"] for v in verdicts if v["plant"] == p), default=0)
+                for p in PLANTS
+            }
+            if all(last[p] >= plants[p].rows.shape[0] - 400 for p in PLANTS):
+                break
+            assert time.monotonic() < end, f"analyses did not reach the end: {last}"
+            time.sleep(0.05)
+    # every verdict came from the plant's owner at the time
+    assert {e["plant"] for e in victim.drain() if e["event"] == "verdict"} <= lost
+    early = survivor.drain()[:before_kill]
+    assert {e["plant"] for e in early if e["event"] == "verdict"} <= set(PLANTS) - lost
+    everything = [e for mon in mons.values() for e in mon.drain()]
+    for v in (e for e in everything if e["event"] == "verdict"):
+        truth = TRUTH[PLANTS[v["plant"]]]
+        assert set(v["flagged"]) <= truth, v
+    with Store(state) as store:
+        proposals = store.proposals(all_states=True)
+    assert sorted(p.plant for p in proposals) == ["p0", "p1"]
+    published = {(e["plant"], e["id"]) for e in everything if e["event"] == "proposal"}
+    assert sorted(published) == sorted((p.plant, p.id) for p in proposals)
