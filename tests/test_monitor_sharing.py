@@ -1,7 +1,7 @@
-"""Two ``mpm monitor --member`` processes share four plants; one is SIGKILLed mid-run.
+"""Three ``mpm monitor --member`` processes share eight plants; one is SIGKILLed mid-run.
 
 Each plant is served by exactly one monitor (the rendezvous-hash owner); when its
-owner dies the survivor takes its plants over, rebuilds their windows from the plant's
+owner dies the survivors take its plants over, rebuilds their windows from the plant's
 history queryable and reaches the right verdicts; each mismatched plant gets exactly
 one proposal (ids derive from the finding, and both monitors share one store).
 """
@@ -26,9 +26,9 @@ from tests.live_helpers import RecordedPlant, hub, trajectory_rows
 from tests.secure_zenoh import Lines
 from tests.zenoh_helpers import free_endpoint
 
-PLANTS = {"p0": "gain-g21", "p1": "gain-g21", "p2": "nominal", "p3": "nominal"}
+PLANTS = {f"p{i}": ("gain-g21", "nominal")[i % 2] for i in range(8)}
 TRUTH = {"gain-g21": {"g21"}, "nominal": set()}
-MEMBERS = ("monitor-1", "monitor-2")
+MEMBERS = ("monitor-1", "monitor-2", "monitor-3")
 SPLIT = 540  # samples published before the kill (1.5 h: after the 1 h LOAD step)
 
 
@@ -67,6 +67,9 @@ class Monitor:
             self.lines.seen.append(self.lines.q.get_nowait())
         return self.lines.seen
 
+    def seen_events(self) -> list[dict[str, Any]]:
+        return self.drain()
+
     def served(self) -> set[str]:
         """The plants this monitor serves now: built ("plant") and not since "released"."""
         now: set[str] = set()
@@ -81,7 +84,10 @@ class Monitor:
         """Until this monitor serves exactly ``plants``."""
         end = time.monotonic() + timeout
         while self.served() != plants:
-            assert time.monotonic() < end, f"{self.member} serves {self.served()}, not {plants}"
+            assert time.monotonic() < end, (
+                f"{self.member} serves {self.served()}, not {plants}: "
+                f"{[e for e in self.seen_events() if e['event'] != 'verdict'][-12:]}"
+            )
             time.sleep(0.02)
 
 
@@ -92,7 +98,10 @@ def bus() -> Iterator[tuple[str, Any]]:
         yield endpoint, session
 
 
-def test_two_monitors_share_plants_and_take_over(bus: tuple[str, Any], tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_three_monitors_share_eight_plants_and_take_over(
+    bus: tuple[str, Any], tmp_path: Path
+) -> None:
     endpoint, session = bus
     rows = {p: trajectory_rows(s) for p, s in PLANTS.items()}
     owners = assignment(PLANTS, MEMBERS)
@@ -103,7 +112,7 @@ def test_two_monitors_share_plants_and_take_over(bus: tuple[str, Any], tmp_path:
         for mon in mons.values():
             mon.lines.wait("ready")
         end = time.monotonic() + 10.0
-        while len(list(session.liveliness().get("mpm/@monitors/test/*", timeout=2.0))) < 2:
+        while len(list(session.liveliness().get("mpm/@monitors/test/*", timeout=2.0))) < 3:
             assert time.monotonic() < end, "the monitors never saw each other"
         plants = {p: RecordedPlant(session, p, r) for p, r in rows.items()}
         for plant in plants.values():
@@ -111,25 +120,37 @@ def test_two_monitors_share_plants_and_take_over(bus: tuple[str, Any], tmp_path:
         # exactly one monitor serves each plant: its rendezvous owner
         for m, mon in mons.items():
             mon.wait_served({p for p, o in owners.items() if o == m}, 60.0)
-        victim, survivor = mons[owners["p0"]], mons[next(m for m in MEMBERS if m != owners["p0"])]
+        victim = mons[owners["p0"]]
+        survivors = [mon for m, mon in mons.items() if m != victim.member]
         lost = {p for p, o in owners.items() if o == victim.member}
-        before_kill = len(survivor.drain())
+        after = assignment(PLANTS, [mon.member for mon in survivors])
+        before_kill = {mon.member: len(mon.drain()) for mon in survivors}
         killed = time.monotonic()
         victim.p.send_signal(signal.SIGKILL)
         victim.p.wait(10)
-        # the survivor hears of it through liveliness and rebuilds the plants on their next
+        # the survivors hear of it through liveliness and rebuild the plants on their next
         # samples from the history queryable
         for plant in plants.values():
             plant.publish(SPLIT + 6)
-        survivor.wait_served(set(PLANTS), 10.0)
+        for mon in survivors:
+            mon.wait_served({p for p, o in after.items() if o == mon.member}, 10.0)
         takeover_s = time.monotonic() - killed
+        rebuilt = [
+            e
+            for mon in survivors
+            for e in mon.drain()[before_kill[mon.member] :]
+            if e["event"] == "plant"
+        ]
+        # the new owners rebuilt the windows from the plants' history
+        assert sorted(e["plant"] for e in rebuilt) == sorted(lost)
+        assert all(e["backfill"]["to_seq"] >= SPLIT for e in rebuilt), rebuilt
         print(f"takeover of {sorted(lost)} after SIGKILL: {takeover_s:.2f} s")
         assert takeover_s < 10.0
         for plant in plants.values():
             plant.publish(plant.rows.shape[0])
-        end = time.monotonic() + 60.0
+        end = time.monotonic() + 90.0
         while True:
-            verdicts = [e for e in survivor.drain() if e["event"] == "verdict"]
+            verdicts = [e for mon in survivors for e in mon.drain() if e["event"] == "verdict"]
             last = {
                 p: max((v["window"]["to_seq"] for v in verdicts if v["plant"] == p), default=0)
                 for p in PLANTS
@@ -140,14 +161,19 @@ def test_two_monitors_share_plants_and_take_over(bus: tuple[str, Any], tmp_path:
             time.sleep(0.05)
     # every verdict came from the plant's owner at the time
     assert {e["plant"] for e in victim.drain() if e["event"] == "verdict"} <= lost
-    early = survivor.drain()[:before_kill]
-    assert {e["plant"] for e in early if e["event"] == "verdict"} <= set(PLANTS) - lost
+    for mon in survivors:
+        events = mon.drain()
+        first, then = events[: before_kill[mon.member]], events[before_kill[mon.member] :]
+        mine = {p for p, o in owners.items() if o == mon.member}
+        assert {e["plant"] for e in first if e["event"] == "verdict"} <= mine
+        mine_after = {p for p, o in after.items() if o == mon.member}
+        assert {e["plant"] for e in then if e["event"] == "verdict"} <= mine_after
     everything = [e for mon in mons.values() for e in mon.drain()]
     for v in (e for e in everything if e["event"] == "verdict"):
         truth = TRUTH[PLANTS[v["plant"]]]
         assert set(v["flagged"]) <= truth, v
     with Store(state) as store:
         proposals = store.proposals(all_states=True)
-    assert sorted(p.plant for p in proposals) == ["p0", "p1"]
+    assert sorted(p.plant for p in proposals) == [p for p, s in PLANTS.items() if s == "gain-g21"]
     published = {(e["plant"], e["id"]) for e in everything if e["event"] == "proposal"}
     assert sorted(published) == sorted((p.plant, p.id) for p in proposals)

@@ -115,6 +115,7 @@ class Daemon:
         # Several monitors sharing plants: serve only the plants the membership assigns
         # to this one, release those it hands over (see monitor/service/membership.py).
         self.membership = membership
+        self.unserved: set[str] = set()  # plants seen that another monitor serves
         self.config = config
         self.settings = config.monitor
         self.prefix = config.zenoh.prefix
@@ -178,6 +179,7 @@ class Daemon:
         p = self.plants.get(plant_id)
         if p is None:
             if not self._serves(plant_id):
+                self.unserved.add(plant_id)
                 return None
             with self.plants_lock:
                 p = self.plants.get(plant_id)
@@ -274,7 +276,7 @@ class Daemon:
     def _handle_event(self, ev: tuple[Any, ...]) -> None:
         kind, plant_id = ev[0], ev[1]
         if kind == "members":
-            self._release_unowned()
+            self._rebalance()
             return
         plant = self._plant(plant_id)
         if plant is None:
@@ -312,11 +314,13 @@ class Daemon:
                         allowed_from=("approved",),
                     )
 
-    def _release_unowned(self) -> None:
-        """Hand over the plants the membership now assigns to another monitor."""
+    def _rebalance(self) -> None:
+        """After a membership change: hand over the plants now assigned to another monitor,
+        and take up at once (model and history queries) those now assigned to this one."""
         for plant in list(self.plants.values()):
             if self._serves(plant.id):
                 continue
+            self.unserved.add(plant.id)
             if plant.streams is not None and plant.schedule is not None:
                 self.store.save_resume(
                     plant.id, plant.streams.sealed, max(plant.resume_analysed, -1)
@@ -329,6 +333,11 @@ class Daemon:
                 self.plants.pop(plant.id, None)
             assert self.membership is not None
             self._emit(plant.id, {"event": "released", "owner": self.membership.owner(plant.id)})
+        for plant_id in [p for p in self.unserved if self._serves(p)]:
+            self.unserved.discard(plant_id)
+            taken = self._plant(plant_id)
+            if taken is not None and not taken.ready and not taken.discovering:
+                self._discover(taken, refresh=False)
 
     # -- discovery and backfill -------------------------------------------------------------
 
