@@ -34,6 +34,7 @@ EVENT_KINDS = {
     "rejection": rr.TextLogLevel.INFO,
     "redesign": rr.TextLogLevel.INFO,
     "error": rr.TextLogLevel.ERROR,
+    "info": rr.TextLogLevel.INFO,
 }
 """Event kinds and their default severity."""
 

@@ -16,12 +16,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from monitor.config import Config
+    from monitor.review.daemon_sink import RerunSink
     from monitor.review.sinks import SinkOptions
     from monitor.study import StudyResult
 
 __all__ = [
     "RERUN_MODES",
     "add_review_arguments",
+    "review_sink",
     "review_sinks",
     "review_study",
     "sink_options",
@@ -90,3 +93,16 @@ def review_study(options: SinkOptions, result: StudyResult) -> Callable[[], None
         return serve
     rec.disconnect()
     return lambda: None
+
+
+def review_sink(args: argparse.Namespace, config: Config) -> RerunSink | None:
+    """The daemon's Rerun sink for ``mpm monitor --rrd/--rerun``, or None."""
+    options = review_sinks(args)
+    if not options.enabled:
+        return None
+    from monitor.review.daemon_sink import RerunSink
+
+    sink = RerunSink(options, config.controller)
+    if sink.url is not None:
+        sys.stderr.write(f"Rerun live stream at {sink.url} (rerun --connect {sink.url})\n")
+    return sink

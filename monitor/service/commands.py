@@ -46,6 +46,7 @@ def _zenoh(args: argparse.Namespace) -> Any:
 def _cmd_monitor(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from monitor.review.options import review_sink
     from monitor.service.daemon import Daemon
     from monitor.service.sinks import JsonLinesSink
     from monitor.service.store import Store
@@ -57,6 +58,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     sink = JsonLinesSink(sys.stdout)
+    review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
     try:
         with Store(_state_dir(args)) as store, open_session(settings) as session:
             membership = None
@@ -72,12 +74,14 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                 store,
                 plants=plants,
                 auto_approve=args.auto_approve,
-                sinks=[sink],
+                sinks=[sink] if review is None else [sink, review],
                 membership=membership,
             )
             if membership is not None:
                 membership.on_change = lambda _members: daemon.events.put(("members", ""))
                 membership.start()
+            if review is not None:
+                review.attach(daemon)
             daemon.start()
             sink.write(
                 {
@@ -98,6 +102,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                     membership.close()
                 sink.write({"event": "stopped", "monitor": daemon.id})
     finally:
+        if review is not None:
+            review.close()
         for s, h in previous.items():
             signal.signal(s, h)
     return 0
@@ -143,6 +149,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def add_monitor_command(subparsers: Any) -> None:
     """``mpm monitor`` and ``mpm status``."""
+    from monitor.review.options import add_review_arguments
     from monitor.service.transport import add_zenoh_arguments
 
     p = subparsers.add_parser("monitor", help="run the monitor daemon")
@@ -160,6 +167,7 @@ def add_monitor_command(subparsers: Any) -> None:
         help="share the plants with the other monitors of --group (this monitor's unique name)",
     )
     p.add_argument("--group", default="default", help="monitor group for --member (default)")
+    add_review_arguments(p)
     p.set_defaults(func=_cmd_monitor)
 
     s = subparsers.add_parser("status", help="health of every plant a monitor serves")

@@ -589,6 +589,9 @@ class Daemon:
         self.session.put(keys(self.prefix, plant.id).verdict, json.dumps(verdict).encode())
         for sink in self.sinks:
             sink.analysis(plant.id, verdict)
+            detail = getattr(sink, "analysis_detail", None)  # the Rerun sink's richer view
+            if detail is not None:
+                detail(plant.id, verdict, task.window, detection, update)
         if proposal is not None and self.auto_approve and not self.auto_approved:
             self._auto_approve(plant, proposal)
 
