@@ -72,6 +72,7 @@ MAX_BENCH_STEPS = 100_000
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    from monitor.analysis import build_analysis
     from monitor.config import load_config
     from monitor.output import check_output_path, dumps, write_text
     from monitor.progress import Progress
@@ -87,7 +88,6 @@ def _cmd_study(args: argparse.Namespace) -> int:
         config = replace(config, analysis=replace(config.analysis, **overrides))
     scenario = load_scenario(args.scenario)
     review = review_sinks(args)
-    from monitor.analysis import build_analysis
 
     analysis = build_analysis(
         config.analysis,
