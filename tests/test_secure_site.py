@@ -133,8 +133,8 @@ def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, An
     assert applied["proposal_id"] == pid and applied["version"] == 2
     seen = monitor.lines.wait("controller_applied", timeout=30.0)
     assert seen["proposal_id"] == pid
-    # had the forged approval arrived, it would have been applied first (by "root", the
-    # forger's OS user) and the genuine one refused as stale
+    # had the forged approval arrived, it would have been applied first (approver
+    # "monitor-1", the forger's Zenoh user) and the genuine one refused as stale
     assert [e["event"] for e in sim.lines.seen if e["event"] in ("applied", "refused")] == [
         "applied"
     ]

@@ -263,7 +263,8 @@ def _cmd_approve(args: argparse.Namespace) -> int:
     from monitor.service.transport import keys, open_session
 
     config, settings = _zenoh(args)
-    who = gate.approver_identity(config.monitor.approver)
+    # On a secured bus the name defaults to the Zenoh user the router authenticates.
+    who = gate.approver_identity(config.monitor.approver or settings.user or "")
     with Store(_state_dir(args)) as store:
         p = store.proposal(args.id)
         if p.state != "pending":
@@ -297,7 +298,8 @@ def _cmd_reject(args: argparse.Namespace) -> int:
     from monitor.service import gate
     from monitor.service.store import Store
 
-    who = gate.approver_identity(load_config(args.config).monitor.approver)
+    config = load_config(args.config)
+    who = gate.approver_identity(config.monitor.approver or config.zenoh.user or "")
     with Store(_state_dir(args)) as store:
         p = gate.reject(store, args.id, who=who, note=args.note)
     print(f"rejected {p.id} for {p.plant} by {who}")
