@@ -18,6 +18,7 @@ from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 from monitor.review.options import add_review_arguments, review_sinks, review_study
 from monitor.service.commands import add_gate_command, add_monitor_command
+from monitor.service.demo import add_demo_command
 from monitor.sim_cli import add_sim_command
 from monitor.threads import limit_threads
 from sim import limits
@@ -230,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_command(sub)
     add_monitor_command(sub)
     add_gate_command(sub)
+    add_demo_command(sub)
     add_sim_command(sub)
     add_router_command(sub)
     add_router_config_command(sub)

@@ -120,6 +120,12 @@ def add_sim_command(
         "--state-file",
         help="remember the run here; a restarted sim resumes after the last sample recorded",
     )
+    parser.add_argument(
+        "--hold-at-h",
+        type=float,
+        metavar="H",
+        help="stop stepping at plant time H until an approved model is applied (demos)",
+    )
     parser.add_argument("--config", help="mpm.toml with [controller] / [zenoh] overrides")
     add_zenoh_arguments(parser)
     parser.set_defaults(func=run_sim_command)
@@ -140,6 +146,8 @@ def run_sim_command(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration-h: expected a positive number, got {args.duration_h}")
     if not (math.isfinite(args.history_h) and args.history_h > 0):
         raise ConfigError(f"--history-h: expected a positive number, got {args.history_h}")
+    if args.hold_at_h is not None and not (math.isfinite(args.hold_at_h) and args.hold_at_h > 0):
+        raise ConfigError(f"--hold-at-h: expected a positive number, got {args.hold_at_h}")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed: expected an integer >= 0, got {args.seed}")
     config = load_config(args.config)
@@ -158,5 +166,6 @@ def run_sim_command(args: argparse.Namespace) -> int:
         linger=args.linger,
         state_file=Path(args.state_file) if args.state_file else None,
         scenario_source=scenario.source,
+        hold_at_h=args.hold_at_h,
     )
     return SimPublisher(loop, options, settings).run()

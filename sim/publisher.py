@@ -62,6 +62,8 @@ class SimOptions:
     ``None`` runs as fast as the subscribers keep up. ``duration_h`` ``None`` runs
     until a signal. ``history_h`` bounds what the history queryable serves.
     ``state_file`` makes a restarted simulator resume where it stopped (:mod:`sim.resume`).
+    ``hold_at_h`` stops stepping at that plant time until an approved model has been
+    applied (``mpm demo``: the second move then comes after the redesign even at full speed).
     """
 
     plant: str = "mill"
@@ -72,6 +74,7 @@ class SimOptions:
     linger: bool = False
     state_file: Path | None = None
     scenario_source: str = ""
+    hold_at_h: float | None = None
 
 
 def _history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
@@ -222,7 +225,19 @@ class SimPublisher:
         inbox = self.inbox
         new_ts = session.new_timestamp
         next_save = time.monotonic() + SAVE_EVERY_S if self.state is not None else math.inf
+        hold = None if self.options.hold_at_h is None else round(self.options.hold_at_h / T)
+        held_version, holding = loop.version, False
         while self.stop_reason is None and (total is None or loop.n < total):
+            if hold is not None and loop.n >= hold:
+                if loop.version == held_version:
+                    if not holding:
+                        holding = True
+                        self.emit("holding", seq=loop.n, t_h=loop.time_of(loop.n))
+                    self._handle_inbox(session, model_pub, event_pub, timeout=POLL_S)
+                    continue
+                hold = None
+                self.emit("resumed", seq=loop.n, version=loop.version)
+                start = time.monotonic() - (0.0 if period is None else loop.n * period)
             if period is not None:
                 wait = start + loop.n * period - time.monotonic()
                 if wait > 0:

@@ -1,0 +1,401 @@
+"""``mpm demo [SCENARIO]``: the live service end to end, as separate processes.
+
+It starts ``mpm sim SCENARIO --speed max`` and ``mpm monitor --auto-approve`` (and,
+with ``--router``, an ``mpm router`` from the development configuration, through which
+both then talk as clients); by default they are peers on loopback (multicast scouting
+off, free ports). The simulator holds at a plant time after the scenario's last
+set-point move until the monitor's first proposal is approved and applied
+(``mpm sim --hold-at-h``), so at full speed the second LOAD move still comes after the
+redesign. Progress goes to stderr as the children report it (their JSON lines);
+every wait is bounded; the children are stopped on the way out, also on Ctrl-C.
+
+The LOAD settling "before" and "after" are the study's step-test figures
+(:mod:`monitor.service.demo_figures`); the settling read off the stream after the
+second move is reported next to them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from monitor.service.children import Child, ChildError, free_endpoint, stop_all
+
+__all__ = ["DemoOptions", "add_demo_command", "run_demo"]
+
+HOLD_AFTER_MOVE_H = 1.0
+"""The simulator holds this long after the scenario's last set-point move (h)."""
+SECOND_MOVE_AFTER_H = 0.5
+"""The second LOAD move comes this long after the redesign (h)."""
+TAIL_H = 1.5
+"""Plant time run after the second move (h)."""
+READY_S, STORY_S, END_S = 30.0, 90.0, 60.0
+"""Bounds of the waits: a child's readiness line, detection to redesign, the end (s)."""
+
+
+@dataclass
+class DemoOptions:
+    """What ``mpm demo`` runs (see ``mpm demo --help``)."""
+
+    scenario: str = "gain-g21"
+    router: bool = False
+    state_dir: Path | None = None
+    rrd: Path | None = None
+    config: str | None = None
+    plant: str = "mill"
+
+
+@dataclass
+class _Seen:
+    """What the demo's own subscriber saw: LOAD and its set-point, with arrival times."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    load: dict[int, float] = field(default_factory=dict)
+    sp: dict[int, float] = field(default_factory=dict)
+    sp_wall: dict[int, float] = field(default_factory=dict)
+
+
+def _say(text: str) -> None:
+    sys.stderr.write(f"demo: {text}\n")
+    sys.stderr.flush()
+
+
+def _fmt_params(elements: dict[str, Any]) -> str:
+    out = []
+    for n, e in elements.items():
+        se = e.get("se") or {}
+        before = e.get("before") or {}
+        out.append(
+            ", ".join(
+                f"{n}.{p} {before.get(p, float('nan')):.4g} -> {e[p]:.4g}"
+                + (f" (se {se[p]:.2g})" if se.get(p) is not None else "")
+                for p in ("k", "a", "th")
+            )
+        )
+    return "; ".join(out)
+
+
+class _Progress:
+    """Turns the children's JSON lines into readable progress lines on stderr."""
+
+    def __init__(self, T: float) -> None:
+        self.T = T
+        self.last_skip: str | None = None
+
+    def sim(self, item: dict[str, Any]) -> None:
+        ev = item.get("event")
+        if ev == "ready":
+            _say(f"sim: plant {item['plant']} ({item['scenario']}) ready, model v1")
+        elif ev == "holding":
+            _say(f"sim: holding at {item['t_h']:.2f} h until a redesign is applied")
+        elif ev == "applied":
+            _say(f"sim: controller redesigned, model v{item['version']} ({item['reason']})")
+        elif ev == "refused":
+            _say(f"sim: approved model refused: {item['reason']}")
+        elif ev == "resumed":
+            _say("sim: running again on the redesigned controller")
+        elif ev == "done":
+            _say(f"sim: done after {item['samples']} samples")
+
+    def monitor(self, item: dict[str, Any]) -> None:
+        ev = item.get("event")
+        if ev == "skip" and item["reason"] != self.last_skip:
+            self.last_skip = item["reason"]
+            _say(f"monitor: excitation check at {item['to_seq'] * self.T:.2f} h: {item['reason']}")
+        elif ev == "verdict":
+            w = item["window"]
+            exc = "excited" if item.get("excitation_ok") else "not excited enough"
+            flagged = ", ".join(item["flagged"]) or "nothing"
+            _say(
+                f"monitor: analysis of {w['from_t_h']:.2f}-{w['to_t_h']:.2f} h on model "
+                f"v{item['model_version']}: {exc}; {item['detector']} flags {flagged}"
+            )
+        elif ev == "proposal" and item.get("created"):
+            _say(f"monitor: proposal {item['id']}: {_fmt_params(item['elements'])}")
+        elif ev == "approved":
+            _say(f"monitor: proposal {item['proposal_id']} approved (--auto-approve)")
+        elif ev == "model" and item["version"] > 1:
+            t = item["active_from_seq"] * self.T
+            _say(f"monitor: following model v{item['version']} from {t:.2f} h")
+
+
+def _zenoh_toml(path: Path, router: str) -> Path:
+    path.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{router}"]\n')
+    return path
+
+
+def _start_router(state: Path) -> tuple[Child, str]:
+    from monitor.service.router_config import render_json5, router_config
+
+    endpoint = free_endpoint()
+    cfg = state / "demo-router.json5"
+    cfg.write_text(render_json5(router_config("dev", listen=[endpoint]), "mpm demo router (dev)"))
+    router = Child("router", ["router", "--config", str(cfg)])
+    router.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
+    return router, endpoint
+
+
+def run_demo(opts: DemoOptions) -> dict[str, Any]:
+    """Run the demo; the summary object ``--json`` prints."""
+    import zenoh
+
+    from monitor.config import load_config
+    from monitor.service.demo_figures import settling_under, study_settling
+    from monitor.service.payload import decode_model, decode_sample
+    from monitor.service.store import default_state_dir
+    from monitor.service.transport import ZenohSettings, keys, open_session
+    from sim.model import SAMPLE_TIME_H
+    from sim.scenario import load_scenario
+
+    t0 = time.monotonic()
+    config = load_config(opts.config)
+    scenario = load_scenario(opts.scenario)
+    T = SAMPLE_TIME_H
+    last_move = max((c.at_h for c in scenario.setpoints), default=0.0)
+    hold_h = last_move + HOLD_AFTER_MOVE_H
+    second_h = hold_h + SECOND_MOVE_AFTER_H
+    end_h = second_h + TAIL_H
+    load_then = scenario.setpoints[-1].values.get("LOAD") if scenario.setpoints else None
+    second_value = 0.45 if load_then not in (None, 0.45) else 0.50
+    state = Path(opts.state_dir) if opts.state_dir else default_state_dir() / "demo"
+    state.mkdir(parents=True, exist_ok=True)
+    run_dir = state / time.strftime("run-%Y%m%dT%H%M%S")
+    run_dir.mkdir()
+    rrd = Path(opts.rrd) if opts.rrd else run_dir / "demo.rrd"
+    progress = _Progress(T)
+    figures = ThreadPoolExecutor(1, thread_name_prefix="mpm-demo-figures")
+    study_fut = figures.submit(study_settling, scenario, config)
+
+    children: list[Child | None] = []
+    seen = _Seen()
+    k = keys(config.zenoh.prefix, opts.plant)
+    _say(
+        f"{scenario.name}: sim and monitor as separate processes over Zenoh "
+        f"({'through mpm router' if opts.router else 'peers on loopback'}); state in {run_dir}"
+    )
+    try:
+        sim_args = [
+            "sim", opts.scenario,
+            "--plant", opts.plant, "--speed", "max", "--duration-h", f"{end_h:g}",
+            "--hold-at-h", f"{hold_h:g}", "--setpoint", f"{second_h:g}:LOAD={second_value}",
+            "--wait-for-subscribers", "--linger",
+        ]  # fmt: skip
+        mon_args = ["monitor", "--state-dir", str(run_dir), "--auto-approve", "--rrd", str(rrd)]
+        if opts.router:
+            router, hub = _start_router(run_dir)
+            children.append(router)
+            toml = str(_zenoh_toml(run_dir / "demo-mpm.toml", hub))
+            sim_args += ["--config", toml]
+            mon_args += ["--config", toml]
+            demo_settings = ZenohSettings(mode="client", connect=(hub,))
+        else:
+            sim_ep = free_endpoint()
+            sim_args += ["--listen", sim_ep] + (["--config", opts.config] if opts.config else [])
+            mon_args += ["--connect", sim_ep, "--listen", free_endpoint()]
+            mon_args += ["--config", opts.config] if opts.config else []
+            demo_settings = ZenohSettings(connect=(sim_ep,))
+        sim = Child("sim", sim_args, progress.sim)
+        children.append(sim)
+        sim.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
+        with open_session(demo_settings) as session:
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                try:
+                    s = decode_sample(sample.payload.to_bytes())
+                except Exception:  # the monitor counts bad samples; the demo ignores them
+                    return
+                with seen.lock:
+                    if str(sample.key_expr).endswith("/cv/LOAD"):
+                        seen.load[s.seq] = s.value
+                    else:
+                        seen.sp[s.seq] = s.value
+                        seen.sp_wall[s.seq] = time.monotonic()
+
+            subs = [
+                session.declare_subscriber(k.cv("LOAD"), on_sample),
+                session.declare_subscriber(k.sp("LOAD"), on_sample),
+            ]
+            mon = Child("monitor", mon_args, progress.monitor)
+            children.append(mon)
+            mon.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
+            detected = mon.wait(
+                lambda i: i.get("event") == "verdict" and bool(i["flagged"]),
+                STORY_S,
+                "a verdict that flags an element",
+            )
+            detect_wall = time.monotonic()
+            proposal = mon.wait(
+                lambda i: i.get("event") == "proposal" and i.get("created") is True,
+                STORY_S,
+                "a proposal",
+            )
+            approved = mon.wait(
+                lambda i: i.get("event") in ("approved", "auto_approve_refused"),
+                STORY_S,
+                "the approval",
+            )
+            applied = sim.wait(
+                lambda i: i.get("event") in ("applied", "refused"),
+                STORY_S,
+                "the controller's answer to the approval",
+            )
+            if applied["event"] != "applied":
+                raise ChildError(f"mpm sim refused the approved model: {applied['reason']}")
+            v2 = applied["version"]
+            final = mon.wait(
+                lambda i: (
+                    i.get("event") == "verdict"
+                    and i["model_version"] == v2
+                    and i["t_h"] >= second_h + config.monitor.min_response_h - 1e-9
+                ),
+                END_S,
+                f"an analysis on model v{v2} after the second move",
+            )
+            sim.wait(lambda i: i.get("event") == "done", END_S, "the end of the run")
+            model = None
+            for reply in session.get(k.model, timeout=5.0):
+                if reply.ok is not None:
+                    model = decode_model(reply.ok.payload.to_bytes())
+            for sub in subs:
+                sub.undeclare()
+        if model is None or model.version != v2:
+            raise ChildError(f"mpm sim: {k.model}: no answer with model v{v2}")
+        after_fut = figures.submit(settling_under, scenario, model.to_matrix(), config)
+        verdicts = mon.matching(lambda i: i.get("event") == "verdict")
+        models = mon.matching(lambda i: i.get("event") == "model")
+    finally:
+        stop_all(children)
+        figures.shutdown(wait=False, cancel_futures=True)
+    study = study_fut.result()
+    after = after_fut.result()
+    files = sorted(str(p) for p in rrd.parent.glob(f"{rrd.stem}.*.rrd"))
+
+    from monitor.service.demo_figures import observed_settling_h
+
+    with seen.lock:
+        seqs = np.array(sorted(seen.load), dtype=np.int64)
+        load = np.array([seen.load[s] for s in seqs.tolist()], dtype=np.float64)
+        move_seq = detected.get("last_move_seq")
+        move_wall = seen.sp_wall.get(int(move_seq)) if move_seq is not None else None
+    observed = None
+    if len(seqs):
+        t_h = seqs.astype(np.float64) * T
+        observed = observed_settling_h(t_h, load, second_h, second_value, sample_time_h=T)
+    after_verdicts = [v for v in verdicts if v["model_version"] == v2]
+    flagged_after = sorted({e for v in after_verdicts for e in v["flagged"]})
+    report: dict[str, Any] = {
+        "schema": 1,
+        "scenario": scenario.name,
+        "plant": opts.plant,
+        "transport": "router" if opts.router else "peer",
+        "detected": detected["flagged"],
+        "detected_at_h": detected["t_h"],
+        "proposal": {
+            "id": proposal["id"],
+            "base_version": proposal["base_version"],
+            "elements": {
+                n: {p: e[p] for p in ("k", "a", "th")} | {"se": e["se"], "before": e["before"]}
+                for n, e in proposal["elements"].items()
+            },
+        },
+        "approved": approved.get("event") == "approved",
+        "model_versions": [
+            {
+                "version": m["version"],
+                "active_from_seq": m["active_from_seq"],
+                "active_from_h": m["active_from_seq"] * T,
+                "proposal_id": m["proposal_id"],
+            }
+            for m in models
+        ],
+        "load_settling_h": {
+            "before": study["mismatch"],
+            "after": after,
+            "study_nominal": study["nominal"],
+            "study_mismatch": study["mismatch"],
+            "observed_after_second_move": observed,
+            "meaning": "noise-free 10 h LOAD step test (0.45 -> 0.50 at 1 h, band 0.001) of "
+            "the scenario's plant under the controller before / after the redesign, as mpm "
+            "study computes it; observed_after_second_move: read off the streamed LOAD "
+            f"(moving average over 0.05 h) after the move to {second_value} at {second_h:g} h",
+        },
+        "detection_latency": {
+            "plant_h": detected["t_h"] - (move_seq or 0) * T,
+            "wall_s": None if move_wall is None else detect_wall - move_wall,
+        },
+        "second_move": {"at_h": second_h, "LOAD": second_value},
+        "analyses": len(verdicts),
+        "after_redesign_analyses": len(after_verdicts),
+        "after_redesign_flagged": flagged_after,
+        "last_verdict": {"t_h": final["t_h"], "model_version": v2, "flagged": final["flagged"]},
+        "state_dir": str(run_dir),
+        "rrd": files,
+        "wall_s": time.monotonic() - t0,
+    }
+    _say(
+        f"LOAD settling: before {_h(study['mismatch'])} (study mismatch "
+        f"{_h(study['mismatch'])}), after {_h(after)} (study nominal {_h(study['nominal'])}); "
+        f"in the stream after the second move {_h(observed)}"
+    )
+    _say(f"recording: {', '.join(files) or 'none'}; done in {report['wall_s']:.1f} s")
+    return report
+
+
+def _h(value: float | None) -> str:
+    return "not settled in 10 h" if value is None else f"{value:.3f} h"
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    opts = DemoOptions(
+        scenario=args.scenario,
+        router=args.router,
+        state_dir=Path(args.state_dir) if args.state_dir else None,
+        rrd=Path(args.rrd) if args.rrd else None,
+        config=args.config,
+    )
+    report = run_demo(opts)
+    if args.json:
+        sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    else:
+        s = report["load_settling_h"]
+        sys.stdout.write(
+            f"{report['plant']}: detected {', '.join(report['detected'])} "
+            f"{report['detection_latency']['plant_h']:.2f} h after the set-point move; "
+            f"proposal {report['proposal']['id']} "
+            f"{'approved' if report['approved'] else 'not approved'}; "
+            f"model versions {[m['version'] for m in report['model_versions']]}; "
+            f"LOAD settling {_h(s['before'])} -> {_h(s['after'])}; after the redesign "
+            f"flagged {', '.join(report['after_redesign_flagged']) or 'nothing'}\n"
+        )
+    ok = report["approved"] and not report["after_redesign_flagged"]
+    return 0 if ok else 1
+
+
+def add_demo_command(subparsers: Any) -> None:
+    """``mpm demo``."""
+    p = subparsers.add_parser(
+        "demo",
+        help="the live service end to end: mpm sim + mpm monitor over Zenoh, approve, redesign",
+        description=(
+            "Start mpm sim SCENARIO (--speed max) and mpm monitor --auto-approve as separate "
+            "processes over Zenoh on loopback, show the excitation, detection, proposal, "
+            "approval and redesign on stderr, and the LOAD settling before and after. Exit 1 "
+            "if nothing was approved or the analysis after the redesign flags something."
+        ),
+    )
+    p.add_argument("scenario", nargs="?", default="gain-g21", help="scenario (gain-g21)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--router", action="store_true", help="talk through an mpm router process")
+    p.add_argument("--rrd", help="Rerun recording of the monitor (default: in the state dir)")
+    p.add_argument("--state-dir", help="where runs are kept (default: user data dir/demo)")
+    p.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+    p.set_defaults(func=_cmd_demo)
