@@ -17,14 +17,25 @@ from monitor.review.layout import CV_NAMES, ELEMENT_NAMES, MV_NAMES, cv_unit, el
 
 __all__ = ["plant_blueprint", "plant_layout", "study_blueprint"]
 
+RECENT_H = 6.0
+"""Plant hours the daemon's signal plots show, up to the time cursor."""
 STEP_LOAD_RANGE = (44.0, 51.0)
 """LOAD axis of the step plots (%): the 45 -> 50 step and its overshoot."""
 
 
-def _time_axis(x_range_h: tuple[float, float] | None) -> rrb.TimeAxis | None:
+def _time_axis(x_range_h: tuple[float, float] | str | None) -> rrb.TimeAxis | None:
+    """A fixed plant-time range (h), ``"recent"`` (the last hours up to the cursor),
+    ``"all"`` (the whole timeline) or None (the viewer's default)."""
     if x_range_h is None:
         return None
-    start, end = (rrb.TimeRangeBoundary.absolute(seconds=3600.0 * h) for h in x_range_h)
+    if x_range_h == "recent":
+        start = rrb.TimeRangeBoundary.cursor_relative(seconds=-3600.0 * RECENT_H)
+        end = rrb.TimeRangeBoundary.cursor_relative(seconds=0.05 * 3600.0 * RECENT_H)
+    elif x_range_h == "all":
+        start = end = rrb.TimeRangeBoundary.infinite()
+    else:
+        assert not isinstance(x_range_h, str)
+        start, end = (rrb.TimeRangeBoundary.absolute(seconds=3600.0 * h) for h in x_range_h)
     return rrb.TimeAxis(view_range=rrb.TimeRange(start=start, end=end), zoom_lock=False)
 
 
@@ -48,9 +59,9 @@ def plant_layout(
     root: str,
     name: str,
     *,
-    x_range_h: tuple[float, float] | None = None,
+    x_range_h: tuple[float, float] | str | None = None,
     steps: Sequence[tuple[str, str]] = (),
-    step_range_h: tuple[float, float] | None = None,
+    step_range_h: tuple[float, float] | str | None = None,
 ) -> rrb.Container:
     """One plant (or one run): signals, quality grid, events and documents.
 
@@ -58,7 +69,8 @@ def plant_layout(
     ----------
     root : the plant's entity root (``plants/<id>`` or ``runs/<run>``).
     name : the tab's title.
-    x_range_h : fixed plant-time range of the signal plots (h); None follows the data.
+    x_range_h : plant-time range of the signal plots: (start, end) in h, ``"recent"``
+        (the last hours up to the cursor, for a live plant) or ``"all"``.
     steps : (title, root) of the step tests to show side by side in the last row.
     step_range_h : plant-time range of the step plots (h).
     """
@@ -127,10 +139,12 @@ def plant_blueprint(plant_ids: Sequence[str]) -> rrb.Blueprint:
         plant_layout(
             plant_root(p),
             p,
+            x_range_h="recent",
             steps=(
                 ("original model", f"{plant_root(p)}/before"),
                 ("proposed model", f"{plant_root(p)}/after"),
             ),
+            step_range_h="all",
         )
         for p in plant_ids
     ]

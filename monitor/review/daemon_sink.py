@@ -195,7 +195,8 @@ class RerunSink:
             self.recorder.event(plant, t_h, "info", kind, wall_s=now)
 
     def _proposal(self, plant: str, event: dict[str, Any], now: float) -> None:
-        t_h = float(event.get("t_h", self._last_t.get(plant, 0.0)))
+        # at the analysis that made or refreshed it (the proposal's own t_h is its first)
+        t_h = self._last_t.get(plant, float(event.get("t_h", 0.0)))
         elements = event.get("elements", {})
         changes = ", ".join(
             f"{n}: k {p.get('before', {}).get('k', float('nan')):.4g} -> {p.get('k'):.4g}"
