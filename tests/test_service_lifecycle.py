@@ -93,6 +93,7 @@ def test_sigkill_restart_loses_and_duplicates_nothing(tmp_path: Path) -> None:
             assert stop(proc) < 2.0
             assert proc.returncode == 0
             assert lines.count(lambda i: i.get("event") == "stopped") == 1
+            assert plant.approved == []  # nobody approved: nothing reached the controller
         finally:
             for p in procs:
                 reap(p)

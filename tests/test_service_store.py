@@ -125,3 +125,47 @@ def test_approved_message_has_nine_elements_and_predicted_effect(
     effect = gate.predicted_effect(p, config.controller)
     # with the true g21 as the plant, the current controller is slow, the redesign is fast
     assert effect["redesigned_controller_h"] < 0.5 * effect["current_controller_h"]
+
+
+def test_gate_commands_publish_only_what_is_approved(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from monitor.cli import main
+    from monitor.service import payload as pl
+    from monitor.service.transport import open_session
+    from tests.live_helpers import RecordedPlant, hub, trajectory_rows
+    from tests.zenoh_helpers import free_endpoint, wait_for
+
+    with Store(tmp_path) as store:
+        store.record_model("mill", 1, 0, paper_model().as_dict())
+        first = file_finding(store)
+        second = file_finding(store, flagged=["g23"])
+    state = ["--state-dir", str(tmp_path)]
+    assert main(["proposals", "--json", *state]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert sorted(p["id"] for p in listed) == sorted([first.id, second.id])
+    endpoint = free_endpoint()
+    with open_session(hub(endpoint)) as session:
+        plant = RecordedPlant(session, "mill", trajectory_rows("gain-g21"))
+        try:
+            assert main(["reject", first.id, "--note", "not now", *state]) == 0
+            assert main(["approve", first.id, "--connect", endpoint, *state]) == 2
+            assert "rejected" in capsys.readouterr().err
+            assert main(["approve", second.id, "--note", "go", "--connect", endpoint, *state]) == 0
+            wait_for(lambda: len(plant.approved) == 1, what="the approval on the bus")
+            assert main(["approve", second.id, "--connect", endpoint, *state]) == 2
+        finally:
+            plant.close()
+    msg = pl.decode_approved(plant.approved[0])
+    assert (msg.proposal_id, msg.base_version, msg.note) == (second.id, 1, "go")
+    assert len(plant.approved) == 1  # the rejected and the repeated approval never left
+    capsys.readouterr()
+    assert main(["show", second.id, "--json", "--no-effect", *state]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["state"] == "approved"
+    assert shown["parameters"]["g21"]["before"]["k"] == paper_model()["g21"].k
+    assert [d["action"] for d in shown["audit"]] == ["filed", "approve", "approve_refused"]
+    assert main(["proposals", "--all", *state]) == 0
+    assert "rejected" in capsys.readouterr().out

@@ -137,6 +137,7 @@ class Daemon:
         self.tokens: dict[str, Any] = {}
         self.unknown_plant_drops = 0
         self._n = 0
+        self.timestamp_every = 32  # read the Zenoh timestamp of every n-th sample (lag)
         self._last_health = 0.0
         self._declared: list[Any] = []
 
@@ -203,9 +204,9 @@ class Daemon:
         if kind[0] in ("mv", "cv", "sp") and len(kind) == 2:
             self._n += 1
             ts = None
-            if self._n % 32 == 0 and sample.timestamp is not None:
+            if self._n % self.timestamp_every == 0 and sample.timestamp is not None:
                 ts = sample.timestamp.get_time().timestamp()
-            plant.ingest(f"{kind[0]}/{kind[1]}", sample.payload.to_bytes(), ts)
+            plant.ingest(f"{kind[0]}/{kind[1]}", sample.payload.to_bytes(), ts, kind[1])
         elif kind == ["model"]:
             try:
                 plant.add_model(decode_model(sample.payload.to_bytes()))

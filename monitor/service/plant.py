@@ -49,6 +49,7 @@ class LivePlant:
     last_sample_ts: float | None = None
     resume_analysed: int = -1
     backfilling: bool = False
+    latency: list[float] | None = None  # seconds from put to ring write (benchmarks)
 
     @property
     def ready(self) -> bool:
@@ -57,13 +58,15 @@ class LivePlant:
 
     # -- callback thread ---------------------------------------------------------------
 
-    def ingest(self, signal: str, payload: bytes, ts: float | None) -> None:
-        """Decode one sample and write it (caller holds no lock)."""
-        name = signal.partition("/")[2]
+    def ingest(self, signal: str, payload: bytes, ts: float | None, name: str = "") -> None:
+        """Decode one sample of ``signal`` (``kind/name``) and write it (no lock held)."""
+        name = name or signal.partition("/")[2]
         with self.lock:
-            self.last_sample_wall = time.time()
+            self.last_sample_wall = now = time.time()
             if ts is not None:
                 self.last_sample_ts = ts
+                if self.latency is not None:
+                    self.latency.append(now - ts)
             if self.streams is None or self.backfilling:
                 if len(self.pending) == self.pending.maxlen:
                     self.early_drops["not_ready"] += 1

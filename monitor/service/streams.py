@@ -80,6 +80,11 @@ class PlantStreams:
         self.max_ahead = int(max_ahead)
         self.values: FloatArray = np.full((self.capacity, len(self.signals)), np.nan)
         self.slot_seq = np.full(self.capacity, -1, dtype=np.int64)
+        # Flat memoryviews of the same buffers: scalar reads and writes at Python speed
+        # on the per-sample path (numpy scalar indexing costs several times more).
+        self._cells = self.values.data.cast("B").cast("d")
+        self._seqs = self.slot_seq.data.cast("B").cast("q")
+        self._width = len(self.signals)
         self.head = -1
         self.sealed = -1
         self.first = -1
@@ -120,16 +125,19 @@ class PlantStreams:
             return self.drop("out_of_order")
         if seq > self.head + self.max_ahead:
             return self.drop("future")
+        slot = seq % self.capacity
         if seq <= self.sealed:
-            slot = seq % self.capacity
-            held = self.slot_seq[slot] == seq and not np.isnan(self.values[slot, col])
+            held = (
+                self._seqs[slot] == seq
+                and self._cells[slot * self._width + col] == (self._cells[slot * self._width + col])
+            )
             return self.drop("duplicate" if held else "late")
         if seq > self.head:
             self._advance_head(seq)
-        slot = seq % self.capacity
-        if not np.isnan(self.values[slot, col]):
+        cell = slot * self._width + col
+        if self._cells[cell] == self._cells[cell]:  # not NaN: already held
             return self.drop("duplicate")
-        self.values[slot, col] = value
+        self._cells[cell] = value
         self.accepted += 1
         return None
 
