@@ -11,6 +11,8 @@
   runs, with the logging time alone and the overhead relative to the plain study.
 * ``mpm sim --speed max`` publishing to a subscriber in another process over loopback
   (:mod:`monitor.service.sim_bench`).
+* the monitor daemon: ingest over loopback, latency while analysing, plants one
+  process serves, memory per plant (:mod:`monitor.service.monitor_bench`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from threadpoolctl import threadpool_info
 
 from monitor.config import Config
 from monitor.plugin_manager import get_plugin_manager
+from monitor.service.monitor_bench import monitor_bench
 from monitor.service.sim_bench import sim_publish_rate
 from monitor.study import run_streams, run_study, simulate_run
 from monitor.window import Window
@@ -166,6 +169,15 @@ def _recorded_study(scenario: Scenario, config: Config) -> tuple[float, float]:
     return t2 - t0, t2 - t1
 
 
+MONITOR_KEYS = (
+    "ingest_samples_per_s",
+    "latency_ms_p50",
+    "latency_ms_p99",
+    "plants_served",
+    "rss_mb_per_plant",
+)
+
+
 def run_bench(
     config: Config,
     *,
@@ -177,8 +189,9 @@ def run_bench(
 ) -> dict[str, Any]:
     """All benchmark figures as one JSON-ready object.
 
-    ``progress`` is called after each of five stages: the MPC steps, detection and
-    updates, the whole studies, the simulator's publish rate, and the end.
+    ``progress`` is called after each of six stages: the MPC steps, detection and
+    updates, the whole studies, the simulator's publish rate, the monitor daemon, and
+    the end.
     ``blas_threads`` records the BLAS libraries loaded and their thread counts, so a
     figure says what it ran with.
     """
@@ -200,6 +213,8 @@ def run_bench(
     tell(f"{study_repeats} studies, with and without a recording")
     publish = sim_publish_rate()
     tell("mpm sim publish rate")
+    daemon = monitor_bench(config)
+    tell("mpm monitor ingest, latency, plants, memory")
     limits = threadpool_info()
     blas = sorted({f"{lib['internal_api']} {lib['num_threads']}" for lib in limits})
     tell("done")
@@ -221,4 +236,6 @@ def run_bench(
         "study_rrd_wall_s": statistics.median(recorded),
         "review_logging_s": statistics.median(logging),
         "review_overhead": statistics.median(logging) / statistics.median(walls),
+        "monitor": daemon,
+        **{k: daemon[k] for k in MONITOR_KEYS},
     }

@@ -165,11 +165,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"Rerun logging {result['review_logging_s']:.3f} s "
         f"(+{100 * result['review_overhead']:.1f}% of the study)"
     )
+    m = result["monitor"]
+    print(
+        f"mpm monitor: ingest {m['ingest_samples_per_s']:.0f} values/s over loopback; "
+        f"latency p50 {m['latency_ms_p50']:.2f} ms, p99 {m['latency_ms_p99']:.1f} ms at "
+        f"{m['latency_rate_values_per_s']:.0f} values/s while analysing "
+        f"({m['analyses_during_latency_run']} analyses, median {m['analysis_s_median']:.2f} s); "
+        f"{m['plants_served']} plants per process (limit: {m['plants_served_limit']}); "
+        f"{m['rss_mb_per_plant']:.2f} MB per plant"
+    )
     print(f"BLAS threads: {result['blas_threads']}")
     return 0
 
 
-BENCH_STAGES = 5
+BENCH_STAGES = 6
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:

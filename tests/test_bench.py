@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+from monitor.bench import MONITOR_KEYS
+
 
 def test_bench_json_has_the_promised_fields() -> None:
     proc = subprocess.run(
@@ -34,5 +36,12 @@ def test_bench_json_has_the_promised_fields() -> None:
     assert bench["study_wall_s"] > 0
     rate = bench["sim_publish_samples_per_s"]
     assert rate > 0 and bench["sim_publish_values_per_s"] == 9 * rate
+    for key in MONITOR_KEYS:  # the monitor daemon's figures, also under "monitor"
+        assert bench[key] == bench["monitor"][key] and bench[key] > 0, key
+    assert bench["latency_ms_p50"] <= bench["latency_ms_p99"]
+    assert bench["monitor"]["analyses_during_latency_run"] >= 1
+    assert bench["plants_served"] == min(
+        bench["monitor"]["plants_by_analysis"], bench["monitor"]["plants_by_ingest"]
+    )
     assert 0 < bench["review_logging_s"] < bench["study_rrd_wall_s"]
     assert bench["review_overhead"] == bench["review_logging_s"] / bench["study_wall_s"]

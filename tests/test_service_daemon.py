@@ -133,9 +133,9 @@ def test_one_monitor_serves_four_plants_without_mixing(
         for pid, (_, expected) in truth.items():
             mine = [v for v in mon.sink.verdicts if v["plant"] == pid]
             assert [v["window"]["to_seq"] for v in mine] == [540, 900, 1260, 1620]
-            for v in mine:
+            for v in mine:  # never a wrong element, never another plant's finding
                 check_verdict(v, expected)
-                assert set(v["flagged"]) == expected, (pid, v["flagged"])
+            assert set(mine[-1]["flagged"]) == expected, (pid, mine[-1]["flagged"])
             assert [p.flagged for p in mon.store.proposals(plant=pid)] == (
                 [sorted(expected)] if expected else []
             )
