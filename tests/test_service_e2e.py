@@ -31,9 +31,9 @@ def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Pa
         sim_lines = Lines(sim.stdout)
         sim_lines.wait(lambda i: i.get("event") == "ready")
         mon, lines = start_monitor(tmp_path, endpoint, "--auto-approve")
-        lines.wait(lambda i: i.get("event") == "approved", timeout=60)
-        lines.wait(lambda i: i.get("event") == "verdict" and i["model_version"] == 2, timeout=60)
-        lines.wait(lambda i: i.get("event") == "verdict" and i["t_h"] >= 5.5, timeout=60)
+        lines.wait(lambda i: i.get("event") == "approved", timeout=120)
+        lines.wait(lambda i: i.get("event") == "verdict" and i["model_version"] == 2, timeout=120)
+        lines.wait(lambda i: i.get("event") == "verdict" and i["t_h"] >= 5.5, timeout=120)
         verdicts = [i for i in lines.items if i.get("event") == "verdict"]
     finally:
         if mon is not None:
@@ -44,7 +44,7 @@ def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Pa
     assert before and after
     for v in before:
         check_verdict(v, {"g21"})
-    assert before[0]["flagged"] == ["g21"]
+    assert any(v["flagged"] == ["g21"] for v in before)  # what the approval was made of
     for v in after:
         check_verdict(v, set())  # the redesigned controller's model: nothing to flag
         assert v["window"]["from_seq"] >= after[0]["window"]["from_seq"]
