@@ -2,12 +2,14 @@
 
 Commands that take more than a second or two (``mpm study``, ``mpm bench``, ``mpm
 compare``) report each finished stage. On a terminal the stages drive a ``tqdm`` bar;
-when stderr is a file or a pipe (CI logs, ``2> log``) each stage is one plain line,
-so logs stay readable. Library code takes a ``progress`` callback and never prints.
+when stderr is a file or a pipe (CI logs, ``2> log``), or a terminal of unknown width,
+each stage is one plain line, so logs stay readable. Library code takes a
+``progress`` callback and never prints.
 """
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from types import TracebackType
@@ -32,11 +34,17 @@ class Progress:
         self.done = 0
         self.t0 = time.perf_counter()
         self._bar: Any = None
-        if enabled and _is_tty(self.stream):
+        if enabled and _is_tty(self.stream) and shutil.get_terminal_size((0, 0)).columns > 20:
             from tqdm import tqdm
 
             self._bar = tqdm(
-                total=total, desc=label, file=self.stream, leave=False, dynamic_ncols=True
+                total=total,
+                desc=label,
+                file=self.stream,
+                leave=False,
+                dynamic_ncols=True,
+                mininterval=0,  # a handful of stages: show each one
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n}/{total} [{elapsed}] {postfix}",
             )
 
     def __call__(self, stage: str) -> None:

@@ -353,3 +353,35 @@ def test_a_real_process_gives_one_line_and_no_traceback(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1 and scen in proc.stderr
+
+
+def test_progress_is_a_bar_on_a_terminal() -> None:
+    """On a terminal (a pseudo-terminal 100 columns wide here) the stages drive a bar."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    script = (
+        "from monitor.progress import Progress\n"
+        "with Progress('job', 2) as b:\n b('one')\n b('two')\n"
+    )
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: a terminal of known size, then the script
+        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 100, 0, 0))
+        try:
+            os.execv(sys.executable, [sys.executable, "-c", script])
+        finally:
+            os._exit(127)
+    chunks = []
+    try:
+        while chunk := os.read(fd, 4096):
+            chunks.append(chunk)
+    except OSError:  # the child closed the terminal
+        pass
+    finally:
+        os.waitpid(pid, 0)
+        os.close(fd)
+    text = b"".join(chunks).decode()
+    assert "job:" in text and "|" in text and "2/2" in text
+    assert "job: [1/2]" not in text  # not the plain-line form
