@@ -385,3 +385,33 @@ def test_progress_is_a_bar_on_a_terminal() -> None:
     text = b"".join(chunks).decode()
     assert "job:" in text and "|" in text and "2/2" in text
     assert "job: [1/2]" not in text  # not the plain-line form
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        ("noise_scale",),
+        ("analysis",),
+        ("controller",),
+        ("truth", "elements"),
+        ("timing", "mpc_step_ms_p95"),
+        ("timing", "detection_s"),
+        ("runs", "nominal", "closed_loop"),
+        ("runs", "nominal", "step_test"),
+        ("runs", "mismatch", "update", "objective_after"),
+        ("runs", "mismatch", "update", "validation"),
+        ("runs", "mismatch", "closed_loop", "qp_active_fraction"),
+    ],
+)
+def test_schema_requires_what_the_readme_lists(
+    study: Callable[..., object], path: tuple[str, ...]
+) -> None:
+    import jsonschema
+
+    report = json.loads(json.dumps(study("gain-g21").report))  # type: ignore[attr-defined]
+    node = report
+    for key in path[:-1]:
+        node = node[key]
+    del node[path[-1]]
+    with pytest.raises(jsonschema.ValidationError):
+        validate_report(report)
