@@ -31,17 +31,24 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from monitor.errors import MpmError, PluginError
+from monitor.review.options import add_review_arguments
 
 if TYPE_CHECKING:
+    from monitor.analysis import DetectionOutcome
     from monitor.config import Config
     from monitor.plugin_manager import GuardedDetector, PluginHost
     from monitor.types import ExcitationResult
     from monitor.window import Window
+    from sim.closed_loop import Trajectory
     from sim.operating_point import OperatingPoint
     from sim.scenario import Scenario
 
 __all__ = ["ComparisonRecord", "ComparisonResult", "Truth", "compare_detectors", "truth_for"]
 __all__ += ["DEFAULT_DETECTORS", "DEFAULT_SEEDS", "add_compare_command", "parse_seeds"]
+
+WindowCallback = Callable[
+    [str, int, str, "Trajectory", "Window", "dict[str, DetectionOutcome]"], None
+]
 
 DEFAULT_DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
 DEFAULT_SEEDS = tuple(range(101, 106))
@@ -177,8 +184,12 @@ def _detect_all(
     check: Callable[[Window], ExcitationResult],
     detectors: dict[str, GuardedDetector | str],
     blank: ComparisonRecord,
+    outcomes: dict[str, DetectionOutcome] | None = None,
 ) -> list[ComparisonRecord]:
-    """The excitation check once, then every detector on the same window and result."""
+    """The excitation check once, then every detector on the same window and result.
+
+    ``outcomes``, when given, receives each detector's full outcome (for a recording).
+    """
     _ = window.residuals  # the model's open-loop simulation, shared; in no detector's time
     try:
         excitation: ExcitationResult | None = check(window)
@@ -193,11 +204,17 @@ def _detect_all(
             out.append(dataclasses.replace(base, detector=name, error=error))
             continue
         t0 = time.perf_counter()
+        result = None
         try:
-            flagged, error = tuple(det.detect(window, excitation).flagged), None
+            result = det.detect(window, excitation)
+            flagged, error = tuple(result.flagged), None
         except PluginError as err:
             flagged, error = (), str(err)
         seconds = time.perf_counter() - t0
+        if outcomes is not None:
+            from monitor.analysis import DetectionOutcome
+
+            outcomes[name] = DetectionOutcome(name, result, error, seconds)
         out.append(
             dataclasses.replace(
                 base, detector=name, flagged=flagged, detection_s=seconds, error=error
@@ -215,13 +232,16 @@ def compare_detectors(
     host: PluginHost | None = None,
     op: OperatingPoint | None = None,
     progress: Callable[[str], None] | None = None,
+    on_window: WindowCallback | None = None,
 ) -> ComparisonResult:
     """Run ``detectors`` on the nominal and mismatch runs of each scenario and seed.
 
     ``scenarios`` are bundled names or paths. An unknown detector raises
     :class:`PluginError` and a bad plugin option :class:`ConfigError`, both before
     anything is simulated; a detector whose factory or run fails is recorded in its
-    rows. ``progress`` is called once per scenario and seed (both runs done).
+    rows. ``progress`` is called once per scenario and seed (both runs done);
+    ``on_window(scenario, seed, run, trajectory, window, outcomes)`` after each run's
+    detectors (``mpm compare --rrd`` records them).
     """
     from monitor.plugin_manager import get_plugin_manager
     from monitor.study import run_streams, simulate_run
@@ -264,7 +284,10 @@ def compare_detectors(
                 window = Window.from_trajectory(trajectory, model, op)
                 truth = truth_for(scenario, run)
                 blank = ComparisonRecord(scenario.name, seed, run, "", (), truth, False, 0.0)
-                records += _detect_all(window, check.check, built, blank)
+                outcomes: dict[str, DetectionOutcome] | None = {} if on_window else None
+                records += _detect_all(window, check.check, built, blank, outcomes)
+                if on_window is not None and outcomes is not None:
+                    on_window(scenario.name, seed, run, trajectory, window, outcomes)
             if progress is not None:
                 progress(f"{scenario.name} seed {seed} ({time.perf_counter() - t0:.1f} s)")
     return ComparisonResult(
@@ -323,6 +346,7 @@ def add_compare_command(
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="print one JSON object")
     out.add_argument("--markdown", action="store_true", help="print the table (the default)")
+    add_review_arguments(parser)
     parser.set_defaults(func=run_compare_command)
     return parser
 
@@ -333,17 +357,21 @@ def run_compare_command(args: argparse.Namespace) -> int:
     from monitor.config import load_config
     from monitor.output import dumps
     from monitor.progress import Progress
+    from monitor.review.options import review_compare, review_sinks
     from sim.scenario import bundled_scenarios
 
     scenarios = _names(args.scenarios) if args.scenarios else bundled_scenarios()
     config = load_config(args.config)
     check_plugin_tables(config.analysis, source=config.source)
     total = len(scenarios) * len(args.seeds)
+    detectors = _names(args.detectors)
+    record, finish_review = review_compare(review_sinks(args), scenarios, args.seeds, detectors)
     with Progress("mpm compare", total) as bar:
         result = compare_detectors(
-            _names(args.detectors), scenarios, args.seeds, config, progress=bar
+            detectors, scenarios, args.seeds, config, progress=bar, on_window=record
         )
     text = dumps(result.as_dict()) if args.json else result.to_markdown()
     sys.stdout.write(text + "\n")
     sys.stderr.write(f"{len(result.records)} detections; wall {result.wall_s:.1f} s\n")
+    finish_review()
     return 0

@@ -206,3 +206,30 @@ def test_spawn_without_a_display_is_a_clear_error(monkeypatch):
 
 def test_serve_binds_loopback_by_default():
     assert SinkOptions(mode="serve").bind_ip == "127.0.0.1"
+
+
+def test_compare_recording_has_every_detector_grid_on_the_same_window(tmp_path, monkeypatch):
+    from monitor.cli import main
+
+    monkeypatch.setenv("RERUN", "on")
+    rrd = tmp_path / "c.rrd"
+    args = ["compare", "--scenarios", "gain-g21", "--seeds", "101", "--rrd", str(rrd)]
+    assert main([*args, "--detectors", "sensitivity,partial_correlation"]) == 0
+    store = RrdReader(rrd).stream().collect()
+    root = "/compare/gain-g21/seed101"
+    for run in ("nominal", "mismatch"):
+        t, v = scalars(store, f"{root}/{run}/cv/LOAD")
+        assert len(t) == 1800 and np.allclose(v[t >= 1.0 - 1e-9, 1], 50.0)
+    curve = bar_values(store, f"{root}/mismatch/partial_correlation/quality/g21/statistic")
+    bound = bar_values(
+        store, f"{root}/mismatch/partial_correlation/quality/g21/band/bound_99/upper"
+    )
+    assert len(curve) == len(bound) == 60  # causal lags 1-60
+    assert np.max(np.abs(curve)) > 0.4 and np.any(np.abs(curve) > bound)
+    nominal = bar_values(store, f"{root}/nominal/partial_correlation/quality/g21/statistic")
+    nominal_bound = bar_values(
+        store, f"{root}/nominal/partial_correlation/quality/g21/band/bound_99/upper"
+    )
+    assert not np.any((np.abs(nominal) > 0.4) & (np.abs(nominal) > nominal_bound))
+    score = bar_values(store, f"{root}/mismatch/sensitivity/quality/g21/statistic")
+    assert score.shape == (1,) and score[0] > 0.1

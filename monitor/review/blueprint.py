@@ -15,7 +15,13 @@ from rerun.blueprint.encodings import TextLogColumn, TextLogColumnKind
 
 from monitor.review.layout import CV_NAMES, ELEMENT_NAMES, MV_NAMES, cv_unit, element_label, mv_unit
 
-__all__ = ["plant_blueprint", "plant_layout", "study_blueprint"]
+__all__ = [
+    "plant_blueprint",
+    "plant_layout",
+    "plant_signals_grid",
+    "quality_grid",
+    "study_blueprint",
+]
 
 RECENT_H = 6.0
 """Plant hours the daemon's signal plots show, up to the time cursor."""
@@ -39,6 +45,20 @@ def _time_axis(x_range_h: tuple[float, float] | str | None) -> rrb.TimeAxis | No
     return rrb.TimeAxis(view_range=rrb.TimeRange(start=start, end=end), zoom_lock=False)
 
 
+def _events(path: str) -> rrb.View:
+    """A text log of events: time, severity and text (the entity path is implied)."""
+    return rrb.TextLogView(
+        origin=path,
+        name="events",
+        columns=rrb.TextLogColumns(
+            text_log_columns=[
+                TextLogColumn(TextLogColumnKind.LogLevel),
+                TextLogColumn(TextLogColumnKind.Body),
+            ]
+        ),
+    )
+
+
 def _series(
     path: str,
     name: str,
@@ -52,6 +72,53 @@ def _series(
         axis_x=axis,
         axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
         plot_legend=rrb.PlotLegend(visible=legend),
+    )
+
+
+def plant_signals_grid(
+    root: str,
+    *,
+    x_range_h: tuple[float, float] | str | None = None,
+    third: str | None = None,
+) -> rrb.Container:
+    """CVs, MVs, residuals and ``u^r`` of a root; the ninth cell is the analysis
+    summary, or the text log at ``third`` when given."""
+    axis = _time_axis(x_range_h)
+    last: rrb.View = (
+        rrb.TextDocumentView(origin=f"{root}/analysis", name="analysis")
+        if third is None
+        else _events(third)
+    )
+    return rrb.Grid(
+        *[
+            _series(
+                f"{root}/cv/{cv}", f"{cv} ({cv_unit(cv)}), set-point, bounds", axis, cv == "PSE"
+            )
+            for cv in CV_NAMES
+        ],
+        *[_series(f"{root}/mv/{mv}", f"{mv} ({mv_unit(mv)}), bounds", axis) for mv in MV_NAMES],
+        _series(f"{root}/residual", "residuals y - yhat", axis, True),
+        _series(f"{root}/setpoint_driven", "set-point-driven MV components u^r", axis, True),
+        last,
+        grid_columns=3,
+        name="plant signals",
+    )
+
+
+def quality_grid(root: str, title: str = "") -> rrb.Container:
+    """The 3x3 statistic grid of ``<root>/quality`` (row = CV, column = MV)."""
+    prefix = f"{title} " if title else ""
+    return rrb.Grid(
+        *[
+            rrb.BarChartView(
+                origin=f"{root}/quality/{el}",
+                name=f"{el} {title}" if title else element_label(el),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for el in ELEMENT_NAMES
+        ],
+        grid_columns=3,
+        name=f"{prefix}model quality (bars: statistic; grey: 99% bound; amber: threshold)",
     )
 
 
@@ -74,45 +141,11 @@ def plant_layout(
     steps : (title, root) of the step tests to show side by side in the last row.
     step_range_h : plant-time range of the step plots (h).
     """
-    axis = _time_axis(x_range_h)
-    signals = rrb.Grid(
-        *[
-            _series(
-                f"{root}/cv/{cv}", f"{cv} ({cv_unit(cv)}), set-point, bounds", axis, cv == "PSE"
-            )
-            for cv in CV_NAMES
-        ],
-        *[_series(f"{root}/mv/{mv}", f"{mv} ({mv_unit(mv)}), bounds", axis) for mv in MV_NAMES],
-        _series(f"{root}/residual", "residuals y - yhat", axis, True),
-        _series(f"{root}/setpoint_driven", "set-point-driven MV components u^r", axis, True),
-        rrb.TextDocumentView(origin=f"{root}/analysis", name="analysis"),
-        grid_columns=3,
-        name="plant signals",
-    )
-    quality = rrb.Grid(
-        *[
-            rrb.BarChartView(
-                origin=f"{root}/quality/{el}",
-                name=element_label(el),
-                plot_legend=rrb.PlotLegend(visible=False),
-            )
-            for el in ELEMENT_NAMES
-        ],
-        grid_columns=3,
-        name="model quality (bars: statistic; grey: 99% bound; amber: threshold)",
-    )
+    signals = plant_signals_grid(root, x_range_h=x_range_h)
+    quality = quality_grid(root)
     step_axis = _time_axis(step_range_h)
     bottom = rrb.Horizontal(
-        rrb.TextLogView(
-            origin=f"{root}/events",
-            name="events",
-            columns=rrb.TextLogColumns(
-                text_log_columns=[
-                    TextLogColumn(TextLogColumnKind.LogLevel),
-                    TextLogColumn(TextLogColumnKind.Body),
-                ]
-            ),
-        ),
+        _events(f"{root}/events"),
         rrb.TextDocumentView(origin=f"{root}/documents/proposal", name="proposal"),
         rrb.TextDocumentView(origin=f"{root}/documents/in_force", name="model in force"),
         *[

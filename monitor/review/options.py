@@ -11,9 +11,9 @@ import argparse
 import contextlib
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from monitor.config import Config
@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 __all__ = [
     "RERUN_MODES",
     "add_review_arguments",
+    "review_compare",
     "review_sink",
     "review_sinks",
     "review_study",
@@ -106,3 +107,33 @@ def review_sink(args: argparse.Namespace, config: Config) -> RerunSink | None:
     if sink.url is not None:
         sys.stderr.write(f"Rerun live stream at {sink.url} (rerun --connect {sink.url})\n")
     return sink
+
+
+def review_compare(
+    options: SinkOptions,
+    scenarios: Sequence[str],
+    seeds: Sequence[int],
+    detectors: Sequence[str],
+) -> tuple[Any, Callable[[], None]]:
+    """``mpm compare --rrd``: the per-window callback (or None) and what to call last."""
+    if not options.enabled:
+        return None, lambda: None
+    from monitor.review.compare import CompareRecorder
+    from sim.scenario import load_scenario
+
+    loaded = [load_scenario(n) for n in scenarios]
+    shown = [
+        (sc.name, seeds[0], "mismatch" if sc.mismatched_elements else "nominal") for sc in loaded
+    ]
+    duration = max(sc.duration_h for sc in loaded)
+    recorder = CompareRecorder(options, shown, list(dict.fromkeys(detectors)), duration)
+
+    def finish() -> None:
+        rec = recorder.close()
+        if options.rrd is not None:
+            sys.stderr.write(f"recording written to {options.rrd}\n")
+        if options.mode == "serve":
+            wait_while_serving(recorder.url)
+        rec.disconnect()
+
+    return recorder, finish
