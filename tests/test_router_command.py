@@ -199,13 +199,23 @@ def test_approval_from_central_reaches_the_right_plant_only(
         cli("central", "viewer"),
         cli("central", "approver"),
         cli("site-b", "controller.rod"),
-    ) as (mill, ball, viewer, approver, rod):
+        cli("site-a", "monitor-1"),
+        cli("site-b", "monitor-2"),
+    ) as (mill, ball, viewer, approver, rod, mon_a, mon_b):
         mill.declare_subscriber("mpm/mill/model/approved", at["mill"])
         ball.declare_subscriber("mpm/ball/model/approved", at["ball"])
         viewer.declare_subscriber("mpm/**", seen_central)
         # plant data of both sites reaches the centre through the site routers
         wait_route(mill, seen_central, "mpm/mill/cv/PSE")
         wait_route(rod, seen_central, "mpm/rod/cv/PSE")
+        # each site's monitor sees its plants, and its verdicts reach the centre
+        at_a, at_b = Inbox(), Inbox()
+        mon_a.declare_subscriber("mpm/mill/**", at_a)
+        mon_b.declare_subscriber("mpm/rod/**", at_b)
+        wait_route(mill, at_a, "mpm/mill/cv/LOAD")
+        wait_route(rod, at_b, "mpm/rod/cv/LOAD")
+        wait_route(mon_a, seen_central, "mpm/mill/monitor/verdict")
+        wait_route(mon_b, seen_central, "mpm/rod/monitor/verdict")
         # a site-b controller cannot speak for a site-a plant, even through the centre
         assert (
             puts_then_fence(rod, seen_central, [("mpm/mill/cv/PSE", "x")], "mpm/rod/cv/PSE")
