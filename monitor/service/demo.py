@@ -9,6 +9,12 @@ set-point move until the monitor's first proposal is approved and applied
 redesign. Progress goes to stderr as the children report it (their JSON lines);
 every wait is bounded; the children are stopped on the way out, also on Ctrl-C.
 
+With ``--secure`` the same story runs through a secured router: a trial site with TEST
+certificates (:mod:`monitor.service.trial_site`), mutual TLS, user/password and the
+default-deny access control; the simulator, the monitor and the demo's own subscriber
+each connect with their own identity, and the proposal is approved by ``mpm approve``
+run as the ``approver`` identity (the monitor's identity may not approve).
+
 The LOAD settling "before" and "after" are the study's step-test figures
 (:mod:`monitor.service.demo_figures`); the settling read off the stream after the
 second move is reported next to them.
@@ -48,6 +54,7 @@ class DemoOptions:
 
     scenario: str = "gain-g21"
     router: bool = False
+    secure: bool = False
     state_dir: Path | None = None
     rrd: Path | None = None
     config: str | None = None
@@ -144,6 +151,45 @@ def _start_router(state: Path) -> tuple[Child, str]:
     return router, endpoint
 
 
+def _transport(opts: DemoOptions) -> str:
+    if opts.secure:
+        return "through a secured mpm router: mTLS, passwords, access control"
+    return "through mpm router" if opts.router else "peers on loopback"
+
+
+def _start_secure_router(directory: Path, plant: str) -> tuple[Any, Child]:
+    from monitor.service.trial_site import make_trial_site
+
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    site = make_trial_site(directory, port, plant=plant)
+    _say(f"trial site with TEST certificates in {directory}")
+    router = Child("router", ["router", "--config", str(site.router_config)])
+    router.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
+    return site, router
+
+
+def _approve_as(site: Any, proposal_id: str, state_dir: Path) -> dict[str, Any]:
+    """``mpm approve`` as the approver identity (a child process, bounded)."""
+    import subprocess
+
+    argv = ["approve", proposal_id, "--state-dir", str(state_dir)]
+    argv += ["--config", str(site.configs["approver"]), "--note", "mpm demo --secure"]
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "monitor.cli", *argv],
+            capture_output=True,
+            text=True,
+            timeout=STORY_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired as err:
+        raise ChildError(f"mpm approve {proposal_id}: no answer in {STORY_S:g} s") from err
+    if run.returncode != 0:
+        raise ChildError(f"mpm approve {proposal_id} failed: {run.stderr.strip()[-500:]}")
+    _say(f"approver: {run.stdout.strip()}")
+    return {"event": "approved", "proposal_id": proposal_id, "by": "approver"}
+
+
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
     """Run the demo; the summary object ``--json`` prints."""
     import zenoh
@@ -180,7 +226,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     k = keys(config.zenoh.prefix, opts.plant)
     _say(
         f"{scenario.name}: sim and monitor as separate processes over Zenoh "
-        f"({'through mpm router' if opts.router else 'peers on loopback'}); state in {run_dir}"
+        f"({_transport(opts)}); state in {run_dir}"
     )
     try:
         sim_args = [
@@ -189,8 +235,17 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
             "--hold-at-h", f"{hold_h:g}", "--setpoint", f"{second_h:g}:LOAD={second_value}",
             "--wait-for-subscribers", "--linger",
         ]  # fmt: skip
-        mon_args = ["monitor", "--state-dir", str(run_dir), "--auto-approve", "--rrd", str(rrd)]
-        if opts.router:
+        mon_args = ["monitor", "--state-dir", str(run_dir), "--rrd", str(rrd)]
+        if not opts.secure:
+            mon_args.append("--auto-approve")
+        site = None
+        if opts.secure:
+            site, router = _start_secure_router(run_dir / "site", opts.plant)
+            children.append(router)
+            sim_args += ["--config", str(site.configs[f"controller.{opts.plant}"])]
+            mon_args += ["--config", str(site.configs["monitor-1"])]
+            demo_settings = site.settings["viewer"]
+        elif opts.router:
             router, hub = _start_router(run_dir)
             children.append(router)
             toml = str(_zenoh_toml(run_dir / "demo-mpm.toml", hub))
@@ -238,11 +293,14 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
                 STORY_S,
                 "a proposal",
             )
-            approved = mon.wait(
-                lambda i: i.get("event") in ("approved", "auto_approve_refused"),
-                STORY_S,
-                "the approval",
-            )
+            if site is not None:
+                approved = _approve_as(site, proposal["id"], run_dir)
+            else:
+                approved = mon.wait(
+                    lambda i: i.get("event") in ("approved", "auto_approve_refused"),
+                    STORY_S,
+                    "the approval",
+                )
             applied = sim.wait(
                 lambda i: i.get("event") in ("applied", "refused"),
                 STORY_S,
@@ -296,7 +354,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "schema": 1,
         "scenario": scenario.name,
         "plant": opts.plant,
-        "transport": "router" if opts.router else "peer",
+        "transport": "secure-router" if opts.secure else "router" if opts.router else "peer",
         "detected": detected["flagged"],
         "detected_at_h": detected["t_h"],
         "proposal": {
@@ -358,6 +416,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     opts = DemoOptions(
         scenario=args.scenario,
         router=args.router,
+        secure=args.secure,
         state_dir=Path(args.state_dir) if args.state_dir else None,
         rrd=Path(args.rrd) if args.rrd else None,
         config=args.config,
@@ -395,6 +454,12 @@ def add_demo_command(subparsers: Any) -> None:
     p.add_argument("scenario", nargs="?", default="gain-g21", help="scenario (gain-g21)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.add_argument("--router", action="store_true", help="talk through an mpm router process")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="through a secured router (TEST certificates, passwords, access control); "
+        "approved by mpm approve as the approver identity",
+    )
     p.add_argument("--rrd", help="Rerun recording of the monitor (default: in the state dir)")
     p.add_argument("--state-dir", help="where runs are kept (default: user data dir/demo)")
     p.add_argument("--config", help="mpm.toml overriding the bundled defaults")
