@@ -362,7 +362,7 @@ def _proposal_id_of(raw: bytes) -> str | None:
     """Best-effort proposal id of an approval that failed to decode (for the event)."""
     try:
         data = json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):
         return None
     value = data.get("proposal_id") if isinstance(data, dict) else None
     return value if isinstance(value, str) else None

@@ -202,3 +202,13 @@ def test_payload_error_vocabulary_is_closed() -> None:
         pl.PayloadError("weird", "x")
     err = pl.PayloadError("schema", "v9")
     assert (err.reason, err.detail, str(err)) == ("schema", "v9", "schema: v9")
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"[" * 60000, b'{"a":' * 5000 + b"1" + b"}" * 5000, b"[" * 900 + b"]" * 900],
+)
+def test_deeply_nested_payloads_are_malformed_not_a_crash(payload: bytes) -> None:
+    for decode in (pl.decode_model, pl.decode_approved, pl.decode_event, pl.decode_history):
+        assert _reason(decode, payload) == "malformed"
+    assert _reason(pl.decode_sample, payload) == "oversized"

@@ -164,6 +164,7 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
                 (_edited(good, "g12", th=-0.02), "negative_delay"),
                 (pl.encode_approved(msgspec.structs.replace(good, base_version=7)), "stale"),
                 (pl.encode_approved(msgspec.structs.replace(good, plant="other")), "wrong_plant"),
+                (b"[" * 60000, "malformed"),  # hostile nesting, just under the size cap
                 (b"{not json", "malformed"),
             ]
             for payload, code in bad:

@@ -141,7 +141,7 @@ def _failure_reason(payload: bytes, error: Exception) -> PayloadError:
         data = json.loads(payload, parse_constant=_non_finite_constant)
     except _NonFinite as exc:
         return PayloadError("non_finite", f"non-finite number {exc}")
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):  # deep nesting is hostile
         return PayloadError("malformed", str(error))
     if isinstance(data, dict):
         schema = data.get("schema")
@@ -153,12 +153,16 @@ def _failure_reason(payload: bytes, error: Exception) -> PayloadError:
 
 
 def _has_inf(data: Any) -> bool:
-    if isinstance(data, float):
-        return not math.isfinite(data)
-    if isinstance(data, dict):
-        return any(_has_inf(v) for v in data.values())
-    if isinstance(data, list):
-        return any(_has_inf(v) for v in data)
+    """Whether a parsed JSON value holds an infinite float (iterative: any depth)."""
+    stack = [data]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, float) and not math.isfinite(item):
+            return True
+        if isinstance(item, dict):
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
     return False
 
 
