@@ -54,3 +54,43 @@ def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Pa
         actions = [d["action"] for d in store.decisions(proposal.id)]
         assert actions[:2] == ["filed", "approve"] and actions[-1] == "applied"
         assert [m["version"] for m in store.model_versions("mill")] == [1, 2]
+
+
+def test_publisher_killed_and_resumed_monitor_keeps_its_window(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    cmd = [*SIM, "--listen", endpoint, "--state-file", str(tmp_path / "sim.json")]
+    sims: list[subprocess.Popen[str]] = []
+    mon = None
+
+    def start_sim() -> Lines:
+        sims.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env))
+        out = sims[-1].stdout
+        assert out is not None
+        lines = Lines(out)
+        lines.wait(lambda i: i.get("event") == "ready")
+        return lines
+
+    try:
+        start_sim()
+        mon, lines = start_monitor(tmp_path / "state", endpoint)
+        lines.wait(lambda i: i.get("event") == "skip" and i["to_seq"] >= 420)  # after the move
+        sims[-1].kill()  # SIGKILL mid-transient
+        sims[-1].wait(10)
+        lines.wait(lambda i: i.get("event") == "publisher_lost", timeout=30)
+        start_sim()
+        lines.wait(lambda i: i.get("event") == "publisher_back", timeout=30)
+        lines.wait(lambda i: i.get("event") == "verdict" and i["t_h"] >= 2.5, timeout=120)
+        verdicts = [i for i in lines.items if i.get("event") == "verdict"]
+        assert lines.count(lambda i: i.get("event") == "publisher_restarted") == 0
+    finally:
+        if mon is not None:
+            reap(mon)
+        for sim in sims:
+            reap(sim)
+    for v in verdicts:
+        check_verdict(v, {"g21"})
+        assert v["window"]["from_seq"] == 0  # one window from the start: no gap, no warm-up
+    assert [v["window"]["to_seq"] for v in verdicts][:2] == [540, 900]
+    with Store(tmp_path / "state") as store:
+        assert len(store.proposals(all_states=True)) <= 1

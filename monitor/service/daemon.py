@@ -422,24 +422,42 @@ class Daemon:
             self._advance(plant)
 
     def _refresh(self, plant: LivePlant, history: HistoryReply | None) -> None:
-        """The publisher came back: fill what was missed, or restart on a new run."""
+        """The publisher came back: fill what was missed, or start over on a new run.
+
+        It is the same run (a controller resumed from its state, possibly a little behind
+        what was published) when its history agrees with the rows held; otherwise (a new
+        run from seq 0, other values) the plant is rebuilt from its history.
+        """
         assert plant.streams is not None
         if history is None:
             return
-        if history.seq_to <= plant.streams.sealed:
+        rows = plant.history_rows(history)
+        streams = plant.streams
+        lo = max(history.seq_from, streams.head - streams.capacity + 1, streams.first)
+        hi = min(history.seq_to, streams.sealed + 1)
+        same = False
+        if hi > lo:
+            a = max(lo, hi - 100)
+            with plant.lock:
+                held = streams.rows(a, hi)
+            theirs = rows[a - history.seq_from : hi - history.seq_from]
+            full = ~np.isnan(held).any(axis=1)  # rows with a gap say nothing either way
+            same = bool(full.any()) and bool(np.array_equal(held[full], theirs[full]))
+        if not same and streams.sealed >= 0:
             self._emit(plant.id, {"event": "publisher_restarted", "seq_to": history.seq_to})
             with plant.lock:
                 plant.streams = None
                 plant.pending.clear()
             plant.schedule = None
+            plant.model = None
             plant.resume_analysed = -1
             self.store.save_resume(plant.id, -1, -1)
             self._apply_discovery(plant, None, history)
             return
-        rows = plant.history_rows(history)
-        first = max(history.seq_from, plant.streams.sealed + 1)
-        with plant.lock:
-            plant.streams.write_rows(first, rows[first - history.seq_from :])
+        first = max(history.seq_from, streams.sealed + 1)
+        if first < history.seq_to:
+            with plant.lock:
+                streams.write_rows(first, rows[first - history.seq_from :])
 
     def _first_pending_seq(self, plant: LivePlant) -> int | None:
         from monitor.service.payload import decode_sample
