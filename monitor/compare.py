@@ -343,6 +343,16 @@ def add_compare_command(
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", help="default: all bundled")
     parser.add_argument("--seeds", type=parse_seeds, default=DEFAULT_SEEDS, help="default: 101-105")
     parser.add_argument("--config", help="mpm.toml with [controller] / [analysis] overrides")
+    parser.add_argument(
+        "--random",
+        type=int,
+        metavar="N",
+        help="instead of the bundled scenarios, N scenarios drawn at random (each saved)",
+    )
+    parser.add_argument("--random-seed", type=int, default=None, help="seed of the draws")
+    parser.add_argument(
+        "--out-dir", default=None, help="where the drawn scenario files go (default: a new dir)"
+    )
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="print one JSON object")
     out.add_argument("--markdown", action="store_true", help="print the table (the default)")
@@ -360,6 +370,8 @@ def run_compare_command(args: argparse.Namespace) -> int:
     from monitor.review.options import review_compare, review_sinks
     from sim.scenario import bundled_scenarios
 
+    if args.random is not None:
+        return _run_random_command(args)
     scenarios = _names(args.scenarios) if args.scenarios else bundled_scenarios()
     config = load_config(args.config)
     check_plugin_tables(config.analysis, source=config.source)
@@ -374,4 +386,33 @@ def run_compare_command(args: argparse.Namespace) -> int:
     sys.stdout.write(text + "\n")
     sys.stderr.write(f"{len(result.records)} detections; wall {result.wall_s:.1f} s\n")
     finish_review()
+    return 0
+
+
+def _run_random_command(args: argparse.Namespace) -> int:
+    """``--random N``: draw, save, score (:mod:`monitor.compare_random`)."""
+    import tempfile
+    from pathlib import Path
+
+    from monitor.compare_random import run_random, to_markdown
+
+    def progress(line: str) -> None:
+        sys.stderr.write(line + "\n")
+
+    if args.random < 1:
+        raise MpmError("--random: need at least one draw")
+    seed = args.random_seed if args.random_seed is not None else time.time_ns() % 2**31
+    out_dir = Path(args.out_dir or tempfile.mkdtemp(prefix="mpm-random-"))
+    progress(f"random seed {seed}; scenario files in {out_dir}")
+    records, summary, meta = run_random(
+        args.random, seed, _names(args.detectors), out_dir, config_path=args.config,
+        progress=progress,
+    )  # fmt: skip
+    if args.json:
+        data = {"meta": meta, "summary": summary, "records": [r.__dict__ for r in records]}
+        text = json.dumps(data, indent=2, default=list, sort_keys=True)
+    else:
+        text = to_markdown(summary, meta)
+    sys.stdout.write(text + "\n")
+    progress(f"{meta['draws']} draws; wall {meta['wall_s']:.1f} s")
     return 0

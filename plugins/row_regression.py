@@ -75,9 +75,11 @@ class BlockStats:
     wald: float
     p_value: float
     shifts: dict[str, tuple[float, float]]
+    plausible: bool = True
 
     def passes(self, threshold: float) -> bool:
-        return self.score > threshold and self.score > self.bound
+        """Material, significant, and a gain/pole shift inside the fit's range."""
+        return self.plausible and self.score > threshold and self.score > self.bound
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,10 @@ def _stats(
         p: (float(v / u), float(s / u))
         for p, u, v, s in zip(b.parameters, b.units, d, se, strict=True)
     }
-    return BlockStats(score, bound, wald, p_value, shifted)
+    plausible = all(
+        -0.9 <= shifted[p][0] <= MAX_SHIFT for p in ("k", "a") if p in shifted
+    )  # a gain that flips sign or a pole 3x off is a misfit, not a finding
+    return BlockStats(score, bound, wald, p_value, shifted, plausible)
 
 
 def block_stats(
@@ -295,9 +300,10 @@ def select_row(
 ) -> RowSelection:
     """Which elements of one CV row explain its residual (best admissible subset).
 
-    Noise model: level and drift (:func:`nuisance_columns`; the drift only when the
-    full row fit's BIC wants it), the random-walk filter and an AR part, all fitted on
-    the full row fit so that a mismatch is not mistaken for drift or vice versa.
+    Noise model: a level and optionally a drift (:func:`nuisance_columns`), the
+    random-walk filter and an AR part; two candidates for the filters (fitted on the
+    full row fit, and on the residual alone) and the drift column are chosen jointly
+    with the subset, by BIC.
 
     A subset of the row's elements is admissible when each of its elements is material
     (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
@@ -307,8 +313,8 @@ def select_row(
     three elements, so all subsets are tried: collinear elements (CFF and SFW move
     together to hold SLEV) then neither share each other's error nor the blame for
     it. An element of the chosen subset is *ambiguous* when swapping it for another
-    element of the row fits about as well (BIC within :data:`SWAP_MARGIN`): the window
-    cannot tell which of them is wrong.
+    element of the row fits about as well (BIC within :data:`SWAP_MARGIN`), whether
+    or not that rival is admissible: the window cannot tell which is wrong.
 
     The score's scale is the larger of the element's own output rms and
     ``reference``, the rms of the CV's predicted movement over the window: an error
@@ -323,68 +329,85 @@ def select_row(
     nuisances = [nuisance_columns(n, False)]
     if use_trend:
         nuisances.append(nuisance_columns(n, True))
-    # Noise model from the full row fit (with the drift column), relinearised so that a
-    # large shift's first-order misfit is not mistaken for a drifting disturbance.
+    # Candidate noise models: one from the full row fit (with the drift column),
+    # relinearised so that a large shift's first-order misfit is not mistaken for a
+    # drifting disturbance; one from the residual alone, so that a drift is not
+    # mistaken for shifts of the elements. The data choose (joint BIC below).
     full = _gauss_newton(e, blocks, ident, 5, nuisances[-1])
-    e_ref = e - sum(full.offsets, np.zeros(n))
-    X_all = np.hstack([nuisances[-1], *full.columns])
-    theta, drift = fit_drift(e_ref, X_all)
-    ar, ar_whiten = fit_ar(drift(e_ref), drift(X_all), int(options["ar_order"]))
-
-    def whiten(x: FloatArray) -> FloatArray:
-        return ar_whiten(drift(x))
+    references = [
+        (e - sum(full.offsets, np.zeros(n)), np.hstack([nuisances[-1], *full.columns])),
+        (e, nuisances[-1]),
+    ]
+    noise: list[tuple[float, FloatArray, Filter]] = []
+    for e_ref, X_ref in references:
+        theta, drift = fit_drift(e_ref, X_ref)
+        if any(theta == other[0] for other in noise):
+            continue
+        ar, ar_whiten = fit_ar(drift(e_ref), drift(X_ref), int(options["ar_order"]))
+        noise.append((theta, ar, _compose(ar_whiten, drift)))
 
     order = [b.element for b in blocks]
-    fits: dict[tuple[tuple[str, ...], int], tuple[_Fit, list[Block]]] = {}
+    fits: dict[tuple[tuple[str, ...], int, int], tuple[_Fit, list[Block]]] = {}
+    Key = tuple[int, int]  # (drift column or not, noise model)
+    variants: list[Key] = [(t, k) for k in range(len(noise)) for t in range(len(nuisances))]
 
-    def fit_of(names: set[str], trend: int) -> tuple[_Fit, list[Block]]:
-        key = (tuple(nm for nm in order if nm in names), trend)
+    def fit_of(names: set[str], v: Key) -> tuple[_Fit, list[Block]]:
+        key = (tuple(nm for nm in order if nm in names), *v)
         if key not in fits:
             chosen = [b for b in blocks if b.element in names]
-            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisances[trend]), chosen)
+            whiten = noise[v[1]][2]
+            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisances[v[0]]), chosen)
         return fits[key]
 
-    def stats_of(names: set[str], trend: int) -> dict[str, BlockStats]:
-        fit, chosen = fit_of(names, trend)
+    def stats_of(names: set[str], v: Key) -> dict[str, BlockStats]:
+        fit, chosen = fit_of(names, v)
         return {b.element: _stats(fit, chosen, k, alpha, reference) for k, b in enumerate(chosen)}
 
-    m = len(whiten(e))  # samples after whitening
+    m = len(noise[0][2](e))  # samples after whitening (the same for every noise model)
 
-    def bic(names: set[str], trend: int) -> float:
-        fit, chosen = fit_of(names, trend)
-        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY * trend
+    def bic(names: set[str], v: Key) -> float:
+        fit, chosen = fit_of(names, v)
+        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY * v[0]
         return _loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    # The drift column is one more candidate: each subset with and without it.
-    best: tuple[float, set[str], int] = max(
-        ((bic(set(), t), set(), t) for t in range(len(nuisances))), key=lambda b: b[0]
+    # The drift column and the noise model are candidates too: every subset is tried
+    # with each, and the best admissible (subset, drift, noise model) wins.
+    best: tuple[float, set[str], Key] = max(
+        ((bic(set(), v), set(), v) for v in variants), key=lambda b: b[0]
     )
     for size in range(1, len(blocks) + 1):
         for subset in combinations(order, size):
             names = set(subset)
-            for t in range(len(nuisances)):
-                if not all(st.passes(thr) for st in stats_of(names, t).values()):
+            for v in variants:
+                if not all(st.passes(thr) for st in stats_of(names, v).values()):
                     continue
-                value = bic(names, t)
+                value = bic(names, v)
                 if value > best[0]:
-                    best = (value, names, t)
-    _, chosen_set, trend = best
-    result = stats_of(chosen_set, trend)
+                    best = (value, names, v)
+    _, chosen_set, chosen_v = best
+    result = stats_of(chosen_set, chosen_v)
     for nm in order:
         if nm not in chosen_set:
-            result[nm] = stats_of(chosen_set | {nm}, trend)[nm]
-    margin = SWAP_MARGIN
+            result[nm] = stats_of(chosen_set | {nm}, chosen_v)[nm]
     ambiguous: dict[str, list[str]] = {}
     for x in sorted(chosen_set, key=order.index):
         for y in order:
             if y in chosen_set:
                 continue
             swapped = (chosen_set - {x}) | {y}
-            rival = max(bic(swapped, t) for t in range(len(nuisances)))
-            if best[0] - rival < margin:
+            rival = max(bic(swapped, v) for v in variants)
+            if best[0] - rival < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append(y)
     selected = [nm for nm in order if nm in chosen_set]
-    return RowSelection(selected, result, theta, ar, alpha, bool(trend), ambiguous, reference)
+    theta, ar, _ = noise[chosen_v[1]]
+    return RowSelection(selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference)
+
+
+def _compose(outer: Filter, inner: Filter) -> Filter:
+    def whiten(x: FloatArray) -> FloatArray:
+        return outer(inner(x))
+
+    return whiten
 
 
 def _ll_of(e: FloatArray, X: FloatArray, f: Filter) -> float:

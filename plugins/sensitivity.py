@@ -260,15 +260,16 @@ def _verdict(
     elif name in row.selected:
         verdict = "inconclusive"
         details["reason"] = "fits about as well with " + ", ".join(row.ambiguous[name])
-    elif st.bound < threshold and not st.passes(threshold):
+    elif st.bound < threshold and not (st.score > threshold and st.score > st.bound):
         verdict = "ok"
     else:
         verdict = "inconclusive"
-        details["reason"] = (
-            f"a material error could not be seen: bound {st.bound:.3g} >= threshold"
-            if st.bound >= threshold
-            else "significant and material, but the row fits better without it"
-        )
+        if st.bound >= threshold:
+            details["reason"] = f"a material error could not be seen: bound {st.bound:.3g}"
+        elif not st.plausible:
+            details["reason"] = "its fit needs an implausible shift (a misfit, not a finding)"
+        else:
+            details["reason"] = "significant and material, but the row fits better without it"
     el = model[name]
     shift = {p: v for p, (v, _s) in st.shifts.items()}
     estimate = {

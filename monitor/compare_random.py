@@ -1,0 +1,393 @@
+"""``mpm compare --random N``: detectors on scenarios drawn at random, scored against truth.
+
+Each draw is a scenario (:func:`draw_scenario`, distribution in :data:`DISTRIBUTION`)
+saved as a TOML file, so any case reruns with ``mpm study FILE`` (its ``mismatch`` run
+is the window scored here: the drawn plant under the original model, the study's
+second random stream). The configured excitation check runs once per window and
+every detector sees the same window and result. Draws run in a process pool over
+the machine's cores, BLAS capped to one thread per worker.
+
+Truth per draw: the mismatched elements. Whether a mismatch *is material* is judged
+noise-free on the window's own MVs, with the ``sensitivity`` detector's definition:
+the rms change of the element's contribution to its CV's prediction over the larger
+of the contribution's rms and a tenth of the CV's predicted movement, above 0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DISTRIBUTION", "RandomRecord", "draw_scenario", "run_random", "scenario_toml"]
+
+CVS = ("PSE", "LOAD", "SLEV")
+NOISE = {"PSE": 0.0005, "LOAD": 0.0005, "SLEV": 0.05}  # the bundled scenarios' noise
+SETPOINT_MOVE = {"PSE": (0.01, 0.04), "LOAD": (0.02, 0.05), "SLEV": (2.0, 5.0)}
+SETPOINT_RANGE = {"PSE": (0.70, 0.88), "LOAD": (0.35, 0.50), "SLEV": (10.0, 36.0)}
+STEP = {"PSE": (0.002, 0.005), "LOAD": (0.002, 0.005), "SLEV": (0.5, 2.0)}
+RAMP = {"PSE": (0.001, 0.005), "LOAD": (0.001, 0.005), "SLEV": (0.1, 0.5)}
+WALK = {"PSE": (0.0005, 0.002), "LOAD": (0.0005, 0.002), "SLEV": (0.05, 0.2)}
+MATERIALITY = 0.1
+MOVEMENT_FRACTION = 0.1
+
+DISTRIBUTION = f"""\
+* 5 h runs, seed per draw; a third of the draws nominal (plant = model), the others
+  1 (70%) or 2 (30%) mismatched elements anywhere in the 3x3 matrix, distinct;
+* each mismatch one of: gain x f, pole x f (PSE row only: rows 2-3 are
+  near-integrators), time constant x f (static gain kept; on rows 2-3 it acts as a
+  gain), f = exp(+-U(ln 1.25, ln 2)) (x0.5-0.8 or x1.25-2); or a delay change of
+  +-U(0.005, 0.03) h (2-11 samples; only + where the delay is under 0.03 h), equally
+  likely;
+* 1-3 CVs get a set-point move, each at U(0.5, 3) h, by +-U(range) from the nominal
+  ({", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in SETPOINT_MOVE.items())}) clipped to
+  ({", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in SETPOINT_RANGE.items())}), inside the
+  CV limits;
+* white measurement noise: the bundled levels (PSE, LOAD 0.0005, SLEV 0.05 m3) times
+  U(0.5, 4);
+* in half the draws, output disturbances on 1-2 random CVs, each a step (at U(0.5,
+  4.5) h, +-{", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in STEP.items())}), a ramp
+  (from U(0, 3) h, +-{", ".join(f"{k} {a:g}-{b:g}/h" for k, (a, b) in RAMP.items())})
+  or a random walk ({", ".join(f"{k} {a:g}-{b:g}/sqrt(h)" for k, (a, b) in WALK.items())}),
+  or the sum of two of them."""
+
+
+def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi) * rng.choice([-1.0, 1.0]))
+
+
+def draw_scenario(rng: np.random.Generator, index: int) -> dict[str, Any]:
+    """One scenario from :data:`DISTRIBUTION`, as the data of a scenario file."""
+    from sim.model import ELEMENT_NAMES, paper_model
+
+    model = paper_model()
+    data: dict[str, Any] = {
+        "name": f"random-{index:04d}",
+        "description": "drawn by mpm compare --random",
+        "duration_h": 5.0,
+        "seed": int(rng.integers(1, 2**31 - 1)),
+    }
+    scale = float(rng.uniform(0.5, 4.0))
+    data["noise"] = {cv: round(v * scale, 8) for cv, v in NOISE.items()}
+    moved = rng.choice(3, size=int(rng.integers(1, 4)), replace=False)
+    setpoints = []
+    for j in sorted(int(v) for v in moved):
+        cv = CVS[j]
+        y0 = {"PSE": 0.80, "LOAD": 0.45, "SLEV": 30.0}[cv]
+        lo, hi = SETPOINT_RANGE[cv]
+        value = float(np.clip(y0 + _signed(rng, *SETPOINT_MOVE[cv]), lo, hi))
+        setpoints.append({"at_h": round(float(rng.uniform(0.5, 3.0)), 4), cv: round(value, 5)})
+    data["setpoint"] = sorted(setpoints, key=lambda s: s["at_h"])
+    if rng.random() >= 1 / 3:
+        count = 1 if rng.random() < 0.7 else 2
+        mismatches = []
+        for element in rng.choice(ELEMENT_NAMES, size=count, replace=False):
+            name = str(element)
+            options = ["gain", "time_constant", "delay"] + (["pole"] if name[1] == "1" else [])
+            kind = str(rng.choice(options))
+            entry: dict[str, Any] = {"element": name}
+            if kind == "delay":
+                th = model[name].th
+                add = _signed(rng, 0.005, 0.03) if th > 0.03 else float(rng.uniform(0.005, 0.03))
+                entry["delay_add_h"] = round(add, 6)
+            else:
+                entry[kind] = round(float(np.exp(_signed(rng, np.log(1.25), np.log(2.0)))), 5)
+            mismatches.append(entry)
+        data["mismatch"] = mismatches
+    if rng.random() < 0.5:
+        disturbances = []
+        for _ in range(int(rng.integers(1, 3))):
+            cv = CVS[int(rng.integers(3))]
+            kinds = rng.choice(["step", "ramp", "random_walk"], size=int(rng.integers(1, 3)))
+            for kind in kinds:
+                if kind == "step":
+                    at, size = rng.uniform(0.5, 4.5), _signed(rng, *STEP[cv])
+                elif kind == "ramp":
+                    at, size = rng.uniform(0.0, 3.0), _signed(rng, *RAMP[cv])
+                else:
+                    at, size = 0.0, float(rng.uniform(*WALK[cv]))
+                disturbances.append(
+                    {"cv": cv, "kind": str(kind), "at_h": round(float(at), 4), "size": size}
+                )
+        data["disturbance"] = disturbances
+    return data
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(float(v)) if isinstance(v, float) else str(int(v))
+
+
+def scenario_toml(data: dict[str, Any]) -> str:
+    """The scenario's TOML text (scalars, one table, arrays of tables: all it uses)."""
+    lines = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict | list)]
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines += ["", f"[{key}]", *(f"{k} = {_value(v)}" for k, v in value.items())]
+        elif isinstance(value, list):
+            for item in value:
+                lines += ["", f"[[{key}]]", *(f"{k} = {_value(v)}" for k, v in item.items())]
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class RandomRecord:
+    """One draw: truth, materiality, excitation, and every detector's flags."""
+
+    index: int
+    file: str
+    truth: tuple[str, ...]
+    material: dict[str, float]
+    excited: dict[str, bool]
+    flagged: dict[str, tuple[str, ...]]
+    insufficient: dict[str, bool]
+    errors: dict[str, str] = field(default_factory=dict)
+    detection_s: dict[str, float] = field(default_factory=dict)
+    verdicts: dict[str, dict[str, str]] = field(default_factory=dict)  # of the true elements
+
+    @property
+    def nominal(self) -> bool:
+        return not self.truth
+
+    @property
+    def material_and_excited(self) -> bool:
+        return bool(self.truth) and all(
+            self.material[e] > MATERIALITY and self.excited[e] for e in self.truth
+        )
+
+    def exact(self, detector: str) -> bool:
+        return detector not in self.errors and set(self.flagged[detector]) == set(self.truth)
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(detectors: Sequence[str], config_path: str | None) -> None:
+    from monitor.config import load_config
+    from monitor.plugin_manager import get_plugin_manager
+
+    config = load_config(config_path)
+    host = get_plugin_manager()
+    a = config.analysis
+    _WORKER["config"] = config
+    _WORKER["check"] = host.build_excitation_check(
+        a.excitation, a.options_for("excitation_checks", a.excitation)
+    )
+    _WORKER["detectors"] = {
+        d: host.build_detector(d, a.options_for("detectors", d)) for d in detectors
+    }
+
+
+def _true_materiality(window: Any, plant: Any, truth: Sequence[str]) -> dict[str, float]:
+    """Noise-free materiality score of each true mismatch on this window's MVs."""
+    from sim.lti import simulate_elements
+    from sim.model import element_index
+
+    model_out = window.element_outputs
+    plant_out = simulate_elements(plant, window.du, window.initial_state)
+    out = {}
+    for name in truth:
+        j, i = element_index(name)
+        change = plant_out[:, j, i] - model_out[:, j, i]
+        predicted = window.yhat[:, j] - window.yhat[0, j]
+        scale = max(
+            float(np.sqrt(np.mean(model_out[:, j, i] ** 2))),
+            MOVEMENT_FRACTION * float(np.sqrt(np.mean(predicted**2))),
+            1e-300,
+        )
+        out[name] = float(np.sqrt(np.mean(change**2)) / scale)
+    return out
+
+
+def _run_one(task: tuple[int, str]) -> RandomRecord:
+    from monitor.errors import PluginError
+    from monitor.study import run_streams, simulate_run
+    from monitor.window import Window
+    from sim.model import element_index, paper_model
+    from sim.operating_point import PAPER_OPERATING_POINT as OP
+    from sim.scenario import load_scenario
+
+    index, path = task
+    scenario = load_scenario(path)
+    model = paper_model()
+    plant = scenario.plant_model(model)
+    traj = simulate_run(scenario, plant, model, _WORKER["config"], run_streams(scenario.seed)[1])
+    window = Window.from_trajectory(traj, model, OP)
+    truth = tuple(scenario.mismatched_elements)
+    excitation = _WORKER["check"].check(window)
+    mvs = model.mv_names
+    excited = {e: excitation.mv_ok(mvs[element_index(e)[1]]) for e in truth}
+    flagged, insufficient, errors, seconds, verdicts = {}, {}, {}, {}, {}
+    for name, det in _WORKER["detectors"].items():
+        t0 = time.perf_counter()
+        try:
+            result = det.detect(window, excitation)
+            flagged[name] = tuple(result.flagged)
+            verdicts[name] = {e: result.elements[e].verdict for e in truth}
+            insufficient[name] = any(
+                v.verdict == "insufficient_excitation" for v in result.elements.values()
+            )
+        except PluginError as err:
+            flagged[name], insufficient[name], errors[name] = (), False, str(err)
+        seconds[name] = time.perf_counter() - t0
+    material = _true_materiality(window, plant, truth)
+    return RandomRecord(
+        index, path, truth, material, excited, flagged, insufficient, errors, seconds, verdicts
+    )
+
+
+def _rate(num: int, den: int) -> str:
+    return f"{num}/{den} ({100 * num / den:.1f}%)" if den else "-"
+
+
+def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict[str, Any]:
+    """Per detector: exact rates, per-element recall and false-positive rate, misses."""
+    nominal = [r for r in records if r.nominal]
+    target = [r for r in records if r.material_and_excited]
+    mismatch = [r for r in records if not r.nominal]
+    out: dict[str, Any] = {}
+    for d in detectors:
+        true_pos = sum(len(set(r.truth) & set(r.flagged[d])) for r in mismatch)
+        positives = sum(len(r.truth) for r in mismatch)
+        false_pos = sum(len(set(r.flagged[d]) - set(r.truth)) for r in records)
+        negatives = sum(9 - len(r.truth) for r in records)
+        misses = [
+            {
+                "file": r.file,
+                "truth": list(r.truth),
+                "flagged": list(r.flagged[d]),
+                "verdicts": r.verdicts.get(d, {}),
+            }
+            for r in target
+            if not r.exact(d)
+        ]
+        times = [r.detection_s[d] for r in records if d in r.detection_s]
+        out[d] = {
+            "exact_all": [sum(r.exact(d) for r in records), len(records)],
+            "exact_material_excited": [sum(r.exact(d) for r in target), len(target)],
+            "exact_mismatch": [sum(r.exact(d) for r in mismatch), len(mismatch)],
+            "false_alarm_nominal": [sum(bool(r.flagged[d]) for r in nominal), len(nominal)],
+            "wrong_element": [
+                sum(bool(set(r.flagged[d]) - set(r.truth)) for r in records),
+                len(records),
+            ],
+            "recall": [true_pos, positives],
+            "false_positive_elements": [false_pos, negatives],
+            "insufficient_excitation": [sum(r.insufficient[d] for r in records), len(records)],
+            "errors": sum(d in r.errors for r in records),
+            "detection_s_median": float(np.median(times)) if times else None,
+            "misses": misses,
+        }
+    return out
+
+
+def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    """The README table: what was drawn first, then the rates, then the misses."""
+    dets = list(summary)
+    rows = [
+        ("exact, material mismatch with excited MVs", "exact_material_excited"),
+        ("exact, every mismatch draw", "exact_mismatch"),
+        ("exact, all draws", "exact_all"),
+        ("false alarm on nominal draws (anything flagged)", "false_alarm_nominal"),
+        ("draws with an element flagged that is not mismatched", "wrong_element"),
+        ("recall of mismatched elements", "recall"),
+        ("false-positive rate per element", "false_positive_elements"),
+        ("draws with an insufficient_excitation element", "insufficient_excitation"),
+    ]
+    lines = [
+        f"{meta['draws']} draws, `--random-seed {meta['random_seed']}`: {meta['nominal']} "
+        f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material with "
+        "excited MVs; distribution:",
+        "",
+        DISTRIBUTION,
+        "",
+        f"| measure | {' | '.join(dets)} |",
+        "|---|" + "---|" * len(dets),
+    ]
+    for label, key in rows:
+        lines.append(f"| {label} | " + " | ".join(_rate(*summary[d][key]) for d in dets) + " |")
+    med = [summary[d]["detection_s_median"] for d in dets]
+    lines.append("| detection time (median) | " + " | ".join(
+        f"{m:.3f} s" if m is not None else "-" for m in med) + " |")  # fmt: skip
+    for d in dets:
+        misses = summary[d]["misses"]
+        if misses:
+            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}):"]
+            lines += [
+                f"- `{Path(m['file']).name}`: truth {', '.join(m['truth'])}; flagged "
+                f"{', '.join(m['flagged']) or 'nothing'}; "
+                + ", ".join(f"{e} {v}" for e, v in m["verdicts"].items())
+                for m in misses[:20]
+            ]
+            if len(misses) > 20:
+                lines.append(f"- ... and {len(misses) - 20} more (`--json`)")
+    return "\n".join(lines)
+
+
+def run_random(
+    count: int,
+    seed: int,
+    detectors: Sequence[str],
+    out_dir: Path,
+    *,
+    config_path: str | None = None,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[RandomRecord], dict[str, Any], dict[str, Any]]:
+    """Draw ``count`` scenarios from ``seed`` into ``out_dir`` and score ``detectors``."""
+    from monitor.config import load_config
+    from monitor.errors import PluginError
+    from monitor.plugin_manager import get_plugin_manager
+    from sim.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    load_config(config_path)  # a bad config fails here, before anything is drawn
+    host = get_plugin_manager()
+    for d in detectors:
+        if d not in host.detectors:
+            from monitor.errors import PluginError
+
+            raise PluginError(
+                f"no detector named {d!r} (have: {', '.join(sorted(host.detectors))})"
+            )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for index in range(count):
+        path = out_dir / f"random-{index:04d}.toml"
+        path.write_text(scenario_toml(draw_scenario(rng, index)))
+        load_scenario(path)  # each draw is a valid scenario file
+        tasks.append((index, str(path)))
+    workers = workers or max(1, os.cpu_count() or 1)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"  # inherited by the spawned workers before numpy loads
+    ctx = get_context("spawn")
+    records: list[RandomRecord] = []
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(tuple(detectors), config_path)
+    ) as pool:
+        for record in pool.map(_run_one, tasks, chunksize=1):
+            records.append(record)
+            if progress is not None and (len(records) % 10 == 0 or len(records) == count):
+                progress(f"{len(records)}/{count} draws, {time.perf_counter() - t0:.0f} s")
+    summary = summarise(records, detectors)
+    meta = {
+        "draws": count,
+        "random_seed": seed,
+        "nominal": sum(r.nominal for r in records),
+        "mismatch": sum(not r.nominal for r in records),
+        "target": sum(r.material_and_excited for r in records),
+        "workers": workers,
+        "wall_s": time.perf_counter() - t0,
+        "out_dir": str(out_dir),
+    }
+    return records, summary, meta
