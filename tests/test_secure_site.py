@@ -127,8 +127,11 @@ def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, An
         closing(sqlite3.connect(forged_state / DB_NAME)) as dst,
     ):
         src.backup(dst)
-    _approve(pid, files["monitor.toml"], forged_state)
-    _approve(pid, files["approver.toml"], state)
+    forged = _approve(pid, files["monitor.toml"], forged_state, "--timeout", "3")
+    assert forged.returncode == 1 and "no answer from the controller" in forged.stderr
+    ok = _approve(pid, files["approver.toml"], state)
+    assert ok.returncode == 0, ok.stderr
+    assert "controller: applied (version 2)" in ok.stdout
     applied = sim.lines.wait("applied", timeout=30.0)
     assert applied["proposal_id"] == pid and applied["version"] == 2
     seen = monitor.lines.wait("controller_applied", timeout=30.0)
@@ -146,12 +149,14 @@ def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, An
     assert (model.version, model.proposal_id, model.approver) == (2, pid, "approver")
 
 
-def _approve(pid: str, config: Path, state: Path) -> None:
-    argv = ["approve", pid, "--config", str(config), "--state-dir", str(state)]
+def _approve(pid: str, config: Path, state: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    """``mpm approve --confirm``: waits for the controller's answer (exit 1 without one)."""
+    argv = ["approve", pid, "--config", str(config), "--state-dir", str(state), "--confirm"]
+    argv += extra
     run = subprocess.run(
         [sys.executable, "-m", "monitor.cli", *argv, "--note", "secure site test"],
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert run.returncode == 0, run.stderr
+    return run

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import signal
 import sys
 import threading
@@ -253,6 +254,25 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
+    """The first controller event about ``proposal_id`` within ``timeout`` s, else ``None``."""
+    from monitor.service.payload import PayloadError, decode_event
+
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            raw = answers.get(timeout=left)
+        except queue.Empty:
+            return None
+        try:
+            event = decode_event(raw)
+        except PayloadError:
+            continue
+        if event.proposal_id == proposal_id:
+            return event
+    return None
+
+
 def _cmd_approve(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -271,6 +291,13 @@ def _cmd_approve(args: argparse.Namespace) -> int:
             # Refused before touching the bus; gate.approve records the attempt.
             gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
         with open_session(settings) as session:
+            answers: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+            listener = None
+            if args.confirm:  # the controller's applied/refused event for this proposal
+                listener = session.declare_subscriber(
+                    keys(settings.prefix, p.plant).events,
+                    lambda s: answers.put(s.payload.to_bytes()),
+                )
             pub = session.declare_publisher(
                 keys(settings.prefix, p.plant).approved,
                 congestion_control=zenoh.CongestionControl.BLOCK,
@@ -289,7 +316,18 @@ def _cmd_approve(args: argparse.Namespace) -> int:
 
             approved = gate.approve(store, p.id, who=who, note=args.note, publish=publish)
             pub.undeclare()
+            answer = _controller_answer(answers, p.id, args.timeout) if listener else None
     print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
+    if args.confirm:
+        if answer is None:
+            print(
+                f"no answer from the controller of {approved.plant} within {args.timeout} s: "
+                "was the approval dropped (an identity the router does not let approve)?",
+                file=sys.stderr,
+            )
+            return 1
+        print(f"controller: {answer.kind} (version {answer.version}): {answer.reason}")
+        return 0 if answer.kind == "applied" else 1
     return 0
 
 
@@ -338,5 +376,10 @@ def add_gate_command(subparsers: Any) -> None:
             add_zenoh_arguments(a)
             a.add_argument(
                 "--timeout", type=float, default=5.0, help="seconds to wait for the controller"
+            )
+            a.add_argument(
+                "--confirm",
+                action="store_true",
+                help="wait for the controller's applied/refused answer; exit 1 without one",
             )
         a.set_defaults(func=func)

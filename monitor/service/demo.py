@@ -174,12 +174,13 @@ def _approve_as(site: Any, proposal_id: str, state_dir: Path) -> dict[str, Any]:
 
     argv = ["approve", proposal_id, "--state-dir", str(state_dir)]
     argv += ["--config", str(site.configs["approver"]), "--note", "mpm demo --secure"]
+    argv += ["--confirm", "--timeout", f"{STORY_S:g}"]
     try:
         run = subprocess.run(
             [sys.executable, "-m", "monitor.cli", *argv],
             capture_output=True,
             text=True,
-            timeout=STORY_S,
+            timeout=2 * STORY_S,
             check=False,
         )
     except subprocess.TimeoutExpired as err:
