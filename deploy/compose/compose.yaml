@@ -56,7 +56,14 @@ services:
 
   monitor:
     image: mpm-monitor:latest
-    command: ["monitor", "--config", "/etc/mpm/site/monitor.toml", "--state-dir", "/var/lib/mpm/state"]
+    command:
+      - "monitor"
+      - "--config"
+      - "/etc/mpm/site/monitor.toml"
+      - "--state-dir"
+      - "/var/lib/mpm/state"
+      - "--member"
+      - "monitor-1"
     volumes:
       - certs:/etc/mpm/certs:ro
       - ./:/etc/mpm/site:ro
