@@ -174,6 +174,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"{m['plants_served']} plants per process (limit: {m['plants_served_limit']}); "
         f"{m['rss_mb_per_plant']:.2f} MB per plant"
     )
+    print(
+        f"mpm monitor --rrd: ingest {m['ingest_samples_per_s_with_rrd']:.0f} values/s "
+        f"({100 * m['ingest_rrd_ratio']:.0f}% of the rate without the recording)"
+    )
     print(f"BLAS threads: {result['blas_threads']}")
     return 0
 

@@ -40,6 +40,9 @@ def test_bench_json_has_the_promised_fields() -> None:
         assert bench[key] == bench["monitor"][key] and bench[key] > 0, key
     assert bench["latency_ms_p50"] <= bench["latency_ms_p99"]
     assert bench["monitor"]["analyses_during_latency_run"] >= 1
+    with_rrd = bench["monitor"]["ingest_samples_per_s_with_rrd"]
+    assert with_rrd > 0
+    assert bench["monitor"]["ingest_rrd_ratio"] == with_rrd / bench["ingest_samples_per_s"]
     assert bench["plants_served"] == min(
         bench["monitor"]["plants_by_analysis"], bench["monitor"]["plants_by_ingest"]
     )

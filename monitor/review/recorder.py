@@ -171,10 +171,12 @@ class PlantRecorder:
         *,
         seq: NDArray[np.int64] | None = None,
         wall_s: FloatArray | None = None,
+        op: OperatingPoint | None = None,
     ) -> None:
         """New samples of a plant: plant times (h), CVs, MVs, set-points (model units).
 
-        A batch that crosses a plant-day boundary is split between the two files.
+        ``op`` gives the bounds drawn (the recorder's operating point by default). A
+        batch that crosses a plant-day boundary is split between the two files.
         """
         t_h = np.asarray(t_h, float)
         if len(t_h) == 0:
@@ -188,7 +190,7 @@ class PlantRecorder:
                 wall_s=None if wall_s is None else np.asarray(wall_s)[m],
             )
             for rec in self._streams(plant_id, float(t_h[m][0])):
-                log_plant_samples(rec, plant_root(plant_id), idx, y[m], u[m], r[m], self.op)
+                log_plant_samples(rec, plant_root(plant_id), idx, y[m], u[m], r[m], op or self.op)
 
     def analysis(
         self,

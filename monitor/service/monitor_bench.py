@@ -12,6 +12,9 @@
   an analysis every 10 plant-minutes, computed from the two limits measured here: the
   analysis worker (600 s / the median analysis time) and ingest (the rate above / 0.9
   values per plant-second); the smaller one, and which it is.
+* ``ingest_samples_per_s_with_rrd`` and ``ingest_rrd_ratio``: the same flat-out run
+  with the Rerun sink of ``mpm monitor --rrd`` writing a recording, and its rate
+  relative to the run without.
 * ``rss_mb_per_plant``: resident memory added per plant served (ring, schedule, state),
   measured over 200 plants built in this process.
 """
@@ -108,7 +111,9 @@ def _analysis_load(config: Config, stop: threading.Event, times: list[float]) ->
         times.append(time.perf_counter() - t0)
 
 
-def _ingest(config: Config, samples: int, rate: float, analyse: bool) -> dict[str, Any]:
+def _ingest(
+    config: Config, samples: int, rate: float, analyse: bool, *, rrd: bool = False
+) -> dict[str, Any]:
     import tempfile
 
     from monitor.service.daemon import Daemon
@@ -125,7 +130,11 @@ def _ingest(config: Config, samples: int, rate: float, analyse: bool) -> dict[st
         Store(state) as store,
         open_session(ZenohSettings(mode="router", listen=(endpoint,))) as session,
     ):
-        daemon = Daemon(session, config, store, plants="bench")
+        review = _review_sink(config, state) if rrd else None
+        sinks = [] if review is None else [review]
+        daemon = Daemon(session, config, store, plants="bench", sinks=sinks)
+        if review is not None:
+            review.attach(daemon)
         daemon.timestamp_every = 1
         daemon.start()
         pub = subprocess.Popen(
@@ -173,6 +182,8 @@ def _ingest(config: Config, samples: int, rate: float, analyse: bool) -> dict[st
             if loop.is_alive():
                 loop.join()
             daemon.close()
+            if review is not None:
+                review.close()
             if pub.stdin is not None:
                 pub.stdin.close()
             pub.wait(10)
@@ -186,6 +197,17 @@ def _ingest(config: Config, samples: int, rate: float, analyse: bool) -> dict[st
         "analyses_during_ingest": len(analysis_times),
         "analysis_s_median": statistics.median(analysis_times) if analysis_times else None,
     }
+
+
+def _review_sink(config: Config, directory: str) -> Any:
+    """The Rerun sink of ``mpm monitor --rrd`` writing into ``directory`` (logging on)."""
+    from pathlib import Path
+
+    from monitor.review.daemon_sink import RerunSink
+    from monitor.review.sinks import SinkOptions
+
+    os.environ["RERUN"] = "on"  # measure the logging even where Rerun is switched off
+    return RerunSink(SinkOptions(rrd=Path(directory) / "bench.rrd"), config.controller)
 
 
 def _memory(config: Config, plants: int = 200) -> float:
@@ -216,11 +238,21 @@ def monitor_bench(
     with analyses running, for the latency.
     """
     flat = _ingest(config, samples, 0.0, analyse=False)
+    previous = os.environ.get("RERUN")
+    try:
+        recorded = _ingest(config, samples, 0.0, analyse=False, rrd=True)
+    finally:
+        if previous is None:
+            os.environ.pop("RERUN", None)
+        else:
+            os.environ["RERUN"] = previous
     paced = _ingest(config, samples // 4, paced_rate, analyse=True)
     by_analysis = int(600.0 / paced["analysis_s_median"])
     by_ingest = int(flat["ingest_samples_per_s"] / 0.9)
     return {
         "ingest_samples_per_s": flat["ingest_samples_per_s"],
+        "ingest_samples_per_s_with_rrd": recorded["ingest_samples_per_s"],
+        "ingest_rrd_ratio": recorded["ingest_samples_per_s"] / flat["ingest_samples_per_s"],
         "ingest_latency_ms_p50_flat_out": flat["latency_ms_p50"],
         "latency_ms_p50": paced["latency_ms_p50"],
         "latency_ms_p99": paced["latency_ms_p99"],
