@@ -246,6 +246,13 @@ class RerunSink:
                 + (f" from proposal {prop}" if prop else ""),
                 wall_s=now,
             )
+            if prop and plant in self._updates:
+                update, base = self._updates[plant]
+                assert update.result is not None
+                note = f"Proposal {prop}, model version {event.get('version')}."
+                self.log.proposal(
+                    plant, t_h, update.result, base, status="applied", note=note, wall_s=now
+                )
         elif kind == "proposal":
             # The daemon announces a proposal before it hands over the analysis behind
             # it (analysis_detail), which carries the update the document shows.
