@@ -126,6 +126,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from monitor.progress import Progress
 
     config = load_config(args.config)
+    if args.live_only:
+        from monitor.service.live_bench import LIVE_STAGES, live_bench, live_lines
+
+        with Progress("mpm bench --live-only", LIVE_STAGES, enabled=not args.quiet) as bar:
+            result = live_bench(config, quick=args.quick, progress=bar)
+        print(dumps(result) if args.json else "\n".join(live_lines(result)))
+        return 0
     with Progress("mpm bench", BENCH_STAGES, enabled=not args.quiet) as bar:
         result = run_bench(config, steps=args.steps, progress=bar)
     if args.json:
@@ -236,6 +243,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"MPC steps timed after warm-up ({MIN_BENCH_STEPS} ... {MAX_BENCH_STEPS})",
     )
     bench.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    bench.add_argument(
+        "--live-only",
+        action="store_true",
+        help="only the live-service figures, with the multi-plant and scaled-time runs",
+    )
+    bench.add_argument(
+        "--quick", action="store_true", help="--live-only with tiny runs (a check, not figures)"
+    )
     bench.set_defaults(func=_cmd_bench)
 
     scen = sub.add_parser("scenarios", help="list the bundled scenarios")

@@ -48,3 +48,23 @@ def test_bench_json_has_the_promised_fields() -> None:
     )
     assert 0 < bench["review_logging_s"] < bench["study_rrd_wall_s"]
     assert bench["review_overhead"] == bench["review_logging_s"] / bench["study_wall_s"]
+
+
+def test_live_bench_json_keys_on_a_tiny_run() -> None:
+    cmd = [sys.executable, "-m", "monitor.cli", "bench", "--live-only", "--quick", "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    bench = json.loads(proc.stdout)
+    for key in MONITOR_KEYS:  # the same keys as mpm bench
+        assert bench[key] > 0, key
+    m = bench["multi_plant"]
+    assert m["ingest_samples_per_s_at_rest"] > 0 and m["ingest_samples_per_s_while_analysing"] > 0
+    assert 0 < m["ingest_accepted_at_rest"] <= m["ingest_values_at_rest"]
+    assert m["ingest_path_us_per_value"] > 0
+    assert 0 < m["latency_ms_p50"] <= m["latency_ms_p99"]
+    assert m["latency_values"] > 0 and m["latency_analyses_during"] > 0
+    runs = m["plants_served_runs"]
+    assert runs[0]["equivalent_plants"] == max(bench["plants_served"], runs[0]["plants"])
+    kept = [int(r["equivalent_plants"]) for r in runs if r["kept_up"]]
+    assert m["plants_served_scaled"] == (max(kept) if kept else 0)
+    assert m["rss_mb_per_plant_over_zenoh"] > 0

@@ -45,6 +45,7 @@ class Child:
     name : short label for messages (``sim``, ``monitor``, ``router``).
     args : arguments after ``mpm``.
     on_line : called on the reader thread with each parsed line (must not block).
+    module : the module run with ``python -m`` (``monitor.cli`` is ``mpm``).
     """
 
     def __init__(
@@ -52,6 +53,8 @@ class Child:
         name: str,
         args: Sequence[str],
         on_line: Callable[[dict[str, Any]], None] | None = None,
+        *,
+        module: str = "monitor.cli",
     ) -> None:
         self.name = name
         self.args = list(args)
@@ -62,7 +65,7 @@ class Child:
         env["MKL_NUM_THREADS"] = "1"
         self._stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115 (closed in stop)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "monitor.cli", *self.args],
+            [sys.executable, "-m", module, *self.args],
             stdout=subprocess.PIPE,
             stderr=self._stderr,
             stdin=subprocess.DEVNULL,
