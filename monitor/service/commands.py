@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import queue
+import os
 import signal
 import sys
 import threading
@@ -107,7 +108,12 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             review.close()
         for s, h in previous.items():
             signal.signal(s, h)
-    return 0
+    # Everything is closed and flushed (store, tokens, session, recording); skip the
+    # interpreter's module teardown, which took 0.3-1 s on a loaded machine, so the
+    # daemon stops within its 2 s bound.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _cmd_status(args: argparse.Namespace) -> int:

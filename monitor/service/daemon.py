@@ -30,7 +30,7 @@ import threading
 import time
 import uuid
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
@@ -72,6 +72,46 @@ class _Task:
     decision: Decision
     window: Window
     model: ModelMessage
+
+
+class _Pool:
+    """A few daemon worker threads fed by a queue.
+
+    Unlike :class:`concurrent.futures.ThreadPoolExecutor`, whose threads the interpreter
+    joins at exit, an analysis or a query still running at shutdown does not hold the
+    process: its result would be discarded anyway (the store already has everything
+    finished, and a restarted daemon redoes what was not).
+    """
+
+    def __init__(self, workers: int, name: str) -> None:
+        self.tasks: queue.SimpleQueue[tuple[Future[Any], Any, tuple[Any, ...]] | None] = (
+            queue.SimpleQueue()
+        )
+        self.threads = [
+            threading.Thread(target=self._work, name=f"{name}-{i}", daemon=True)
+            for i in range(workers)
+        ]
+        for t in self.threads:
+            t.start()
+
+    def _work(self) -> None:
+        while (item := self.tasks.get()) is not None:
+            fut, fn, args = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as err:  # handed to the main loop with the future
+                fut.set_exception(err)
+
+    def submit(self, fn: Any, *args: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self.tasks.put((fut, fn, args))
+        return fut
+
+    def shutdown(self) -> None:
+        for _ in self.threads:
+            self.tasks.put(None)
 
 
 class _Ring:
@@ -130,8 +170,8 @@ class Daemon:
         self.plants: dict[str, LivePlant] = {}
         self.plants_lock = threading.Lock()
         self.events: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
-        self.worker = ThreadPoolExecutor(1, thread_name_prefix="mpm-analysis")
-        self.discovery = ThreadPoolExecutor(2, thread_name_prefix="mpm-discovery")
+        self.worker = _Pool(1, "mpm-analysis")
+        self.discovery = _Pool(2, "mpm-discovery")
         self.running: list[tuple[_Task, Future[Any]]] = []
         self.found: list[tuple[str, Future[Any], bool]] = []
         self.tokens: dict[str, Any] = {}
@@ -158,8 +198,8 @@ class Daemon:
 
     def close(self) -> None:
         """Stop workers, flush resume positions, undeclare (the session is the caller's)."""
-        self.worker.shutdown(wait=False, cancel_futures=True)
-        self.discovery.shutdown(wait=False, cancel_futures=True)
+        self.worker.shutdown()
+        self.discovery.shutdown()
         for plant in list(self.plants.values()):
             if plant.streams is not None and plant.schedule is not None:
                 self.store.save_resume(
@@ -561,8 +601,20 @@ class Daemon:
         self.found = still
         while self.running and self.running[0][1].done():
             task, fut = self.running.pop(0)
+            try:
+                detection, update = fut.result()
+            except Exception as err:  # an analysis that failed outside the plugin guards
+                self._emit(
+                    task.plant,
+                    {
+                        "event": "analysis_failed",
+                        "to_seq": task.decision.to_seq,
+                        "error": repr(err),
+                    },
+                )
+                continue
             if task.plant in self.plants:
-                self._finished(task, *fut.result())
+                self._finished(task, detection, update)
 
     # -- results -------------------------------------------------------------------------------
 
