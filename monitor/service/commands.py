@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import os
+import queue
 import signal
 import sys
 import threading
