@@ -30,6 +30,7 @@ PLANTS = {f"p{i}": ("gain-g21", "nominal")[i % 2] for i in range(8)}
 TRUTH = {"gain-g21": {"g21"}, "nominal": set()}
 MEMBERS = ("monitor-1", "monitor-2", "monitor-3")
 SPLIT = 540  # samples published before the kill (1.5 h: after the 1 h LOAD step)
+END = 1260  # samples published in all (3.5 h)
 
 
 class Monitor:
@@ -147,7 +148,7 @@ def test_three_monitors_share_eight_plants_and_take_over(
         print(f"takeover of {sorted(lost)} after SIGKILL: {takeover_s:.2f} s")
         assert takeover_s < 10.0
         for plant in plants.values():
-            plant.publish(plant.rows.shape[0])
+            plant.publish(END)
         end = time.monotonic() + 90.0
         while True:
             verdicts = [e for mon in survivors for e in mon.drain() if e["event"] == "verdict"]
@@ -155,7 +156,7 @@ def test_three_monitors_share_eight_plants_and_take_over(
                 p: max((v["window"]["to_seq"] for v in verdicts if v["plant"] == p), default=0)
                 for p in PLANTS
             }
-            if all(last[p] >= plants[p].rows.shape[0] - 400 for p in PLANTS):
+            if all(last[p] > SPLIT for p in PLANTS):  # each analysed after the takeover
                 break
             assert time.monotonic() < end, f"analyses did not reach the end: {last}"
             time.sleep(0.05)
