@@ -10,12 +10,17 @@ Conventions (pinned; both correlation detectors use them):
   Jenkins): under ``H0`` (``x`` independent of ``y``)
   ``Var rho(k) = (N - |k|) / N^2 * sum_{|m| <= M} w_m r_x(m) r_y(m)``, ``r`` the sample
   autocorrelations, ``w_m = 1 - |m| / (M + 1)`` the Bartlett taper and ``M = N // 2``
-  by default. The bound is ``2.576 sqrt(Var)``; with a white ``x`` or ``y`` it is the
-  naive ``2.576 / sqrt(N)``. The taper makes the sum a spectral density at frequency
-  zero, so it is never negative. ``M = N // 2`` keeps slowly decaying (step-like)
-  autocorrelations in the sum; on independent AR(1) pairs (``phi`` up to 0.98,
-  ``N = 1800``) the bound is exceeded at about the nominal 1 % rate, where the naive
-  bound is exceeded 37 % (``phi = 0.9``) to 70 % (``phi = 0.98``) of the time.
+  by default. ``1 / Var`` is an effective number of independent pairs ``n_eff``, and
+  the bound is the exact critical value of a correlation of ``n_eff`` pairs,
+  ``t / sqrt(t^2 + n_eff - 2)`` (Student's ``t`` at 99 %): ``2.576 sqrt(Var)`` on long
+  windows, never above 1 on short or smooth ones (the plain ``2.576 sqrt(Var)``
+  reached 1.3 on one set-point step, so a 0.99 correlation could never count); with a
+  white ``x`` or ``y`` it is about the naive ``2.576 / sqrt(N)``. The taper makes the
+  sum a spectral density at frequency zero, so it is never negative. ``M = N // 2``
+  keeps slowly decaying (step-like) autocorrelations in the sum; on independent AR(1)
+  pairs (``phi`` up to 0.98, ``N = 1800``) the bound is exceeded at about the nominal
+  1 % rate, where the naive bound is exceeded 37 % (``phi = 0.9``) to 70 %
+  (``phi = 0.98``) of the time.
 * **OE fits.** ``y(t) = sum_l B_l(q) / F_l(q) u_l(t - nk) + e(t)`` with ``B_l = b_1 +
   ... + b_nb q^(1-nb)`` and ``F_l = 1 + f_1 q^-1 + ... + f_nf q^-nf``: MATLAB's ``oe``
   with one ``B/F`` per input (separate denominators, as the paper's Table A.1 lists one
@@ -37,7 +42,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
+from scipy import signal, stats
 
 from monitor.plugin_options import choice, number, read_options
 from monitor.types import Curve, ElementVerdict
@@ -46,6 +51,7 @@ __all__ = [
     "Z99", "OEFit", "autocorrelation", "bartlett_bound", "choice", "correlation_verdict", "fit_oe",
     "insufficient_verdict", "is_negligible", "lag_range", "lagged_correlation", "lowpass",
     "number", "partial_out", "poly_from_reflection", "read_options", "reflection_from_poly",
+    "whitening_filter",
 ]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
@@ -114,10 +120,15 @@ def bartlett_bound(
     max_lag: int | None = None,
     z: float = Z99,
 ) -> FloatArray:
-    """(len(lags),) ``H0`` bounds on ``|rho_xy(k)|`` (Bartlett; module docstring).
+    """(len(lags),) ``H0`` bounds on ``|rho_xy(k)|`` (Bartlett; module docstring), below 1.
 
     ``x, y`` as in :func:`lagged_correlation`; ``max_lag`` is ``M`` in samples (default
-    ``N // 2``); ``z`` the normal quantile (default 99 % two-sided). Dimensionless.
+    ``N // 2``); ``z`` the normal quantile of the test (default 99 % two-sided).
+    Bartlett's variance gives an effective sample size ``n_eff = 1 / Var``; the bound
+    is the exact small-sample critical value of a correlation from ``n_eff`` independent
+    pairs, ``t / sqrt(t^2 + n_eff - 2)`` with ``t`` Student's quantile on ``n_eff - 2``
+    degrees of freedom: ``z / sqrt(n_eff)`` for long windows, and never above 1 (a
+    window of one smooth step, ``n_eff`` near 2, gets a bound near 1, not 3).
     """
     n = len(x)
     m = min(n // 2 if max_lag is None else max_lag, n - 1)
@@ -126,7 +137,28 @@ def bartlett_bound(
     prod = w * rx * ry
     s = float(prod[0] + 2.0 * prod[1:].sum())
     k = np.abs(np.asarray(lags, dtype=np.float64))
-    out: FloatArray = z * np.sqrt(np.maximum(s, 0.0) * (n - k)) / n
+    var = np.maximum(s, 1e-300) * (n - k) / n**2
+    dof = 1.0 / var - 2.0
+    level = 2.0 * float(stats.norm.sf(z))
+    out = np.ones(len(k))
+    ok = dof >= 1.0
+    t = stats.t.isf(level / 2.0, dof[ok])
+    out[ok] = t / np.sqrt(t**2 + dof[ok])
+    result: FloatArray = out
+    return result
+
+
+def whitening_filter(u: FloatArray, order: int) -> FloatArray:
+    """``[1, -a_1, ..., -a_p]``: the least-squares AR(``order``) whitening filter of ``u``."""
+    uc = u - u.mean()
+    n = len(uc)
+    lagged = np.zeros((n, order))
+    for p in range(1, order + 1):
+        lagged[p:, p - 1] = uc[: n - p]
+    gram = lagged.T @ lagged
+    gram[np.diag_indices_from(gram)] += 1e-10 * max(float(np.trace(gram)), 1e-300)
+    a = np.linalg.solve(gram, lagged.T @ uc)
+    out: FloatArray = np.concatenate([[1.0], -a])
     return out
 
 

@@ -47,6 +47,7 @@ from plugins.correlation_stats import (
     lag_range,
     number,
     read_options,
+    whitening_filter,
 )
 
 __all__ = ["CrossCorrelation", "whitening_filter"]
@@ -62,20 +63,6 @@ CHECKS: dict[str, tuple[Any, Any]] = {
     "bartlett_max_lag": (None, number(1, integer=True, optional=True)),
     "warmup_samples": (0, number(0, integer=True)),
 }
-
-
-def whitening_filter(u: FloatArray, order: int) -> FloatArray:
-    """``[1, -a_1, ..., -a_p]``: the least-squares AR(``order``) whitening filter of ``u``."""
-    uc = u - u.mean()
-    n = len(uc)
-    lagged = np.zeros((n, order))
-    for p in range(1, order + 1):
-        lagged[p:, p - 1] = uc[: n - p]
-    gram = lagged.T @ lagged
-    gram[np.diag_indices_from(gram)] += 1e-10 * max(float(np.trace(gram)), 1e-300)
-    a = np.linalg.solve(gram, lagged.T @ uc)
-    out: FloatArray = np.concatenate([[1.0], -a])
-    return out
 
 
 class CrossCorrelation:

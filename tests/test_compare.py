@@ -10,7 +10,6 @@ import argparse
 import json
 import re
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -136,12 +135,19 @@ def test_markdown_cells_agree_with_the_records(result: ComparisonResult) -> None
 
 
 def test_same_flags_as_the_study(config: Config, result: ComparisonResult) -> None:
-    """compare reproduces run_study's runs: same streams, same windows, same verdicts."""
-    cfg = replace(config, analysis=replace(config.analysis, detector="cross_correlation"))
-    study = run_study(load_scenario("gain-g21"), cfg, seed=101)
+    """compare reproduces run_study's runs: same streams, same windows, same verdicts.
+
+    With ``sensitivity`` the mismatch run flags g21 and the nominal run nothing, so a
+    compare that simulated a different window (other stream, plant or model) would
+    disagree with the study on at least one of them.
+    """
+    study = run_study(load_scenario("gain-g21"), config, seed=101)
+    flags = {}
     for run in COMPARED_RUNS:
         flagged = tuple(study.report["runs"][run]["detection"]["flagged"])
-        assert flagged == _flagged(result, "gain-g21", run, "cross_correlation")
+        assert flagged == _flagged(result, "gain-g21", run, "sensitivity")
+        flags[run] = flagged
+    assert flags == {"nominal": (), "mismatch": ("g21",)}
 
 
 def test_unknown_detector_fails_before_simulating(config: Config, host: PluginHost) -> None:

@@ -342,3 +342,37 @@ def test_cross_correlation_is_silent_on_a_zero_residual(
 ) -> None:
     result = detected("cross_correlation", "nominal", 101, "nominal", noise_scale=0.0)
     assert result.flagged == [] and all(v.score == 0.0 for v in result.elements.values())
+
+
+# --- the bound on smooth signals -------------------------------------------------------------
+
+
+def test_the_bound_never_exceeds_one_on_smooth_step_responses() -> None:
+    """Two first-order responses to one step: Bartlett's plain 2.576 sqrt(Var) exceeds 1."""
+    rng = np.random.default_rng(3)
+    t = np.arange(1800.0)
+    x = 1.0 - np.exp(-np.maximum(t - 360.0, 0.0) / 300.0) + 1e-3 * rng.normal(size=t.size)
+    y = 1.0 - np.exp(-np.maximum(t - 360.0, 0.0) / 120.0)
+    lags = range(1, 61)
+    bound = cs.bartlett_bound(x, y, lags)
+    assert np.all(bound > 0.0) and np.all(bound <= 1.0)
+    # the variance behind it: the plain normal bound would be above 1 here
+    rx, ry = cs.autocorrelation(x, 900), cs.autocorrelation(y, 900)
+    w = 1.0 - np.arange(901) / 901.0
+    var = float(w[0] * rx[0] * ry[0] + 2 * (w[1:] * rx[1:] * ry[1:]).sum()) * 1799 / 1800**2
+    assert cs.Z99 * math.sqrt(var) > 1.0  # the plain bound: no correlation could pass it
+    # the two responses correlate at 0.96: significant now, as one clean step allows
+    assert abs(cs.lagged_correlation(x, y, [1])[0]) > bound[0]
+
+
+def test_one_smooth_setpoint_step_shows_a_clear_mismatch(
+    detected: Callable[..., DetectionResult],
+) -> None:
+    """gain-g21: one LOAD set-point step; partial_correlation flags g21 with a bound < 1."""
+    result = detected("partial_correlation", "gain-g21", 101)
+    g21 = result.elements["g21"]
+    assert g21.verdict == "mismatch" and "g21" in result.flagged
+    assert g21.score is not None and g21.bound is not None and g21.threshold is not None
+    assert g21.score > g21.threshold and g21.score > g21.bound and g21.bound < 1.0
+    for v in result.elements.values():
+        assert v.bound is None or 0.0 < v.bound <= 1.0

@@ -1,0 +1,85 @@
+"""``mpm compare --random``: a small randomized benchmark with a seed that changes per run.
+
+The seed is printed (``MPM_TEST_SEED=<seed> pytest ...`` reproduces a failure). Twelve
+draws over two worker processes: every draw is a valid scenario file that reruns with
+``mpm study`` to the same verdicts; the rates are consistent with the records; the
+default detector names a wrong element in at most one draw and beats the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from monitor.compare import add_compare_command
+from monitor.compare_random import DISTRIBUTION, RandomRecord, run_random, to_markdown
+from monitor.config import Config
+from monitor.study import run_study
+from sim.scenario import load_scenario
+
+DRAWS = 12
+DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
+
+
+@pytest.fixture(scope="module")
+def benchmark(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[RandomRecord], dict, dict]:
+    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
+    print(f"MPM_TEST_SEED={seed}")
+    out = tmp_path_factory.mktemp("random")
+    return run_random(DRAWS, seed, DETECTORS, out, workers=2)
+
+
+def test_every_draw_is_a_scenario_file_with_a_record(benchmark) -> None:
+    records, _, meta = benchmark
+    assert len(records) == meta["draws"] == DRAWS
+    assert [r.index for r in records] == list(range(DRAWS))
+    for r in records:
+        scenario = load_scenario(r.file)
+        assert tuple(scenario.mismatched_elements) == r.truth
+        assert set(r.flagged) == set(DETECTORS) and not r.errors
+        assert set(r.material) == set(r.truth) == set(r.excited)
+    assert meta["nominal"] + meta["mismatch"] == DRAWS
+
+
+def test_a_draw_reruns_with_mpm_study_to_the_same_verdicts(config: Config, benchmark) -> None:
+    records, _, _ = benchmark
+    record = max(records, key=lambda r: (bool(r.flagged["sensitivity"]), len(r.truth)))
+    study = run_study(load_scenario(record.file), config)
+    flagged = tuple(study.report["runs"]["mismatch"]["detection"]["flagged"])
+    assert flagged == record.flagged["sensitivity"]
+
+
+def test_rates_agree_with_the_records(benchmark) -> None:
+    records, summary, meta = benchmark
+    for d in DETECTORS:
+        s = summary[d]
+        assert s["exact_all"] == [sum(r.exact(d) for r in records), DRAWS]
+        assert s["false_alarm_nominal"][1] == meta["nominal"]
+        assert s["exact_material_excited"][1] == meta["target"]
+        tp, pos = s["recall"]
+        assert pos == sum(len(r.truth) for r in records) and 0 <= tp <= pos
+        assert len(s["misses"]) == meta["target"] - s["exact_material_excited"][0]
+    text = to_markdown(summary, meta)
+    assert text.index(DISTRIBUTION) < text.index("| measure |")  # the distribution first
+    assert str(meta["random_seed"]) in text
+
+
+def test_the_default_detector_is_trustworthy_and_ahead_of_the_baseline(benchmark) -> None:
+    _, summary, _ = benchmark
+    sens, base = summary["sensitivity"], summary["cross_correlation"]
+    assert sens["wrong_element"][0] <= 1, sens  # 1 in 12 allows for the 1% tests
+    assert sens["recall"][0] >= base["recall"][0]
+    assert sens["exact_all"][0] >= base["exact_all"][0]
+
+
+def test_the_command_takes_random_options(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser(prog="mpm")
+    add_compare_command(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(
+        ["compare", "--random", "5", "--random-seed", "9", "--out-dir", str(tmp_path), "--json"]
+    )
+    assert (args.random, args.random_seed, args.out_dir, args.json) == (5, 9, str(tmp_path), True)
