@@ -22,8 +22,8 @@ a plant of ``mpm sim``); a thin subclass only counts what the ingest callback ha
   after one that did not, three runs at most. What speed does not scale is memory.
 * ``latency_ms_p50/p99`` (under ``multi_plant``): publisher put (its Zenoh timestamp,
   same host clock) to the value written into the plant's window, every value of the
-  scaled-time runs, while analyses run; the median over the runs of each run's
-  percentile (every run's own figures are in ``plants_served_runs``).
+  scaled-time runs that kept up, while analyses run; the median over those runs of
+  each run's percentile (every run's own figures are in ``plants_served_runs``).
 * ``rss_mb_per_plant_over_zenoh``: resident memory growth of this process per plant
   served over Zenoh (windows allocated, history backfilled), from 200 plants.
 """
@@ -52,7 +52,7 @@ from monitor.service.transport import ZenohSettings, open_session
 
 __all__ = ["LIVE_STAGES", "live_bench", "live_lines"]
 
-LIVE_STAGES = 5
+LIVE_STAGES = 4
 """Progress stages :func:`live_bench` reports."""
 
 PUB = "monitor.service.live_bench_pub"
@@ -285,6 +285,7 @@ def live_bench(
         else:
             candidate = max(n, candidate // 2)
     kept = [t for t in tries if t["kept_up"]]
+    timed = kept or tries  # latency at loads the monitor keeps up with
     served = max(kept, key=lambda t: t["equivalent_plants"]) if kept else None
     tell(f"scaled time: kept up with {served['equivalent_plants'] if served else 0:.0f} plants")
     rss = _memory(cfg, 4 if quick else 200, timeout)
@@ -300,10 +301,10 @@ def live_bench(
         "ingest_analyses_during": ingest["analyses_during"],
         "plants_while_analysing": 2 if quick else 20,
         "ingest_path_us_per_value": _ingest_path_us(500 if quick else 5000),
-        "latency_ms_p50": statistics.median(t["latency_ms_p50"] for t in tries),
-        "latency_ms_p99": statistics.median(t["latency_ms_p99"] for t in tries),
-        "latency_values": sum(t["latency_values"] for t in tries),
-        "latency_analyses_during": sum(t["analyses"] for t in tries),
+        "latency_ms_p50": statistics.median(t["latency_ms_p50"] for t in timed),
+        "latency_ms_p99": statistics.median(t["latency_ms_p99"] for t in timed),
+        "latency_values": sum(t["latency_values"] for t in timed),
+        "latency_analyses_during": sum(t["analyses"] for t in timed),
         "plants_served_scaled": int(served["equivalent_plants"]) if served else 0,
         "plants_served_runs": tries,
         "rss_mb_per_plant_over_zenoh": rss,
