@@ -204,8 +204,45 @@ def test_spawn_without_a_display_is_a_clear_error(monkeypatch):
         open_recording("t", "t", SinkOptions(mode="spawn"), None)
 
 
-def test_serve_binds_loopback_by_default():
-    assert SinkOptions(mode="serve").bind_ip == "127.0.0.1"
+def _listening(port: int) -> set[str]:
+    """Local addresses listening on TCP ``port`` (from /proc/net/tcp and tcp6)."""
+    found = set()
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(name) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                addr, hexport = local.split(":")
+                if state == "0A" and int(hexport, 16) == port:
+                    found.add(addr)
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_serve_listens_on_loopback_only(monkeypatch):
+    from monitor.review.screenshot import free_port
+    from monitor.review.sinks import open_recording
+
+    monkeypatch.setenv("RERUN", "on")
+    port = free_port()
+    rec, url = open_recording("t", "serve", SinkOptions(mode="serve", port=port), None)
+    try:
+        assert url == f"rerun+http://127.0.0.1:{port}/proxy"
+        addrs = wait_for_listening(port)
+        assert addrs == {"0100007F"}, addrs  # 127.0.0.1, nothing on 0.0.0.0 or other IPs
+    finally:
+        rec.disconnect()
+
+
+def wait_for_listening(port: int, timeout: float = 10.0) -> set[str]:
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = _listening(port)
+        if found:
+            return found
+        time.sleep(0.02)
+    raise AssertionError(f"nothing listens on port {port} after {timeout} s")
 
 
 def test_compare_recording_has_every_detector_grid_on_the_same_window(tmp_path, monkeypatch):
