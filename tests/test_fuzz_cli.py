@@ -285,7 +285,7 @@ def test_fuzzed_configuration_files(folder: Path, content: str | bytes) -> None:
     assert_contract(code, out, err, path, scenario)
 
 
-@FUZZ
+@settings(FUZZ, max_examples=15)  # most flag values are valid: each runs a study
 @given(
     flag=st.sampled_from(["--seed", "--noise-scale", "--detector", "--updater", "--out"]),
     value=FLAG_VALUE,
