@@ -45,9 +45,13 @@ def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Pa
     for v in before:
         check_verdict(v, {"g21"})
     assert any(v["flagged"] == ["g21"] for v in before)  # what the approval was made of
+    with Store(tmp_path) as store:
+        v2_from = store.model_versions("mill")[1]["active_from_seq"]
+    for v in before:  # a window never mixes models
+        assert v["window"]["to_seq"] <= v2_from
     for v in after:
         check_verdict(v, set())  # the redesigned controller's model: nothing to flag
-        assert v["window"]["from_seq"] >= after[0]["window"]["from_seq"]
+        assert v["window"]["from_seq"] >= v2_from
     with Store(tmp_path) as store:
         (proposal,) = store.proposals(all_states=True)
         assert proposal.state == "applied" and proposal.applied_version == 2

@@ -108,9 +108,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             review.close()
         for s, h in previous.items():
             signal.signal(s, h)
-    # Everything is closed and flushed (store, tokens, session, recording); skip the
-    # interpreter's module teardown, which took 0.3-1 s on a loaded machine, so the
-    # daemon stops within its 2 s bound.
+    if review is not None:
+        return 0  # the Rerun SDK finishes its files (footers) at interpreter exit
+    # Everything is closed and flushed (store, tokens, session); skip the interpreter's
+    # module teardown, which took 0.3-1 s on a loaded machine, so the daemon stops
+    # within its 2 s bound.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)

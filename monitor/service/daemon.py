@@ -3,8 +3,8 @@
 Threads and what they may do:
 
 * Zenoh callback threads only decode samples and write them into a plant's ring
-  (under the plant's lock), or hand a model message, controller event or liveliness
-  change to the main loop's queue. They never call Zenoh.
+  (under the plant's lock), or hand a model message, controller event, liveliness
+  change or health query to the main loop's queue. They never call Zenoh.
 * The main loop (:meth:`Daemon.run`) seals rows, follows the model version, decides
   analyses (:class:`~monitor.service.scheduler.PlantSchedule`), publishes verdicts,
   proposals, events and health, and writes the store. It stops when ``should_exit``
@@ -200,6 +200,14 @@ class Daemon:
         """Stop workers, flush resume positions, undeclare (the session is the caller's)."""
         self.worker.shutdown()
         self.discovery.shutdown()
+        while True:  # finalise health queries still queued (their askers get no reply)
+            try:
+                ev = self.events.get_nowait()
+            except queue.Empty:
+                break
+            if ev[0] == "health":
+                with ev[2]:
+                    pass
         for plant in list(self.plants.values()):
             if plant.streams is not None and plant.schedule is not None:
                 self.store.save_resume(
@@ -270,10 +278,14 @@ class Daemon:
         self.events.put(("alive", parts[0], sample.kind == zenoh.SampleKind.PUT))
 
     def _on_health(self, query: zenoh.Query) -> None:
-        for plant in list(self.plants.values()):
-            k = keys(self.prefix, plant.id).health
-            if zenoh.KeyExpr(k).intersects(query.key_expr):
-                query.reply(k, json.dumps(plant.health()).encode())
+        self.events.put(("health", "", query))  # answered by the main loop
+
+    def _answer_health(self, query: zenoh.Query) -> None:
+        with query:  # finalised here, after the replies
+            for plant in list(self.plants.values()):
+                k = keys(self.prefix, plant.id).health
+                if zenoh.KeyExpr(k).intersects(query.key_expr):
+                    query.reply(k, json.dumps(plant.health()).encode())
 
     # -- the main loop ---------------------------------------------------------------------
 
@@ -316,6 +328,9 @@ class Daemon:
 
     def _handle_event(self, ev: tuple[Any, ...]) -> None:
         kind, plant_id = ev[0], ev[1]
+        if kind == "health":
+            self._answer_health(ev[2])
+            return
         if kind == "members":
             self._rebalance()
             return
