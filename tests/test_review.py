@@ -123,12 +123,13 @@ def test_proposal_document_holds_the_updated_k21_with_its_standard_error(recordi
     upd = report["runs"]["mismatch"]["update"]["elements"]["g21"]
     (doc,) = text(store, "/runs/mismatch/documents/proposal")
     assert "PROPOSED" in doc
-    row = next(line for line in doc.splitlines() if line.startswith("| g21 | gain k"))
-    cells = [c.strip().strip("*") for c in row.strip("|").split("|")]
-    before, after, se = (float(c) for c in cells[2:5])
+    row = next(line for line in doc.splitlines() if line.startswith("| g21 | k |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    after, se = (float(c.strip().strip("*")) for c in cells[3].split("±"))
+    before = float(cells[2])
     assert before == pytest.approx(upd["before"]["k"], rel=1e-4)
     assert after == pytest.approx(upd["k"], rel=1e-4)
-    assert se == pytest.approx(upd["se"]["k"], rel=1e-4)
+    assert se == pytest.approx(upd["se"]["k"], rel=0.05)  # two significant digits
     (applied,) = text(store, "/runs/updated/documents/proposal")
     assert "APPLIED" in applied
 

@@ -158,7 +158,7 @@ def plant_layout(
             )
             for title, step_root in steps
         ],
-        column_shares=[4, 2, 2] + [2] * len(steps),
+        column_shares=[4, 3, 2] + [2] * len(steps),
         name="events and models",
     )
     return rrb.Vertical(signals, quality, bottom, row_shares=[3, 2.5, 2.2], name=name)

@@ -38,7 +38,12 @@ EVENT_KINDS = {
 }
 """Event kinds and their default severity."""
 
-_PARAMS = (("k", "gain k"), ("a", "pole a (1/h)"), ("th", "delay th (h)"))
+_PARAMS = (("k", "k"), ("a", "a (1/h)"), ("th", "th (h)"))
+
+
+def _pm(se: float | None) -> str:
+    """`` ± 1.3e-06`` (two significant digits), or nothing without a standard error."""
+    return "" if se is None else f" ± {se:.2g}"
 
 
 def _g(value: float | None) -> str:
@@ -83,8 +88,8 @@ def proposal_markdown(
         "",
         f"Updater **{update.updater}**, replacing model version {model.version}. {note}".rstrip(),
         "",
-        "| element | parameter | before | after | std. error | change |",
-        "|---|---|---|---|---|---|",
+        "| element | parameter | before | after ± std. error | change |",
+        "|---|---|---|---|---|",
     ]
     for name, est in update.elements.items():
         after = {"k": est.k, "a": est.a, "th": est.th}
@@ -95,8 +100,8 @@ def proposal_markdown(
                 f"{100 * (after[p] - before) / before:+.1f}%" if before not in (None, 0.0) else "-"
             )
             lines.append(
-                f"| {name} | {label}{held} | {_g(before)} | **{_g(after[p])}** "
-                f"| {_g(est.se.get(p))} | {change} |"
+                f"| {name} | {label}{held} | {_g(before)} "
+                f"| **{_g(after[p])}**{_pm(est.se.get(p))} | {change} |"
             )
     lines += [
         "",
