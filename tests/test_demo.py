@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -84,3 +88,47 @@ def test_demo_through_a_router(tmp_path: Path, study) -> None:
     report = run_demo(tmp_path, "--router")
     check_story(report, study)
     assert report["transport"] == "router"
+
+
+def _children_of(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_demo_stops_its_children_when_interrupted(tmp_path: Path, signum: int) -> None:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "monitor.cli", "demo", "--state-dir", str(tmp_path)]
+    proc = subprocess.Popen(
+        cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    assert proc.stderr is not None
+    stream = proc.stderr
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in stream], daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # the monitor reports: both children run
+            line = lines.get(timeout=max(deadline - time.monotonic(), 0.1))
+            if line.startswith("demo: monitor:"):
+                break
+        children = _children_of(proc.pid)
+        assert len(children) == 2
+        proc.send_signal(signum)
+        assert proc.wait(15) != 0
+        assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        reader.join(5)
+        proc.stderr.close()

@@ -413,6 +413,21 @@ def _h(value: float | None) -> str:
     return "not settled in 10 h" if value is None else f"{value:.3f} h"
 
 
+def _interruptible(func: Any, *args: Any) -> Any:
+    """``func(*args)`` with SIGTERM turned into KeyboardInterrupt, like Ctrl-C, so the
+    ``finally`` that stops the children runs either way."""
+    import signal
+
+    def _term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        return func(*args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     opts = DemoOptions(
         scenario=args.scenario,
@@ -422,7 +437,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         rrd=Path(args.rrd) if args.rrd else None,
         config=args.config,
     )
-    report = run_demo(opts)
+    report = _interruptible(run_demo, opts)
     if args.json:
         sys.stdout.write(json.dumps(report, indent=2) + "\n")
     else:
