@@ -11,7 +11,7 @@ both are purged of the other MVs' set-point-driven components. Two ways to purge
     ``G`` output-error models with ``nb = nf = 3`` (``B = b1 + b2 q^-1 + b3 q^-2``,
     ``F = 1 + f1 q^-1 + f2 q^-2 + f3 q^-3``) and ``nk = 1``, one ``B/F`` per input
     (separate denominators, as the paper's Table A.1), fitted as in
-    :mod:`plugins.correlation_stats`. Score: ``max_k |rho(eps_e_j(t), eps_u_i(t-k))|``.
+    as in :mod:`plugins.oe_fit`. Score: ``max_k |rho(eps_e_j(t), eps_u_i(t-k))|``.
     **Ill-posed on one set-point step** (SPEC section 9): all ``u^r`` are then
     filtered copies of that step, and a two-input OE of order 3 reproduces ``e_j``'s
     set-point-driven part from the other MVs down to the noise (``e_LOAD`` fits to its
@@ -85,7 +85,6 @@ from monitor.window import Window
 from plugins.correlation_stats import (
     choice,
     correlation_verdict,
-    fit_oe,
     insufficient_verdict,
     is_negligible,
     lag_range,
@@ -94,6 +93,7 @@ from plugins.correlation_stats import (
     partial_out,
     read_options,
 )
+from plugins.oe_fit import fit_oe
 from plugins.setpoint_driven import project_on_setpoints
 from sim.lti import simulate_elements
 from sim.model import Element, ModelMatrix, element_index

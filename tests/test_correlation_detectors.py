@@ -23,7 +23,7 @@ from monitor.study import simulate_run
 from monitor.types import DetectionResult, Detector, ExcitationResult, MVExcitation
 from monitor.window import Window
 from plugins import correlation_stats as cs
-from plugins import cross_correlation, partial_correlation
+from plugins import cross_correlation, oe_fit, partial_correlation
 from plugins.setpoint_driven import project_on_setpoints
 from sim.model import ELEMENT_NAMES, MV_NAMES, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
@@ -162,11 +162,11 @@ def test_bartlett_bound_holds_its_level_on_independent_ar1_pairs(phi: float) -> 
 
 def test_reflection_coefficients_round_trip_and_stabilise() -> None:
     f = np.asarray(np.poly([0.95, 0.5 + 0.3j, 0.5 - 0.3j]).real, dtype=np.float64)
-    assert cs.poly_from_reflection(cs.reflection_from_poly(f)) == pytest.approx(f)
+    assert oe_fit.poly_from_reflection(oe_fit.reflection_from_poly(f)) == pytest.approx(f)
     unstable = np.asarray(np.poly([1.2, 0.3, -0.5]).real, dtype=np.float64)
-    kappa = cs.reflection_from_poly(unstable)
+    kappa = oe_fit.reflection_from_poly(unstable)
     assert np.all(np.abs(kappa) < 1.0)
-    assert np.max(np.abs(np.roots(cs.poly_from_reflection(kappa)))) < 1.0
+    assert np.max(np.abs(np.roots(oe_fit.poly_from_reflection(kappa)))) < 1.0
 
 
 def test_fit_oe_recovers_two_inputs_with_separate_denominators() -> None:
@@ -176,7 +176,7 @@ def test_fit_oe_recovers_two_inputs_with_separate_denominators() -> None:
     u2 = np.repeat(rng.choice([-1.0, 1.0], size=n // 15), 15)
     f1, f2 = np.poly([0.9, 0.6, 0.3]).real, np.poly([0.8, 0.5 + 0.2j, 0.5 - 0.2j]).real
     clean = signal.lfilter([0, 0.2, -0.1, 0.05], f1, u1) + signal.lfilter([0, 0.1, 0.05], f2, u2)
-    fit = cs.fit_oe(clean + noise * rng.normal(size=n), [u1, u2], max_nfev=200)
+    fit = oe_fit.fit_oe(clean + noise * rng.normal(size=n), [u1, u2], max_nfev=200)
     assert len(fit.f) == 2 and all(len(f) == 4 for f in fit.f)
     assert fit.max_pole < 1.0
     assert np.std(fit.yhat - clean) < 0.3 * noise  # the model error is well under the noise
@@ -315,7 +315,7 @@ def test_literal_oe_partialling_absorbs_the_load_mismatch(
     win = window("tau-g21-g23", 101)
     ur, e_load = project_on_setpoints(win).ur, win.residuals[:, 1]
     noise = load_scenario("tau-g21-g23").noise_std(1.0)[1]
-    fit = cs.fit_oe(e_load, [ur[:, 1], ur[:, 2]])
+    fit = oe_fit.fit_oe(e_load, [ur[:, 1], ur[:, 2]])
     assert np.std(e_load) > 1.5 * noise and np.std(e_load - fit.yhat) < 1.1 * noise
     result = detected("partial_correlation", "tau-g21-g23", 101, partialling="oe")
     assert load_flags(result) == set()
