@@ -8,8 +8,9 @@ updaters, :mod:`plugins.sqp` and :mod:`plugins.closed_loop_id`:
   residual and Jacobian (a prediction-error criterion, :func:`apply_prefilter`), see
   below. It fits by :func:`gauss_newton` on the prefiltered sum of squares.
 * :func:`hac_covariance`: HAC long-run covariance of the estimating-equation scores
-  (Bartlett kernel, VAR(1) prewhitening after Andrews & Monahan 1992, Andrews' 1991
-  AR(1) plug-in bandwidth): standard errors honest under autocorrelated residuals;
+  (Bartlett kernel, statsmodels' ``S_hac_simple``, inside VAR(1) prewhitening after
+  Andrews & Monahan 1992 and Andrews' 1991 AR(1) plug-in bandwidth, which statsmodels
+  does not offer): standard errors honest under autocorrelated residuals;
   :func:`sandwich` wraps it in an estimator's bread.
 
 Noise model (``noise_model = "auto"``). The residual at the true parameters is
@@ -34,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import signal
+from statsmodels.stats.sandwich_covariance import S_hac_simple
 
 if TYPE_CHECKING:
     from plugins.element_fit import FloatArray, RowFit
@@ -197,10 +199,9 @@ def hac_covariance(
             A *= 0.97 / radius
         eta = g[1:] - g[:-1] @ A
     L = _andrews_lags(eta) if lags == "auto" else int(lags)
-    S = eta.T @ eta
-    for lag in range(1, L + 1):
-        G = eta[lag:].T @ eta[:-lag]
-        S += (1.0 - lag / (L + 1.0)) * (G + G.T)
+    # The Bartlett-kernel sum is statsmodels'; the prewhitening and the plug-in
+    # bandwidth around it are not offered there.
+    S = np.asarray(S_hac_simple(eta, nlags=L), dtype=np.float64)
     S *= len(g) / max(len(eta) - p, 1)
     B = np.linalg.inv(np.eye(p) - A.T)
     return B @ S @ B.T, L
