@@ -308,7 +308,11 @@ def select_row(
     A subset of the row's elements is admissible when each of its elements is material
     (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
     divided by the number of elements in the row: Bonferroni, since the search takes a
-    maximum) in the subset's own fit. The row's model is the admissible subset with the
+    maximum) in the subset's own fit, and when the elements' changes together move the
+    prediction materially too, against the smallest of their scales (shifts that
+    cancel each other, as collinear elements' can, explain a small residual with large
+    opposite errors). The row's model is the
+    admissible subset with the
     best Bayesian information criterion (the empty set included). A row has at most
     three elements, so all subsets are tried: collinear elements (CFF and SFW move
     together to hold SLEV) then neither share each other's error nor the blame for
@@ -359,6 +363,20 @@ def select_row(
             fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisances[v[0]]), chosen)
         return fits[key]
 
+    def joint_material(names: set[str], v: Key) -> bool:
+        """The subset's elements together move the prediction materially (no cancelling)."""
+        if len(names) < 2:
+            return True
+        fit, chosen = fit_of(names, v)
+        total, scale, start = np.zeros(n), np.inf, fit.n_nuisance
+        for k, b in enumerate(chosen):
+            sl = slice(start, start + b.X.shape[1])
+            start += b.X.shape[1]
+            total += fit.offsets[k] + fit.columns[k] @ fit.coef[sl]
+            output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
+            scale = min(scale, max(float(np.sqrt(np.mean(output**2))), reference))
+        return float(np.sqrt(np.mean(total**2))) > thr * max(scale, 1e-300)
+
     def stats_of(names: set[str], v: Key) -> dict[str, BlockStats]:
         fit, chosen = fit_of(names, v)
         return {b.element: _stats(fit, chosen, k, alpha, reference) for k, b in enumerate(chosen)}
@@ -380,6 +398,8 @@ def select_row(
             names = set(subset)
             for v in variants:
                 if not all(st.passes(thr) for st in stats_of(names, v).values()):
+                    continue
+                if not joint_material(names, v):
                     continue
                 value = bic(names, v)
                 if value > best[0]:
