@@ -292,7 +292,10 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
 
 def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     """The README table: what was drawn first, then the rates, then the misses."""
-    dets = list(summary)
+    from monitor.compare import DEFAULT_DETECTORS
+
+    rank = {d: n for n, d in enumerate(DEFAULT_DETECTORS)}
+    dets = sorted(summary, key=lambda d: (rank.get(d, len(rank)), d))
     rows = [
         ("exact, material mismatch with excited MVs", "exact_material_excited"),
         ("exact, every mismatch draw", "exact_mismatch"),
