@@ -236,23 +236,29 @@ def _cmd_show(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
         return 0
     print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+
+    def fmt(x: Any) -> str:
+        return "-" if x is None else f"{x:.4g}"
+
     for n, v in params.items():
-        se = v["se"]
+        b, a, se = v["before"], v["after"], v["se"]
         print(
-            f"  {n}: k {v['before']['k']:.6g} -> {v['after']['k']:.6g} (se {se.get('k')}), "
-            f"a {v['before']['a']:.6g} -> {v['after']['a']:.6g} (se {se.get('a')}), "
-            f"th {v['before']['th']:.6g} -> {v['after']['th']:.6g} (se {se.get('th')})"
+            "  "
+            + f"{n}: "
+            + ", ".join(
+                f"{p} {b[p]:.6g} -> {a[p]:.6g} (se {fmt(se.get(p))})" for p in ("k", "a", "th")
+            )
         )
     if evidence:
         det = evidence[-1]["detection"]
         for n in p.flagged:
             el = det.get("elements", {}).get(n, {})
-            print(f"  evidence {n}: score {el.get('score')}, bound {el.get('bound')}")
+            print(f"  evidence {n}: score {fmt(el.get('score'))}, bound {fmt(el.get('bound'))}")
     if "predicted_effect" in out:
         e = out["predicted_effect"]
         print(
-            f"  LOAD step settling: current controller {e['current_controller_h']} h, "
-            f"redesigned {e['redesigned_controller_h']} h ({e['meaning']})"
+            f"  LOAD step settling: current controller {fmt(e['current_controller_h'])} h, "
+            f"redesigned {fmt(e['redesigned_controller_h'])} h ({e['meaning']})"
         )
     for d in audit:
         print(
