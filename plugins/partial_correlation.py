@@ -18,8 +18,8 @@ both are purged of the other MVs' set-point-driven components. Two ways to purge
     noise level on ``tau-g21-g23``), so nothing is left to correlate and no bundled
     mismatch is found. The figures say so (``ur_condition_number``, per element
     ``unique_fraction`` = ``var(eps_u_i) / var(u_i^r)``, the OE fits' ``fit_percent``).
-``"model"`` (default) -- the sound variant. The MV side is MV ``i``'s set-point-driven
-    component seen through the controller's own element, ``x_ji = ghat_ji u_i^r``:
+``"model"`` (default) -- a variant, not the paper's method. The MV side is MV ``i``'s
+    set-point-driven component seen through the controller's own element, ``x_ji = ghat_ji u_i^r``:
     the direction in which a gain error of ``gji`` moves ``e_j``. The partialling
     models are the row's other elements with free coefficients on their gain, pole
     and delay sensitivities (``ghat_jl u_l^r``, ``a d/da`` and ``d/dth`` of it, by

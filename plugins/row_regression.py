@@ -306,22 +306,22 @@ def select_row(
     with the subset, by BIC.
 
     A subset of the row's elements is admissible when each of its elements is material
-    (score ``> threshold``) and significant (joint Wald test at ``1 - confidence``
-    divided by the number of elements in the row: Bonferroni, since the search takes a
-    maximum) in the subset's own fit, and when the elements' changes together move the
-    prediction materially too, against the smallest of their scales (shifts that
-    cancel each other, as collinear elements' can, explain a small residual with large
-    opposite errors). The row's model is the
-    admissible subset with the
-    best Bayesian information criterion (the empty set included). A row has at most
-    three elements, so all subsets are tried: collinear elements (CFF and SFW move
-    together to hold SLEV) then neither share each other's error nor the blame for
-    it. An element of the chosen subset is *ambiguous* when swapping it for another
-    element of the row fits about as well (BIC within :data:`SWAP_MARGIN`), whether
-    or not that rival is admissible: the window cannot tell which is wrong.
+    (score ``> threshold``), significant (joint Wald test at ``1 - confidence`` divided
+    by the number of elements in the row and by the number of noise-model variants
+    tried: Bonferroni, since the search takes a maximum) and plausible (gain and pole
+    shifts inside the fit's range) in the subset's own fit, and when the elements'
+    changes together move the prediction materially too, against the smallest of
+    their scales (shifts that cancel each other, as collinear elements' can, explain a
+    small residual with large opposite errors). The row's model is the admissible
+    subset with the best Bayesian information criterion (the empty set included). A
+    row has at most three elements, so all subsets are tried: collinear elements (CFF
+    and SFW move together to hold SLEV) then neither share each other's error nor the
+    blame for it. An element of the chosen subset is *ambiguous* when swapping it for
+    another element of the row fits about as well (BIC within :data:`SWAP_MARGIN`),
+    whether or not that rival is admissible: the window cannot tell which is wrong.
 
     The score's scale is the larger of the element's own output rms and
-    ``reference``, the rms of the CV's predicted movement over the window: an error
+    ``reference``, a fraction of the rms of the CV's predicted movement: an error
     matters when it moves the controller's prediction by a fraction of what the CV
     moves, so a weakly excited element with a large relative error is immaterial.
     """
@@ -354,6 +354,7 @@ def select_row(
     fits: dict[tuple[tuple[str, ...], int, int], tuple[_Fit, list[Block]]] = {}
     Key = tuple[int, int]  # (drift column or not, noise model)
     variants: list[Key] = [(t, k) for k in range(len(noise)) for t in range(len(nuisances))]
+    alpha /= len(variants)  # Bonferroni over the noise models tried as well
 
     def fit_of(names: set[str], v: Key) -> tuple[_Fit, list[Block]]:
         key = (tuple(nm for nm in order if nm in names), *v)

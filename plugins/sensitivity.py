@@ -15,18 +15,25 @@ predetermined and least squares is consistent even in closed loop. Set
 (:mod:`plugins.setpoint_driven`), which is blind to disturbance-driven MV moves but
 approximates the MVs.
 
-Verdicts: ``score`` is the relative rms change of the element's output the estimate
-implies (0.5: its contribution is 50% off), ``bound`` the score at which its joint
-Wald test would just be significant at 99% after Bonferroni over the row's elements,
-``threshold`` the materiality (0.1). An element is flagged when it is in its row's
-final model, i.e. its score exceeds both. Elements of an MV without excitation get
-``insufficient_excitation``. Estimated parameters go to the updaters as hints.
+Verdicts: ``score`` is the rms change of the element's contribution to its CV's
+prediction that the estimate implies, over the larger of that contribution's rms
+and ``movement_fraction`` times the rms of the CV's predicted movement (0.5: the
+contribution is 50% off), ``bound`` the score at which its joint Wald test would
+just be significant at 99% after Bonferroni over the row's elements and noise-model
+variants, ``threshold`` the materiality (0.1). "mismatch": in its row's final model
+and not interchangeable with another element of the row; "ok": not flagged and the
+bound is below the threshold; otherwise "inconclusive" (the reason is in the
+details); significant but immaterial shifts are marked ``significant_immaterial``.
+Elements of an MV without excitation get ``insufficient_excitation``. Estimated
+parameters go to the updaters as hints.
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
 poles are not estimated: not identifiable from hours of data), ``delay_regressors =
 1`` (estimate delays where the model has one), ``warmup_samples = 0`` (the study's
-windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``.
+windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
+``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
+``movement_fraction = 0.1``.
 """
 
 from __future__ import annotations
