@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -56,6 +56,7 @@ from monitor.service.plant import LivePlant, in_force
 from monitor.service.scheduler import Decision, cut, gate_verdicts
 from monitor.service.sinks import Sink
 from monitor.service.store import Proposal, Store, StoreError
+from monitor.service.streams import RingOverrun
 from monitor.service.transport import keys
 from monitor.window import Window
 
@@ -180,6 +181,7 @@ class Daemon:
         self.timestamp_every = 32  # read the Zenoh timestamp of every n-th sample (lag)
         self._last_health = 0.0
         self._declared: list[Any] = []
+        self.faults = 0  # errors caught outside any one plant's processing
 
     # -- set-up and tear-down ----------------------------------------------------------
 
@@ -291,34 +293,65 @@ class Daemon:
 
     def run(self, should_exit: threading.Event) -> None:
         while not should_exit.is_set():
-            self.step()
+            with self._guard(None, "step"):
+                self.step()
             with contextlib.suppress(queue.Empty):
-                self._handle_event(self.events.get(timeout=0.02))
+                ev = self.events.get(timeout=0.02)
+                with self._guard(self.plants.get(ev[1]), f"event_{ev[0]}"):
+                    self._handle_event(ev)
 
     def step(self) -> None:
         """One pass: events, discoveries, sealing and scheduling, finished analyses."""
         while True:
             try:
-                self._handle_event(self.events.get_nowait())
+                ev = self.events.get_nowait()
             except queue.Empty:
                 break
+            with self._guard(self.plants.get(ev[1]), f"event_{ev[0]}"):
+                self._handle_event(ev)
         now = time.monotonic()
         for plant in list(self.plants.values()):
-            if plant.ready:
-                self._advance(plant)
-            elif not plant.discovering and now >= plant.next_discovery:
-                with plant.lock:
-                    wanted = bool(plant.pending or plant.incoming_models or plant.publisher_alive)
-                if wanted:
-                    self._discover(plant, refresh=False)
+            with self._guard(plant, "advance"):
+                if plant.ready:
+                    self._advance(plant)
+                elif not plant.discovering and now >= plant.next_discovery:
+                    with plant.lock:
+                        wanted = bool(
+                            plant.pending or plant.incoming_models or plant.publisher_alive
+                        )
+                    if wanted:
+                        self._discover(plant, refresh=False)
         self._collect()
         if now - self._last_health > 1.0:
             self._last_health = now
             for plant in list(self.plants.values()):
                 if plant.ready:
-                    self.session.put(
-                        keys(self.prefix, plant.id).health, json.dumps(plant.health()).encode()
-                    )
+                    with self._guard(plant, "health"):
+                        self.session.put(
+                            keys(self.prefix, plant.id).health,
+                            json.dumps(plant.health()).encode(),
+                        )
+
+    @contextlib.contextmanager
+    def _guard(self, plant: LivePlant | None, stage: str) -> Iterator[None]:
+        """Contain an error of one plant's processing: counted, reported, the loop goes on.
+
+        The plant's analysis window restarts (:meth:`LivePlant.fault`); the other plants
+        are untouched. An error outside any plant is counted in :attr:`faults`.
+        """
+        try:
+            yield
+        except Exception as err:
+            if plant is None:
+                self.faults += 1
+                return
+            plant.fault(stage, err)
+            with contextlib.suppress(Exception):
+                self._emit(
+                    plant.id,
+                    {"event": "plant_fault", "stage": stage, "error": repr(err)[:500]},
+                    keys(self.prefix, plant.id).monitor_event,
+                )
 
     def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None:
         for sink in self.sinks:
@@ -553,25 +586,33 @@ class Daemon:
         current = plant.model.version if plant.model else 0
         queue_ = [m for m in models if m.version > current]
         ring = _Ring(plant)
-        while True:
-            if queue_ and queue_[0].active_from_seq <= s0:
-                m = queue_.pop(0)
-                plant.schedule.set_model(in_force(m))
-                plant.model = m
-                self._record_model(plant, m)
-                continue
-            if s0 >= s1:
-                break
-            stop = min(s1, queue_[0].active_from_seq) if queue_ else s1
-            rows = ring.rows(s0, stop)
-            for sink in self.sinks:
-                sink.samples(plant.id, s0, rows, plant.streams.signals)
-            for decision, window in plant.schedule.feed(s0, rows, ring):
-                self._decided(plant, decision, window)
-            s0 = stop
-        if queue_:
-            with plant.lock:
-                plant.incoming_models[:0] = queue_
+        try:
+            while True:
+                if queue_ and queue_[0].active_from_seq <= s0:
+                    m = queue_.pop(0)
+                    plant.schedule.set_model(in_force(m))
+                    plant.model = m
+                    self._record_model(plant, m)
+                    continue
+                if s0 >= s1:
+                    break
+                stop = min(s1, queue_[0].active_from_seq) if queue_ else s1
+                try:
+                    rows = ring.rows(s0, stop)
+                    for sink in self.sinks:
+                        sink.samples(plant.id, s0, rows, plant.streams.signals)
+                    for decision, window in plant.schedule.feed(s0, rows, ring):
+                        self._decided(plant, decision, window)
+                except RingOverrun:  # the loop fell behind the callbacks: skip ahead
+                    first = plant.skip_ahead(s0, s1)
+                    self._emit(plant.id, {"event": "overrun", "from_seq": s0, "to_seq": first})
+                    s0 = first
+                    continue
+                s0 = stop
+        finally:
+            if queue_:
+                with plant.lock:
+                    plant.incoming_models[:0] = queue_
 
     def _decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
         if decision.analyse and window is not None:
@@ -609,10 +650,16 @@ class Daemon:
                 plant.next_discovery = time.monotonic() + 1.0
                 self._emit(plant_id, {"event": "discovery_failed", "error": str(err)})
                 continue
-            if refresh and plant.ready:
-                self._refresh(plant, history)
-            else:
-                self._apply_discovery(plant, model, history)
+            try:
+                if refresh and plant.ready:
+                    self._refresh(plant, history)
+                else:
+                    self._apply_discovery(plant, model, history)
+            except Exception as err:  # start the plant over: discovery again, later
+                plant.fault("discovery", err)
+                plant.unbuild()
+                plant.next_discovery = time.monotonic() + 1.0
+                self._emit(plant_id, {"event": "plant_fault", "stage": "discovery"})
         self.found = still
         while self.running and self.running[0][1].done():
             task, fut = self.running.pop(0)
@@ -629,7 +676,8 @@ class Daemon:
                 )
                 continue
             if task.plant in self.plants:
-                self._finished(task, detection, update)
+                with self._guard(self.plants[task.plant], "publish"):
+                    self._finished(task, detection, update)
 
     # -- results -------------------------------------------------------------------------------
 

@@ -50,6 +50,10 @@ class LivePlant:
     resume_analysed: int = -1
     backfilling: bool = False
     latency: list[float] | None = None  # seconds from put to ring write (benchmarks)
+    overruns: int = 0  # times the main loop fell behind the ring and skipped ahead
+    rows_skipped: int = 0  # sealed rows never analysed because of those overruns
+    faults: Counter[str] = field(default_factory=Counter)  # errors caught, by stage
+    last_fault: str = ""
 
     @property
     def ready(self) -> bool:
@@ -132,6 +136,43 @@ class LivePlant:
                 self._offer(signal, signal.partition("/")[2], payload, count_old=False)
             self.backfilling = False
 
+    def skip_ahead(self, s0: int, s1: int) -> int:
+        """The loop fell behind: restart the schedule past the lost rows; the new seq.
+
+        Rows ``s0 ..`` were overwritten (or would be soon) while the loop lagged. The
+        schedule restarts at a seq the ring holds with a margin (a quarter of it) for
+        what the callback writes meanwhile, capped at ``s1``; the state anchor restarts
+        from a guess, so the warm-up runs again (the state propagation lost rows).
+        """
+        assert self.streams is not None and self.schedule is not None
+        with self.lock:
+            oldest = self.streams.oldest
+            margin = self.streams.capacity // 4
+            width = len(self.streams.signals)
+        first = min(s1, max(s0, oldest + margin))
+        self.overruns += 1
+        self.rows_skipped += first - s0
+        self.early_drops["overrun"] += (first - s0) * width
+        self.schedule.start(first)
+        return first
+
+    def fault(self, stage: str, err: BaseException) -> None:
+        """Count an error caught in ``stage``; an analysis window in progress restarts."""
+        self.faults[stage] += 1
+        self.last_fault = f"{stage}: {err!r}"[:500]
+        if self.streams is not None and self.schedule is not None and self.schedule.model:
+            with self.lock:
+                first = self.streams.sealed + 1
+            self.schedule.start(first)
+
+    def unbuild(self) -> None:
+        """Back to unbuilt (a discovery that failed half-way); live samples wait again."""
+        with self.lock:
+            self.streams = None
+            self.backfilling = False
+        self.schedule = None
+        self.model = None
+
     def health(self) -> dict[str, Any]:
         with self.lock:
             s = self.streams
@@ -157,6 +198,10 @@ class LivePlant:
                 "last_verdict": _summary(self.last_verdict),
                 "last_skip": self.last_skip,
                 "model_version": self.model.version if self.model else None,
+                "overruns": self.overruns,
+                "rows_skipped": self.rows_skipped,
+                "faults": dict(self.faults),
+                "last_fault": self.last_fault,
                 "state_trusted_from_seq": sch.anchor.trusted_from if sch and sch.anchor else None,
                 "publisher_alive": self.publisher_alive,
                 "lag_s": lag_s,

@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["DROP_REASONS", "PlantStreams", "signal_names"]
+__all__ = ["DROP_REASONS", "PlantStreams", "RingOverrun", "signal_names"]
 
 DROP_REASONS = (
     "malformed",
@@ -44,6 +44,10 @@ DROP_REASONS = (
     "duplicate",
 )
 FloatArray = NDArray[np.float64]
+
+
+class RingOverrun(IndexError):
+    """Rows asked for were already overwritten: the reader fell behind the ring."""
 
 
 def signal_names(mvs: Sequence[str], cvs: Sequence[str]) -> list[str]:
@@ -91,6 +95,11 @@ class PlantStreams:
         self.drops: Counter[str] = Counter()
         self.accepted = 0
         self.lock = threading.Lock()
+
+    @property
+    def oldest(self) -> int:
+        """The oldest seq the ring still holds."""
+        return self.head - self.capacity + 1
 
     @property
     def started(self) -> bool:
@@ -170,7 +179,7 @@ class PlantStreams:
     def rows(self, a: int, b: int) -> FloatArray:
         """A copy of rows ``[a, b)`` (NaN where missing); they must still be in the ring."""
         if b - a > self.capacity or a < self.head - self.capacity + 1:
-            raise IndexError(f"rows {a}:{b} are no longer in the ring (head {self.head})")
+            raise RingOverrun(f"rows {a}:{b} are no longer in the ring (head {self.head})")
         seqs = np.arange(a, b, dtype=np.int64)
         out: FloatArray = self.values[seqs % self.capacity].copy()
         out[self.slot_seq[seqs % self.capacity] != seqs] = np.nan
