@@ -108,6 +108,7 @@ class SimPublisher:
         self.out = out
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.stop_reason: str | None = None
+        self.signalled_at: float | None = None  # monotonic s of the first signal
         self.published = 0
         self.state: RunState | None = None
         self.resumed_from = 0
@@ -124,6 +125,8 @@ class SimPublisher:
             self.stop_reason = reason
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        if self.signalled_at is None:
+            self.signalled_at = time.monotonic()
         self.request_stop(signal.Signals(signum).name)
 
     # -- main -----------------------------------------------------------------------------
@@ -138,7 +141,15 @@ class SimPublisher:
             for s, handler in previous.items():
                 signal.signal(s, handler)
             self._save()
-        self.emit("stopped", reason=self.stop_reason or "duration", samples=self.loop.n)
+        # shutdown_s: signal -> state saved and session closed (what the 2 s bound is about;
+        # the interpreter's exit after it is not the program's to control).
+        took = None if self.signalled_at is None else time.monotonic() - self.signalled_at
+        self.emit(
+            "stopped",
+            reason=self.stop_reason or "duration",
+            samples=self.loop.n,
+            shutdown_s=None if took is None else round(took, 3),
+        )
         return 0
 
     def _resume(self) -> None:

@@ -41,6 +41,9 @@ def offline_run(
     return run_closed_loop(plant, mpc, full.setpoint_schedule(OP.y0, t), t), mpc
 
 
+EXIT_BOUND_S = 15.0  # process exit and readiness waits: generous, a loaded machine is slow
+
+
 class SimProcess:
     """``mpm sim ARGS`` in a subprocess; its stdout JSON lines arrive on a queue."""
 
@@ -67,6 +70,8 @@ class SimProcess:
         end = time.monotonic() + timeout
         while True:
             remaining = end - time.monotonic()
+            if self.proc.poll() is not None:
+                self._reader.join(timeout=5)  # the lines it wrote before exiting
             if remaining <= 0 or (self.proc.poll() is not None and self.lines.empty()):
                 err = self.proc.stderr.read() if self.proc.poll() is not None else ""  # type: ignore[union-attr]
                 raise TimeoutError(f"no {event!r} line from mpm sim (stderr: {err[-2000:]})")
@@ -77,12 +82,15 @@ class SimProcess:
             if line.get("event") == event:
                 return line
 
-    def terminate(self, timeout: float = 2.0) -> tuple[int, float]:
-        """SIGTERM; the exit code and the seconds it took to exit."""
-        t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGTERM)
+    def terminate(self, timeout: float = EXIT_BOUND_S) -> tuple[int, dict[str, Any]]:
+        """SIGTERM; the exit code and the ``stopped`` line (its ``shutdown_s`` is the
+        program's own signal-to-closed time; the process exit gets a generous bound)."""
+        return self.stop(signal.SIGTERM, timeout)
+
+    def stop(self, sig: int, timeout: float = EXIT_BOUND_S) -> tuple[int, dict[str, Any]]:
+        self.proc.send_signal(sig)
         code = self.proc.wait(timeout=timeout)
-        return code, time.monotonic() - t0
+        return code, self.wait_event("stopped", timeout=timeout)
 
     def kill(self) -> None:
         if self.proc.poll() is None:

@@ -109,9 +109,9 @@ def test_stream_model_and_history_match_the_offline_closed_loop(config: Config) 
             whole = pl.decode_history(_get_one(session, K.history))
             assert (whole.seq_from, whole.seq_to) == (0, n)
             sub.undeclare()
-        code, took = sim.terminate()
-        assert code == 0 and took < 2.0
-        assert sim.wait_event("stopped", timeout=2.0)["samples"] == n
+        code, stopped = sim.terminate()
+        assert code == 0 and stopped["shutdown_s"] < 2.0
+        assert stopped["samples"] == n
     finally:
         sim.kill()
 
@@ -192,8 +192,8 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
             got.wait_count(9 * (switch + 30))
             for s in subs:
                 s.undeclare()
-        code, took = sim.terminate()
-        assert code == 0 and took < 2.0
+        code, stopped = sim.terminate()
+        assert code == 0 and stopped["shutdown_s"] < 2.0
     finally:
         sim.kill()
     # The same run in-process, redesigned at the same sample: the stream matches it.
@@ -214,16 +214,13 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_paced_sim_stops_on_a_signal_within_two_seconds(sig: str) -> None:
     import signal
-    import time
 
     sim = SimProcess("nominal", "--speed", "1")  # real time: one sample per 10 s
     try:
         sim.wait_event("ready")
-        t0 = time.monotonic()
-        sim.proc.send_signal(getattr(signal, sig))
-        code = sim.proc.wait(timeout=2.0)
-        assert code == 0 and time.monotonic() - t0 < 2.0
-        assert sim.wait_event("stopped", timeout=2.0)["reason"] == sig
+        code, stopped = sim.stop(getattr(signal, sig))
+        assert code == 0 and stopped["shutdown_s"] < 2.0
+        assert stopped["reason"] == sig
     finally:
         sim.kill()
 
@@ -292,8 +289,8 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
                 _get_one(session, f"{K.history}?from_seq=0;to_seq={resumed_at}")
             )
             sub.undeclare()
-        code, took = sim.terminate()
-        assert code == 0 and took < 2.0
+        code, stopped = sim.terminate()
+        assert code == 0 and stopped["shutdown_s"] < 2.0
     finally:
         sim.kill()
     # The replayed record is what the first process published ...

@@ -58,7 +58,15 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     config = replace(config, zenoh=settings)
     plants = args.plants or config.monitor.plants
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    signalled: list[float] = []  # when the first signal arrived (monotonic s)
+
+    def on_signal(*_: Any) -> None:
+        if not signalled:
+            signalled.append(time.monotonic())
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    monitor_id = ""
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
     try:
@@ -85,6 +93,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             if review is not None:
                 review.attach(daemon)
             daemon.start()
+            monitor_id = daemon.id
             sink.write(
                 {
                     "event": "ready",
@@ -102,12 +111,16 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                 daemon.close()
                 if membership is not None:
                     membership.close()
-                sink.write({"event": "stopped", "monitor": daemon.id})
     finally:
         if review is not None:
             review.close()
         for s, h in previous.items():
             signal.signal(s, h)
+        if monitor_id:
+            # What the daemon controls of its 2 s bound: signal -> state flushed, store and
+            # session closed (the process exit after it is the interpreter's and the OS's).
+            took = round(time.monotonic() - signalled[0], 3) if signalled else None
+            sink.write({"event": "stopped", "monitor": monitor_id, "shutdown_s": took})
     if review is not None:
         return 0  # the Rerun SDK finishes its files (footers) at interpreter exit
     # Everything is closed and flushed (store, tokens, session); skip the interpreter's
