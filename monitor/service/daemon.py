@@ -2,9 +2,10 @@
 
 Threads and what they may do:
 
-* Zenoh callback threads only decode samples and write them into a plant's ring
-  (under the plant's lock), or hand a model message, controller event, liveliness
-  change or health query to the main loop's queue. They never call Zenoh.
+* The ingest thread (:meth:`Daemon._drain`) takes the samples from the subscriber's
+  FIFO; it and the Zenoh callback threads only decode samples and write them into a
+  plant's ring (under the plant's lock), or hand a model message, controller event,
+  liveliness change or health query to the main loop's queue. They never call Zenoh.
 * The main loop (:meth:`Daemon.run`) seals rows, follows the model version, decides
   analyses (:class:`~monitor.service.scheduler.PlantSchedule`), publishes verdicts,
   proposals, events and health, and writes the store. It stops when ``should_exit``
@@ -65,6 +66,9 @@ __all__ = ["Daemon"]
 MAX_PLANTS = 10_000
 IGNORED = ("monitor", "alive", "history")
 BACKFILL_CHUNK = 720
+MAX_ROUTES = 100_000
+FIFO_DEPTH = 10_000  # samples; a full FIFO blocks Zenoh (reliable, blocking: no loss)
+IDLE_MIN_S, IDLE_MAX_S = 0.0001, 0.005
 
 
 @dataclass(frozen=True)
@@ -177,11 +181,19 @@ class Daemon:
         self.found: list[tuple[str, Future[Any], bool]] = []
         self.tokens: dict[str, Any] = {}
         self.unknown_plant_drops = 0
+        # key -> (plant, "kind/name", name) of the signals seen: the per-sample callback
+        # skips parsing the key (cleared when plants are released to another monitor)
+        self._routes: dict[str, tuple[LivePlant, str, str]] = {}
         self._n = 0
         self.timestamp_every = 32  # read the Zenoh timestamp of every n-th sample (lag)
         self._last_health = 0.0
         self._declared: list[Any] = []
         self.faults = 0  # errors caught outside any one plant's processing
+        self.fifo = True  # samples through a FIFO drained by our thread (else a callback)
+        self.ingest_faults = 0
+        self._drainer: threading.Thread | None = None
+        self._draining = True
+        self._samples_sub: Any = None
 
     # -- set-up and tear-down ----------------------------------------------------------
 
@@ -189,8 +201,17 @@ class Daemon:
         """Declare the subscribers, the health queryable and the liveliness tokens."""
         p, e = self.prefix, self.plants_expr
         s = self.session
+        if self.fifo:
+            self._samples_sub = s.declare_subscriber(
+                f"{p}/{e}/**", zenoh.handlers.FifoChannel(FIFO_DEPTH)
+            )
+            self._drainer = threading.Thread(target=self._drain, name="mpm-ingest", daemon=True)
+            self._drainer.start()
+            first: list[Any] = []
+        else:
+            first = [s.declare_subscriber(f"{p}/{e}/**", self._on_sample)]
         self._declared = [
-            s.declare_subscriber(f"{p}/{e}/**", self._on_sample),
+            *first,
             s.liveliness().declare_subscriber(
                 f"{p}/{e}/alive/controller", self._on_alive, history=True
             ),
@@ -198,8 +219,34 @@ class Daemon:
             s.liveliness().declare_token(f"{p}/@monitors/{self.id}"),
         ]
 
+    def _drain(self) -> None:
+        """The ingest thread: take samples from the subscriber's FIFO, write them.
+
+        Measured faster than a Python callback per put (``mpm bench``; the README has
+        the figures). When the FIFO is empty it sleeps, 0.1 ms doubling to 5 ms while
+        idle. An error in one sample's handling is counted (``ingest_faults``); the
+        thread goes on.
+        """
+        sub, on = self._samples_sub, self._on_sample
+        idle = IDLE_MIN_S
+        while self._draining:
+            try:
+                while self._draining and (sample := sub.try_recv()) is not None:
+                    on(sample)
+                    idle = IDLE_MIN_S
+            except Exception:
+                self.ingest_faults += 1
+                continue
+            time.sleep(idle)
+            idle = min(2 * idle, IDLE_MAX_S)
+
     def close(self) -> None:
         """Stop workers, flush resume positions, undeclare (the session is the caller's)."""
+        if self._drainer is not None:
+            self._draining = False
+            self._drainer.join(5)
+            with contextlib.suppress(zenoh.ZError):
+                self._samples_sub.undeclare()
         self.worker.shutdown()
         self.discovery.shutdown()
         while True:  # finalise health queries still queued (their askers get no reply)
@@ -242,6 +289,19 @@ class Daemon:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        route = self._routes.get(key)
+        if route is None:
+            self._on_other(sample, key)
+            return
+        plant, signal, name = route
+        self._n += 1
+        ts = None
+        if self._n % self.timestamp_every == 0 and sample.timestamp is not None:
+            ts = sample.timestamp.get_time().timestamp()
+        plant.ingest(signal, sample.payload.to_bytes(), ts, name)
+
+    def _on_other(self, sample: zenoh.Sample, key: str) -> None:
+        """A key not seen yet as a served plant's signal: parse it (and remember signals)."""
         parts = key[len(self.prefix) + 1 :].split("/")
         if len(parts) < 2 or parts[1] in IGNORED:
             return
@@ -252,11 +312,10 @@ class Daemon:
             return
         kind = parts[1:]
         if kind[0] in ("mv", "cv", "sp") and len(kind) == 2:
-            self._n += 1
-            ts = None
-            if self._n % self.timestamp_every == 0 and sample.timestamp is not None:
-                ts = sample.timestamp.get_time().timestamp()
-            plant.ingest(f"{kind[0]}/{kind[1]}", sample.payload.to_bytes(), ts, kind[1])
+            if len(self._routes) >= MAX_ROUTES:  # many distinct (hostile) keys: start over
+                self._routes.clear()
+            self._routes[key] = (plant, f"{kind[0]}/{kind[1]}", kind[1])
+            self._on_sample(sample)
         elif kind == ["model"]:
             try:
                 plant.add_model(decode_model(sample.payload.to_bytes()))
@@ -282,12 +341,19 @@ class Daemon:
     def _on_health(self, query: zenoh.Query) -> None:
         self.events.put(("health", "", query))  # answered by the main loop
 
+    def _health(self, plant: LivePlant) -> dict[str, Any]:
+        """The plant's health, with the errors the daemon caught outside any plant."""
+        return {
+            **plant.health(),
+            "monitor_faults": {"loop": self.faults, "ingest": self.ingest_faults},
+        }
+
     def _answer_health(self, query: zenoh.Query) -> None:
         with query:  # finalised here, after the replies
             for plant in list(self.plants.values()):
                 k = keys(self.prefix, plant.id).health
                 if zenoh.KeyExpr(k).intersects(query.key_expr):
-                    query.reply(k, json.dumps(plant.health()).encode())
+                    query.reply(k, json.dumps(self._health(plant)).encode())
 
     # -- the main loop ---------------------------------------------------------------------
 
@@ -329,7 +395,7 @@ class Daemon:
                     with self._guard(plant, "health"):
                         self.session.put(
                             keys(self.prefix, plant.id).health,
-                            json.dumps(plant.health()).encode(),
+                            json.dumps(self._health(plant)).encode(),
                         )
 
     @contextlib.contextmanager
@@ -420,6 +486,7 @@ class Daemon:
                     token.undeclare()
             with self.plants_lock:
                 self.plants.pop(plant.id, None)
+            self._routes.clear()
             assert self.membership is not None
             self._emit(plant.id, {"event": "released", "owner": self.membership.owner(plant.id)})
         for plant_id in [p for p in self.unserved if self._serves(p)]:

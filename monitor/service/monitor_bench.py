@@ -135,7 +135,8 @@ def _ingest(
         daemon = Daemon(session, config, store, plants="bench", sinks=sinks)
         if review is not None:
             review.attach(daemon)
-        daemon.timestamp_every = 1
+        if rate > 0:  # paced: every value's latency; flat out: the daemon as deployed
+            daemon.timestamp_every = 1
         daemon.start()
         pub = subprocess.Popen(
             [sys.executable, "-c", PUBLISHER, endpoint, str(samples), str(rate)],

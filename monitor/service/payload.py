@@ -86,6 +86,7 @@ _MODEL_DECODER = msgspec.json.Decoder(ModelMessage)
 _APPROVED_DECODER = msgspec.json.Decoder(ApprovedModel)
 _EVENT_DECODER = msgspec.json.Decoder(ControllerEvent)
 _HISTORY_DECODER = msgspec.json.Decoder(HistoryReply)
+_isfinite = math.isfinite
 
 
 def encode_sample(seq: int, t_h: float, value: float) -> bytes:
@@ -200,6 +201,23 @@ def decode_sample(payload: bytes, signal: str | None = None) -> Sample:
         ``oversized`` (checked before parsing), ``malformed``, ``schema``,
         ``non_finite`` or ``out_of_range``.
     """
+    # The common case in one pass (the per-put hot path); anything it does not accept
+    # goes through the checks below, which name the reason.
+    if type(payload) is bytes and len(payload) <= MAX_SAMPLE_BYTES:
+        try:
+            s = _SAMPLE_DECODER.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            s = None
+        if (
+            s is not None
+            and s.schema == SCHEMA_VERSION
+            and 0 <= s.seq <= MAX_SEQ
+            and 0.0 <= s.t_h <= MAX_T_H
+            and _isfinite(s.value)
+        ):
+            rng = PLAUSIBLE_RANGES.get(signal) if signal is not None else None
+            if rng is None or rng[0] <= s.value <= rng[1]:
+                return s
     sample = _decode(_SAMPLE_DECODER, payload, MAX_SAMPLE_BYTES)
     check_finite("value", sample.value)
     check_finite("t_h", sample.t_h)
