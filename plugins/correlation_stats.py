@@ -208,7 +208,8 @@ def correlation_verdict(
     curve = Curve(list(lags), values.tolist(), bound.tolist())
     # "ok" only when a correlation at the threshold would have been significant.
     verdict = "mismatch" if flagged else ("ok" if b < threshold else "inconclusive")
-    return ElementVerdict(verdict, score, b, threshold, int(lags[at]), curve, dict(details or {}))
+    extra = {**dict(details or {}), "significant_immaterial": bool(b < score <= threshold)}
+    return ElementVerdict(verdict, score, b, threshold, int(lags[at]), curve, extra)
 
 
 def insufficient_verdict(threshold: float, reason: str) -> ElementVerdict:
