@@ -16,17 +16,24 @@ Approval and rejection are guarded state transitions (``UPDATE ... WHERE state =
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sqlite3
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from monitor.errors import MpmError
+from monitor.service.store_schema import (
+    DB_NAME,
+    PROPOSAL_STATES,
+    SCHEMA,
+    SCHEMA_VERSION,
+    Proposal,
+    proposal_from_row,
+    proposal_id,
+)
 
 __all__ = [
     "PROPOSAL_STATES",
@@ -38,73 +45,6 @@ __all__ = [
     "proposal_id",
 ]
 
-SCHEMA_VERSION = 1
-DB_NAME = "monitor.sqlite3"
-PROPOSAL_STATES = ("pending", "approved", "rejected", "stale", "applied", "refused")
-
-_SCHEMA = """
-CREATE TABLE proposals (
-    id TEXT PRIMARY KEY,
-    plant TEXT NOT NULL,
-    base_version INTEGER NOT NULL,
-    flagged TEXT NOT NULL,
-    state TEXT NOT NULL,
-    created_at REAL NOT NULL,
-    updated_at REAL NOT NULL,
-    findings INTEGER NOT NULL DEFAULT 1,
-    window_from_seq INTEGER NOT NULL,
-    window_to_seq INTEGER NOT NULL,
-    t_h REAL NOT NULL,
-    elements TEXT NOT NULL,
-    base_model TEXT NOT NULL,
-    applied_version INTEGER,
-    UNIQUE (plant, base_version, flagged)
-);
-CREATE TABLE evidence (
-    proposal_id TEXT NOT NULL REFERENCES proposals(id),
-    window_to_seq INTEGER NOT NULL,
-    created_at REAL NOT NULL,
-    detection TEXT NOT NULL,
-    update_result TEXT NOT NULL,
-    PRIMARY KEY (proposal_id, window_to_seq)
-);
-CREATE TABLE decisions (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    proposal_id TEXT NOT NULL REFERENCES proposals(id),
-    action TEXT NOT NULL,
-    who TEXT NOT NULL,
-    at REAL NOT NULL,
-    note TEXT NOT NULL DEFAULT ''
-);
-CREATE TABLE verdicts (
-    plant TEXT NOT NULL,
-    model_version INTEGER NOT NULL,
-    window_to_seq INTEGER NOT NULL,
-    window_from_seq INTEGER NOT NULL,
-    t_h REAL NOT NULL,
-    status TEXT NOT NULL,
-    flagged TEXT NOT NULL,
-    body TEXT NOT NULL,
-    created_at REAL NOT NULL,
-    PRIMARY KEY (plant, model_version, window_to_seq)
-);
-CREATE TABLE model_versions (
-    plant TEXT NOT NULL,
-    version INTEGER NOT NULL,
-    active_from_seq INTEGER NOT NULL,
-    proposal_id TEXT,
-    model TEXT NOT NULL,
-    seen_at REAL NOT NULL,
-    PRIMARY KEY (plant, version)
-);
-CREATE TABLE resume (
-    plant TEXT PRIMARY KEY,
-    last_seq INTEGER NOT NULL,
-    last_analysed_seq INTEGER NOT NULL,
-    updated_at REAL NOT NULL
-);
-"""
-
 
 class StoreError(MpmError):
     """The store cannot do what was asked (unknown id, refused transition, bad file)."""
@@ -115,67 +55,6 @@ def default_state_dir() -> Path:
     import platformdirs
 
     return Path(platformdirs.user_data_dir("mpm-monitor", appauthor=False))
-
-
-def proposal_id(plant: str, base_version: int, flagged: Sequence[str]) -> str:
-    """The deterministic id of a finding: a short hash of its natural key."""
-    key = f"{plant}\x00{base_version}\x00{','.join(sorted(flagged))}"
-    return "p" + hashlib.sha256(key.encode()).hexdigest()[:10]
-
-
-@dataclass(frozen=True)
-class Proposal:
-    """One row of ``proposals`` with its JSON columns decoded."""
-
-    id: str
-    plant: str
-    base_version: int
-    flagged: list[str]
-    state: str
-    created_at: float
-    updated_at: float
-    findings: int
-    window_from_seq: int
-    window_to_seq: int
-    t_h: float
-    elements: dict[str, Any]
-    base_model: dict[str, Any]
-    applied_version: int | None
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "plant": self.plant,
-            "base_version": self.base_version,
-            "flagged": self.flagged,
-            "state": self.state,
-            "created_at": self.created_at,
-            "updated_at": self.updated_at,
-            "findings": self.findings,
-            "window": {"from_seq": self.window_from_seq, "to_seq": self.window_to_seq},
-            "t_h": self.t_h,
-            "elements": self.elements,
-            "applied_version": self.applied_version,
-        }
-
-
-def _proposal(row: sqlite3.Row) -> Proposal:
-    return Proposal(
-        id=row["id"],
-        plant=row["plant"],
-        base_version=row["base_version"],
-        flagged=row["flagged"].split(",") if row["flagged"] else [],
-        state=row["state"],
-        created_at=row["created_at"],
-        updated_at=row["updated_at"],
-        findings=row["findings"],
-        window_from_seq=row["window_from_seq"],
-        window_to_seq=row["window_to_seq"],
-        t_h=row["t_h"],
-        elements=json.loads(row["elements"]),
-        base_model=json.loads(row["base_model"]),
-        applied_version=row["applied_version"],
-    )
 
 
 class Store:
@@ -206,7 +85,7 @@ class Store:
         with self.transaction():
             version = self.conn.execute("PRAGMA user_version").fetchone()[0]
             if version == 0:
-                for stmt in _SCHEMA.split(";"):
+                for stmt in SCHEMA.split(";"):
                     if stmt.strip():
                         self.conn.execute(stmt)
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
@@ -314,7 +193,7 @@ class Store:
         row = self.conn.execute("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
         if row is None:
             raise StoreError(f"no proposal {pid!r} in {self.path}")
-        return _proposal(row)
+        return proposal_from_row(row)
 
     def proposals(self, *, plant: str | None = None, all_states: bool = False) -> list[Proposal]:
         """Pending proposals (or every proposal with ``all_states``), newest first."""
@@ -326,7 +205,7 @@ class Store:
         if not all_states:
             sql += " AND state = 'pending'"
         sql += " ORDER BY created_at DESC, id"
-        return [_proposal(r) for r in self.conn.execute(sql, args)]
+        return [proposal_from_row(r) for r in self.conn.execute(sql, args)]
 
     def evidence(self, pid: str) -> list[dict[str, Any]]:
         rows = self.conn.execute(

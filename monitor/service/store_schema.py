@@ -1,0 +1,155 @@
+"""The monitor store's tables and its proposal record.
+
+:data:`SCHEMA` creates the tables of a new store (its version is
+:data:`SCHEMA_VERSION`, kept in ``PRAGMA user_version``); :class:`Proposal` is one
+row of ``proposals`` decoded, and :func:`proposal_id` the deterministic id of a
+finding, derived from its natural key (plant, base model version, flagged set), so a
+replayed window refreshes the same proposal rather than filing another.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = [
+    "DB_NAME",
+    "PROPOSAL_STATES",
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "Proposal",
+    "proposal_from_row",
+    "proposal_id",
+]
+
+SCHEMA_VERSION = 1
+DB_NAME = "monitor.sqlite3"
+PROPOSAL_STATES = ("pending", "approved", "rejected", "stale", "applied", "refused")
+
+SCHEMA = """
+CREATE TABLE proposals (
+    id TEXT PRIMARY KEY,
+    plant TEXT NOT NULL,
+    base_version INTEGER NOT NULL,
+    flagged TEXT NOT NULL,
+    state TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL,
+    findings INTEGER NOT NULL DEFAULT 1,
+    window_from_seq INTEGER NOT NULL,
+    window_to_seq INTEGER NOT NULL,
+    t_h REAL NOT NULL,
+    elements TEXT NOT NULL,
+    base_model TEXT NOT NULL,
+    applied_version INTEGER,
+    UNIQUE (plant, base_version, flagged)
+);
+CREATE TABLE evidence (
+    proposal_id TEXT NOT NULL REFERENCES proposals(id),
+    window_to_seq INTEGER NOT NULL,
+    created_at REAL NOT NULL,
+    detection TEXT NOT NULL,
+    update_result TEXT NOT NULL,
+    PRIMARY KEY (proposal_id, window_to_seq)
+);
+CREATE TABLE decisions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    proposal_id TEXT NOT NULL REFERENCES proposals(id),
+    action TEXT NOT NULL,
+    who TEXT NOT NULL,
+    at REAL NOT NULL,
+    note TEXT NOT NULL DEFAULT ''
+);
+CREATE TABLE verdicts (
+    plant TEXT NOT NULL,
+    model_version INTEGER NOT NULL,
+    window_to_seq INTEGER NOT NULL,
+    window_from_seq INTEGER NOT NULL,
+    t_h REAL NOT NULL,
+    status TEXT NOT NULL,
+    flagged TEXT NOT NULL,
+    body TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    PRIMARY KEY (plant, model_version, window_to_seq)
+);
+CREATE TABLE model_versions (
+    plant TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    active_from_seq INTEGER NOT NULL,
+    proposal_id TEXT,
+    model TEXT NOT NULL,
+    seen_at REAL NOT NULL,
+    PRIMARY KEY (plant, version)
+);
+CREATE TABLE resume (
+    plant TEXT PRIMARY KEY,
+    last_seq INTEGER NOT NULL,
+    last_analysed_seq INTEGER NOT NULL,
+    updated_at REAL NOT NULL
+);
+"""
+
+
+def proposal_id(plant: str, base_version: int, flagged: Sequence[str]) -> str:
+    """The deterministic id of a finding: a short hash of its natural key."""
+    key = f"{plant}\x00{base_version}\x00{','.join(sorted(flagged))}"
+    return "p" + hashlib.sha256(key.encode()).hexdigest()[:10]
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One row of ``proposals`` with its JSON columns decoded."""
+
+    id: str
+    plant: str
+    base_version: int
+    flagged: list[str]
+    state: str
+    created_at: float
+    updated_at: float
+    findings: int
+    window_from_seq: int
+    window_to_seq: int
+    t_h: float
+    elements: dict[str, Any]
+    base_model: dict[str, Any]
+    applied_version: int | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "plant": self.plant,
+            "base_version": self.base_version,
+            "flagged": self.flagged,
+            "state": self.state,
+            "created_at": self.created_at,
+            "updated_at": self.updated_at,
+            "findings": self.findings,
+            "window": {"from_seq": self.window_from_seq, "to_seq": self.window_to_seq},
+            "t_h": self.t_h,
+            "elements": self.elements,
+            "applied_version": self.applied_version,
+        }
+
+
+def proposal_from_row(row: sqlite3.Row) -> Proposal:
+    return Proposal(
+        id=row["id"],
+        plant=row["plant"],
+        base_version=row["base_version"],
+        flagged=row["flagged"].split(",") if row["flagged"] else [],
+        state=row["state"],
+        created_at=row["created_at"],
+        updated_at=row["updated_at"],
+        findings=row["findings"],
+        window_from_seq=row["window_from_seq"],
+        window_to_seq=row["window_to_seq"],
+        t_h=row["t_h"],
+        elements=json.loads(row["elements"]),
+        base_model=json.loads(row["base_model"]),
+        applied_version=row["applied_version"],
+    )
