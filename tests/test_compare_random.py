@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from scipy.stats import binom
 
 from monitor.compare import add_compare_command
 from monitor.compare_random import DISTRIBUTION, RandomRecord, run_random, to_markdown
@@ -22,6 +23,7 @@ from monitor.study import run_study
 from sim.scenario import load_scenario
 
 DRAWS = 12
+WRONG_ELEMENT_RATE = 8 / 200  # sensitivity, `mpm compare --random 200 --random-seed 2026`
 DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
 
 
@@ -71,7 +73,12 @@ def test_rates_agree_with_the_records(benchmark) -> None:
 def test_the_default_detector_is_trustworthy_and_ahead_of_the_baseline(benchmark) -> None:
     _, summary, _ = benchmark
     sens, base = summary["sensitivity"], summary["cross_correlation"]
-    assert sens["wrong_element"][0] <= 1, sens  # 1 in 12 allows for the 1% tests
+    # The 200-draw benchmark in the README names a wrong element in 8 of 200 draws (4%).
+    # A per-run seed makes the count binomial: allow what that rate exceeds with
+    # probability below 1e-3 (3 of 12), so CI does not flake while a rise to a third of
+    # the draws still fails more often than not.
+    limit = int(binom.ppf(1 - 1e-3, DRAWS, WRONG_ELEMENT_RATE))
+    assert sens["wrong_element"][0] <= limit, sens
     assert sens["recall"][0] >= base["recall"][0]
     assert sens["exact_all"][0] >= base["exact_all"][0]
 

@@ -414,18 +414,24 @@ def _h(value: float | None) -> str:
 
 
 def _interruptible(func: Any, *args: Any) -> Any:
-    """``func(*args)`` with SIGTERM turned into KeyboardInterrupt, like Ctrl-C, so the
-    ``finally`` that stops the children runs either way."""
+    """``func(*args)`` with SIGINT and SIGTERM turned into KeyboardInterrupt, so the
+    ``finally`` that stops the children runs either way.
+
+    SIGINT gets an explicit handler too: a process started with SIGINT ignored (as a
+    shell starts background jobs) never gets Python's default Ctrl-C handler.
+    """
     import signal
 
-    def _term(signum: int, frame: Any) -> None:
+    def _interrupt(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt(f"signal {signum}")
 
-    previous = signal.signal(signal.SIGTERM, _term)
+    stops = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, _interrupt) for s in stops}
     try:
         return func(*args)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
