@@ -23,7 +23,7 @@ error; on the integrating rows that is integrated, slowly varying, and not small
 On the study window of ``gain-g21`` (seed 101, bundled noise) the two-stage gain is
 off by 0.62 % against a standard error near 0.04 %; the IV gain is off by 0.01 %.
 IV uses ``u^r`` only where independence from the noise matters, in the instruments
-(SPEC section 9; notes section 2.3-2.4).
+(the controller feeds measurement noise back into the MVs).
 
 The start is the Gauss-Newton least-squares fit that chooses the noise model (from
 the model, or the hints). Residual, regressors and instruments are all prefiltered by

@@ -1,13 +1,13 @@
-"""Detector ``cross_correlation``: the baseline the paper improves on (SPEC section 3).
+"""Detector ``cross_correlation``: the baseline the paper improves on.
 
 For CV ``j`` and MV ``i`` (element ``gji``): the plain lagged correlation of the
 residual ``e_j = y_j - yhat_j`` with the *raw measured* MV ``u_i``, no partialling and
 no set-point-driven component. Under feedback the MV carries the noise the controller
 rejects, and the MVs move together, so this test is expected to over-flag and to
-mislocate (SPEC section 9); it ships as the reference the partial correlation
-detector is judged against.
+mislocate (the noise the controller feeds back correlates with the raw MVs); it
+ships as the reference the partial correlation detector is judged against.
 
-Pinned defaults (SPEC section 3):
+Pinned defaults:
 
 * analysis window: the whole window (``warmup_samples = 0``; a warm-up, if set, drops
   the first samples of the residual, simulated over the whole window, and of the MVs);
@@ -18,7 +18,7 @@ Pinned defaults (SPEC section 3):
   Jenkins' prewhitening: the correlation of the filtered pair is then proportional
   to the impulse response from ``u_i`` to ``e_j``);
 * lags ``lags = [1, 60]`` samples; lag 0 is never used (the MPC computes ``u[k]`` from
-  ``y[k]``, so the noise in ``e[k]`` correlates with ``u[k]``; SPEC section 9);
+  ``y[k]``, so the noise in ``e[k]`` correlates with ``u[k]``);
 * bound: Bartlett's formula with ``M = N // 2`` (:mod:`plugins.correlation_stats`),
   the bound at the lag of the largest ``|correlation|``;
 * ``threshold = 0.4``; "mismatch" when the score exceeds both threshold and bound.

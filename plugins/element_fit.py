@@ -4,7 +4,7 @@ Both updaters re-identify only the flagged elements, jointly per CV row (rows ar
 independent), and differ only in the estimator. Shared here:
 
 * :func:`element_response`: a candidate ``k/(s+a) exp(-th s)`` simulated with the exact
-  fractional-delay ZOH of SPEC section 1, and its exact derivatives (``lfilter``).
+  zero-order hold with a fractional delay, and its exact derivatives (``lfilter``).
 * :class:`RowFit`: the residual of one CV row, ``e = y_j - y0_j - sum_l g_jl u_l``
   (unflagged elements at the model, flagged ones at the candidate, from the window's
   initial state), its Jacobian, the scaled free parameters and bounds, the prefilter.
@@ -18,7 +18,7 @@ Constraints (the paper's section 6): the gain keeps its sign (``k* k > 0``, as t
 bound ``|k*| in [1e-3, 1e3] |k|``); the pole stays stable (``a in [1e-3, 1/T]``
 1/h); ``th in [0, max_delay_h]``. A model pole below ``hold_pole_below`` (the
 near-integrators of rows 2 and 3, ``a = 1e-6``) is held: hours of data do not
-identify it (SPEC section 4). The objective is continuous in ``th`` with slope
+identify it (near-integrators, a = 1e-6 /h). The objective is continuous in ``th`` with slope
 jumps where ``th`` crosses a whole sample; it is smooth inside ``[dT, (d+1)T]``.
 """
 

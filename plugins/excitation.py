@@ -11,7 +11,7 @@ residual). Per MV, over the window, from the set-point-driven component ``u^r``
   ``min_explained``;
 * ``vif``: variance inflation factor of ``u^r_i`` on the other MVs' ``u^r``
   (``1 / (1 - R^2)``): how collinear the MVs' set-point responses are. With one
-  set-point step they are all filtered copies of it (SPEC section 9); reported
+  set-point step they are all filtered copies of it; reported
   always, failing only above ``max_vif``.
 
 Options (``[analysis.excitation]``) and defaults: ``min_ur_rms = 0.5`` (MV units;

@@ -1,4 +1,4 @@
-"""Detector ``partial_correlation``: the paper's partial correlation test (SPEC section 3).
+"""Detector ``partial_correlation``: the paper's partial correlation test and its variants.
 
 For CV ``j`` and MV ``i`` (element ``gji``) it correlates what is left of the residual
 ``e_j = y_j - yhat_j`` with what is left of MV ``i``'s set-point-driven component once
@@ -12,7 +12,7 @@ both are purged of the other MVs' set-point-driven components. Two ways to purge
     ``F = 1 + f1 q^-1 + f2 q^-2 + f3 q^-3``) and ``nk = 1``, one ``B/F`` per input
     (separate denominators, as the paper's Table A.1), fitted as in
     as in :mod:`plugins.oe_fit`. Score: ``max_k |rho(eps_e_j(t), eps_u_i(t-k))|``.
-    **Ill-posed on one set-point step** (SPEC section 9): all ``u^r`` are then
+    **Ill-posed on one set-point step**: all ``u^r`` are then
     filtered copies of that step, and a two-input OE of order 3 reproduces ``e_j``'s
     set-point-driven part from the other MVs down to the noise (``e_LOAD`` fits to its
     noise level on ``tau-g21-g23``), so nothing is left to correlate and no bundled
@@ -29,11 +29,11 @@ both are purged of the other MVs' set-point-driven components. Two ways to purge
     OE does. ``eps_x_ji`` and ``eps_e_ji`` are ``x_ji`` and ``e_j`` minus their
     least-squares fit on those regressors (and a constant). Pole sensitivities are
     left out for near-integrators (``a`` times the window below 0.1: the pole is not
-    identifiable from hours of data, SPEC section 4), delay ones where ``th = 0``.
+    identifiable from hours of data), delay ones where ``th = 0``.
     Score: ``max_k |rho(eps_e_ji(t), eps_x_ji(t-k))|``; ``details.gain_error_rel`` is
     the lag-0 partial regression coefficient, an estimate of ``k_true / k - 1``.
 
-Pinned defaults (SPEC section 3):
+Pinned defaults:
 
 * analysis window: the whole window (``warmup_samples = 0``: a window carries the
   model's state at its first sample, so its residual needs no warm-up). A warm-up,
@@ -41,7 +41,7 @@ Pinned defaults (SPEC section 3):
   computed on the whole window, so a set-point change inside it still counts;
 * ``u^r``: :func:`plugins.setpoint_driven.project_on_setpoints` with its defaults;
 * lags: ``lags = [1, 60]`` samples (10 s to 10 min); lag 0 is never used, since the
-  MPC computes ``u[k]`` from ``y[k]`` (SPEC section 9); 60 covers the largest model
+  MPC computes ``u[k]`` from ``y[k]``; 60 covers the largest model
   delay (23 samples, g12) with room;
 * ``prefilter_h``: residual and MV side both pass the same first-order low-pass
   ``(1 - p) / (1 - p q^-1)``, ``p = exp(-T / tau)``; default ``tau = 0.05 h``

@@ -1,6 +1,6 @@
 """Built-in detector ``sensitivity``: a parametric view of the residual (the default).
 
-Beyond the paper (SPEC section 9, last point). For small parameter errors the
+Beyond the paper (a parametric view of the residual). For small parameter errors the
 residual of CV ``j`` is, to first order, ``e_j = sum_i sum_p S_jip dp_ji + v_j``:
 ``S_jip`` is the sensitivity of element ``g_ji``'s output to parameter ``p`` (relative
 gain ``dk/k``, relative pole ``da/a``, delay ``dth`` relative to ``th``), ``v_j`` the

@@ -3,7 +3,8 @@
 Under feedback an MV is ``u = u^r + u^v``: ``u^r`` driven by set-point changes, ``u^v``
 by the noise and disturbances the controller rejects. Only ``u^r`` is independent of
 the residual's noise, so detectors correlate with it and updaters use it as
-instrument (SPEC section 3, step 1; SPEC section 9 "raw MVs give false alarms").
+instrument (the paper's first step; raw MVs carry the noise the controller feeds
+back and give false alarms).
 
 ``u^r`` is the least-squares projection of each MV onto a bank of first-order
 responses to the set-point changes, with 24 time constants spread log-uniformly from
