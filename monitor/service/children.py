@@ -135,8 +135,11 @@ class Child:
         with self.cond:
             return [i for i in self.items if pred(i)]
 
-    def stop(self, timeout: float = 3.0) -> int | None:
-        """SIGTERM, wait up to ``timeout`` s, then SIGKILL; returns the exit code."""
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGTERM, wait up to ``timeout`` s, then SIGKILL; returns the exit code.
+
+        Generous: a monitor finishes its step tests and its recording's footer before it
+        exits, and a SIGKILL would truncate the file."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:

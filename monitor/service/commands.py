@@ -121,11 +121,9 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
             # session closed (the process exit after it is the interpreter's and the OS's).
             took = round(time.monotonic() - signalled[0], 3) if signalled else None
             sink.write({"event": "stopped", "monitor": monitor_id, "shutdown_s": took})
-    if review is not None:
-        return 0  # the Rerun SDK finishes its files (footers) at interpreter exit
-    # Everything is closed and flushed (store, tokens, session); skip the interpreter's
-    # module teardown, which took 0.3-1 s on a loaded machine, so the daemon stops
-    # within its 2 s bound.
+    # Everything is closed and flushed (store, tokens, session, and the recording, whose
+    # footer ``disconnect`` writes); skip the interpreter's module teardown, which took
+    # 0.3-1 s on a loaded machine, so the daemon stops within its 2 s bound.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)
