@@ -21,7 +21,16 @@ from typing import Any
 
 from monitor.errors import ConfigError
 
-__all__ = ["STANDARD_BOUNDS", "Check", "OptionError", "choice", "number", "read_options"]
+__all__ = [
+    "STANDARD_BOUNDS",
+    "Check",
+    "OptionError",
+    "choice",
+    "either",
+    "flag",
+    "number",
+    "read_options",
+]
 
 Check = Callable[[Any], Any]
 
@@ -77,6 +86,34 @@ def choice(*values: str) -> Check:
         if value not in values:
             raise ValueError(f"expected one of {', '.join(map(repr, values))}, got {value!r}")
         return str(value)
+
+    return check
+
+
+def flag() -> Check:
+    """A check for ``true`` or ``false``."""
+
+    def check(value: Any) -> bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"expected true or false, got {value!r}")
+        return value
+
+    return check
+
+
+def either(*checks: Check) -> Check:
+    """A check passing the value that the first of ``checks`` accepts, e.g.
+    ``either(choice("auto"), number(0, integer=True))``; the error names them all."""
+
+    def check(value: Any) -> Any:
+        problems = []
+        for one in checks:
+            try:
+                return one(value)
+            except (TypeError, ValueError) as err:
+                what = str(err).removesuffix(f", got {value!r}")
+                problems.append(what.removeprefix("expected "))
+        raise ValueError(f"expected {' or '.join(problems)}, got {value!r}")
 
     return check
 

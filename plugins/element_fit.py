@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from monitor.plugin_options import Check, read_options
+from monitor.plugin_options import Check, choice, either, flag, number, read_options
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
 from plugins.noise_model import apply_prefilter, hac_covariance, sandwich, select_noise_model
@@ -68,47 +68,28 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
 """Options both updaters accept, with their defaults (see the updaters' docstrings)."""
 
 
-def _number(lo: float, hi: float = math.inf) -> Callable[[Any], bool]:
-    return lambda v: not isinstance(v, bool) and isinstance(v, int | float) and lo <= v <= hi
-
-
-def _integer(lo: int, hi: float = math.inf) -> Callable[[Any], bool]:
-    return lambda v: not isinstance(v, bool) and isinstance(v, int) and lo <= v <= hi
-
-
-OPTION_CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = {
-    "holdout_fraction": (_number(0.0, 0.5), "a number in [0, 0.5]"),
-    "hold_pole_below": (_number(0.0), "a number >= 0"),
-    "fit_delay": (lambda v: v in ("auto", "always", "never"), "'auto', 'always' or 'never'"),
-    "max_delay_h": (_number(0.0), "a number >= 0"),
-    "noise_model": (lambda v: v in ("auto", "white"), "'auto' or 'white'"),
-    "max_ar_order": (_integer(0, 50), "an integer in [0, 50]"),
-    "hac_lags": (lambda v: v == "auto" or _integer(0)(v), "'auto' or an integer >= 0"),
-    "prewhiten": (lambda v: isinstance(v, bool), "true or false"),
-    "max_iter": (_integer(1), "an integer >= 1"),
-    "max_interval_moves": (_integer(1), "an integer >= 1"),
-    "n_time_constants": (_integer(1), "an integer >= 1"),
+OPTION_CHECKS: Mapping[str, Check] = {
+    "holdout_fraction": number(0.0, 0.5),
+    "hold_pole_below": number(0.0),
+    "fit_delay": choice("auto", "always", "never"),
+    "max_delay_h": number(0.0),
+    "noise_model": choice("auto", "white"),
+    "max_ar_order": number(0, 50, integer=True),
+    "hac_lags": either(choice("auto"), number(0, integer=True)),
+    "prewhiten": flag(),
+    "max_iter": number(1, integer=True),
+    "max_interval_moves": number(1, integer=True),
+    "n_time_constants": number(1, integer=True),
 }
+"""The check of each updater option (the shared checks of :mod:`monitor.plugin_options`)."""
 
 
 def parse_options(
     options: Mapping[str, Any], defaults: Mapping[str, Any], updater: str
 ) -> dict[str, Any]:
     """Merge ``options`` over ``defaults``; unknown keys and bad values raise ConfigError."""
-
-    def check(key: str) -> Check:
-        ok, what = OPTION_CHECKS[key]
-
-        def run(value: Any) -> Any:
-            if not ok(value):
-                raise ValueError(f"must be {what}, got {value!r}")
-            return value
-
-        return run
-
-    return read_options(
-        f"updater {updater}", options, {key: (d, check(key)) for key, d in defaults.items()}
-    )
+    checks = {key: (default, OPTION_CHECKS[key]) for key, default in defaults.items()}
+    return read_options(f"updater {updater}", options, checks)
 
 
 def element_response(
