@@ -1,9 +1,10 @@
 """The default detector on cases nobody tuned it for: drifts, and windows that end early.
 
 * Perfect model (plant = model) with a ramp disturbance, alone and with a LOAD step:
-  nothing may be flagged and nothing proposed. Ramp rates and seeds are drawn from a
-  seed that changes per run and is printed, so a failure reproduces
-  (``MPM_TEST_SEED=<seed> pytest ...``).
+  over seeds 101-105 nothing may be flagged and nothing proposed; on 20 more windows
+  whose ramp rates and seeds are drawn from a seed that changes per run (printed, so a
+  failure reproduces: ``MPM_TEST_SEED=<seed> pytest ...``), alarms stay within what
+  the tests' 1% level allows.
 * Windows that end 0.02-0.5 h after the set-point move of each bundled mismatch
   scenario, seeds 101-105: no element outside the truth is flagged, and an element the
   window cannot judge yet is "inconclusive", never "ok".
@@ -59,24 +60,58 @@ def _drift_scenario(kind: str, rate: float, seed: int) -> Scenario:
     return parse_scenario(data, f"<drift {kind}>")
 
 
-@pytest.mark.parametrize("kind", ["pse", "slev", "pse+load", "slev+load"])
+DRIFTS = ("pse", "slev", "pse+load", "slev+load")
+SLEV_RATES = (0.1, -0.2, 0.3, -0.4, 0.5)  # m3/h, one per seed of SEEDS
+RANDOM_DRIFT_CASES = 20
+# Each row test runs at 99% after Bonferroni, so a perfect model raises an alarm on at
+# most about 1% of windows. Of 20 random windows, 3 or more happen with probability
+# 1e-3 at that rate; a detector without its drift model flagged 5 of 5 PSE ramps.
+RANDOM_DRIFT_ALARMS_ALLOWED = 2
+
+
+def _drift_rate(kind: str, slev_rate: float, sign: float) -> float:
+    """PSE ramp 0.005/h or the given SLEV ramp (m3/h), with ``sign``."""
+    return sign * (0.005 if kind.startswith("pse") else abs(slev_rate))
+
+
+def _drift_detection(
+    config: Config, analysis: Analysis, kind: str, rate: float, seed: int
+) -> list[str]:
+    """Flagged elements of a perfect model under the drift; asserts no proposal."""
+    model = paper_model()
+    scenario = _drift_scenario(kind, rate, seed)
+    traj = simulate_run(scenario, model, model, config, run_streams(seed)[1])
+    window = Window.from_trajectory(traj, model, OP)
+    detection = analysis.detect(window)
+    assert detection.error is None and detection.excitation_ok
+    if not detection.flagged:
+        assert analysis.update(window, detection) is None
+    return detection.flagged
+
+
+@pytest.mark.parametrize("kind", DRIFTS)
 def test_a_perfect_model_under_drift_flags_and_proposes_nothing(
     config: Config, analysis: Analysis, kind: str
 ) -> None:
+    for seed, slev_rate in zip(SEEDS, SLEV_RATES, strict=True):
+        rate = _drift_rate(kind, slev_rate, 1.0 if seed % 2 else -1.0)
+        flagged = _drift_detection(config, analysis, kind, rate, seed)
+        assert flagged == [], (kind, rate, seed, flagged)
+
+
+def test_random_drifts_raise_no_more_alarms_than_the_tests_level(
+    config: Config, analysis: Analysis
+) -> None:
     rng = np.random.default_rng(run_seed())
-    model = paper_model()
-    for _ in range(5):
+    alarms = []
+    for i in range(RANDOM_DRIFT_CASES):
+        kind = DRIFTS[i % len(DRIFTS)]
         seed = int(rng.integers(1, 2**31))
-        # PSE ramp 0.005/h (either sign); SLEV ramp 0.1-0.5 m3/h (either sign)
-        rate = 0.005 if kind.startswith("pse") else float(rng.uniform(0.1, 0.5))
-        rate *= float(rng.choice([-1.0, 1.0]))
-        scenario = _drift_scenario(kind, rate, seed)
-        traj = simulate_run(scenario, model, model, config, run_streams(seed)[1])
-        window = Window.from_trajectory(traj, model, OP)
-        detection = analysis.detect(window)
-        assert detection.error is None and detection.excitation_ok
-        assert detection.flagged == [], (kind, rate, seed, detection.flagged)
-        assert analysis.update(window, detection) is None
+        rate = _drift_rate(kind, float(rng.uniform(0.1, 0.5)), float(rng.choice([-1.0, 1.0])))
+        flagged = _drift_detection(config, analysis, kind, rate, seed)
+        if flagged:
+            alarms.append((kind, rate, seed, flagged))
+    assert len(alarms) <= RANDOM_DRIFT_ALARMS_ALLOWED, alarms
 
 
 @pytest.mark.parametrize("name", ["gain-g21", "tau-g21-g23", "g11-multi"])
