@@ -56,7 +56,7 @@ from monitor.window import Window
 
 __all__ = ["Daemon", "approved_message", "put_approved"]
 
-FIFO_DEPTH = 10_000  # samples; a full FIFO blocks Zenoh (reliable, blocking: no loss)
+FIFO_DEPTH = 1024  # samples; a full FIFO blocks Zenoh (reliable, blocking: no loss)
 
 
 class Daemon(Ingest, Discovery, Results):
