@@ -268,18 +268,7 @@ class RerunSink:
                 f"proposal {prop} {status}{auto}",
                 wall_s=now,
             )
-            if plant in self._updates:
-                update, base = self._updates[plant]
-                assert update.result is not None
-                self.log.proposal(
-                    plant,
-                    t_h,
-                    update.result,
-                    base,
-                    status=status,
-                    note=f"Proposal {prop}.",
-                    wall_s=now,
-                )
+            self._proposal_document(plant, t_h, status, f"Proposal {prop}.", now)
         elif kind in ("skip", "publisher_lost", "publisher_back", "publisher_restarted"):
             text = ", ".join(f"{k} {v}" for k, v in event.items() if k != "event")
             self.log.event(plant, t_h, "info", f"{kind}: {text}", wall_s=now)
@@ -299,19 +288,11 @@ class RerunSink:
         self.log.event(
             plant, t_h, "proposal", f"{created} proposal {event.get('id')}: {changes}", wall_s=now
         )
-        if plant not in self._updates:
+        status = _STATUS.get(str(event.get("state")), str(event.get("state", "proposed")))
+        if not self._proposal_document(plant, t_h, status, f"Proposal {event.get('id')}.", now):
             return
         update, base = self._updates[plant]
         assert update.result is not None
-        self.log.proposal(
-            plant,
-            t_h,
-            update.result,
-            base,
-            status=_STATUS.get(str(event.get("state")), str(event.get("state", "proposed"))),
-            note=f"Proposal {event.get('id')}.",
-            wall_s=now,
-        )
         model = self._model(plant)
         if self.step_tests and model is not None and event.get("created", True):
             proposed = base.with_elements(
@@ -319,6 +300,17 @@ class RerunSink:
             )
             op = model.to_operating_point()
             self._pending.append(self._pool.submit(self._steps, plant, t_h, base, proposed, op))
+
+    def _proposal_document(
+        self, plant: str, t_h: float, status: str, note: str, now: float
+    ) -> bool:
+        """Log the plant's proposal document in ``status``; False when no update is known."""
+        if plant not in self._updates:
+            return False
+        update, base = self._updates[plant]
+        assert update.result is not None
+        self.log.proposal(plant, t_h, update.result, base, status=status, note=note, wall_s=now)
+        return True
 
     def _steps(
         self, plant: str, t_h: float, base: ModelMatrix, proposed: ModelMatrix, op: OperatingPoint
