@@ -53,6 +53,23 @@ def hub(endpoint: str) -> ZenohSettings:
     return ZenohSettings(mode="router", listen=(endpoint,))
 
 
+class Collect:
+    """A sink keeping what the daemon reports."""
+
+    def __init__(self) -> None:
+        self.verdicts: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+
+    def samples(self, *args: Any) -> None:
+        return None
+
+    def analysis(self, plant: str, verdict: dict[str, Any]) -> None:
+        self.verdicts.append(verdict)
+
+    def event(self, plant: str, event: dict[str, Any]) -> None:
+        self.events.append(event)
+
+
 class RecordedPlant:
     """Publishes ``rows`` for ``plant`` on ``session`` (see the module docstring)."""
 

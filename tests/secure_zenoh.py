@@ -10,10 +10,12 @@ from __future__ import annotations
 import json
 import queue
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -228,3 +230,30 @@ class Lines:
             self.seen.append(item)
             if item["event"] == event:
                 return item
+
+
+class MpmProcess:
+    """``mpm ARGS`` as a real process whose JSON stdout lines are read into ``lines``;
+    stopped (SIGTERM, then SIGKILL after 10 s) when ``stack`` closes."""
+
+    def __init__(self, stack: ExitStack, *args: str) -> None:
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "monitor.cli", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+        )
+        stack.callback(self.stop)
+        self.lines = Lines(self.p.stdout)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        assert self.p.stdout is not None
+        self.p.stdout.close()

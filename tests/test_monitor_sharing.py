@@ -9,8 +9,6 @@ one proposal (ids derive from the finding, and both monitors share one store).
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack
@@ -23,7 +21,7 @@ from monitor.service.membership import assignment
 from monitor.service.store import Store
 from monitor.service.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, trajectory_rows
-from tests.secure_zenoh import Lines
+from tests.secure_zenoh import MpmProcess
 from tests.zenoh_helpers import free_endpoint
 
 PLANTS = {f"p{i}": ("gain-g21", "nominal")[i % 2] for i in range(8)}
@@ -33,7 +31,7 @@ SPLIT = 540  # samples published before the kill (1.5 h: after the 1 h LOAD step
 END = 1260  # samples published in all (3.5 h)
 
 
-class Monitor:
+class Monitor(MpmProcess):
     def __init__(self, stack: ExitStack, endpoint: str, member: str, state: Path) -> None:
         self.member = member
         # client mode: liveliness tokens of peers that reach each other only through a
@@ -42,26 +40,7 @@ class Monitor:
         config.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
         argv = ["monitor", "--config", str(config), "--state-dir", str(state)]
         argv += ["--member", member, "--group", "test"]
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "monitor.cli", *argv],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            bufsize=1,
-        )
-        stack.callback(self.stop)
-        self.lines = Lines(self.p.stdout)
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
-        assert self.p.stdout is not None
-        self.p.stdout.close()
+        super().__init__(stack, *argv)
 
     def drain(self) -> list[dict[str, Any]]:
         while not self.lines.q.empty():

@@ -17,23 +17,8 @@ from monitor.review.sinks import SinkOptions
 from monitor.service.daemon import Daemon
 from monitor.service.store import Store
 from monitor.service.transport import open_session
-from tests.live_helpers import RecordedPlant, hub, trajectory_rows
+from tests.live_helpers import Collect, RecordedPlant, hub, trajectory_rows
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
-
-
-class Verdicts:
-    def __init__(self) -> None:
-        self.verdicts: list[dict[str, Any]] = []
-        self.events: list[dict[str, Any]] = []
-
-    def samples(self, *args: Any) -> None:
-        return None
-
-    def analysis(self, plant: str, verdict: dict[str, Any]) -> None:
-        self.verdicts.append(verdict)
-
-    def event(self, plant: str, event: dict[str, Any]) -> None:
-        self.events.append(event)
 
 
 def _rows(path: Path, entity: str, component: str) -> list[tuple[dict[str, Any], Any]]:
@@ -60,7 +45,7 @@ def live_recording(tmp_path_factory, config):
         plant = RecordedPlant(bus, "mill", trajectory_rows("gain-g21"))
         session = open_session(peer(connect=endpoint))
         store = Store(tmp / "state")
-        collect = Verdicts()
+        collect = Collect()
         review = RerunSink(SinkOptions(rrd=rrd), config.controller, roll_hours=24.0)
         daemon = Daemon(session, config, store, sinks=[collect, review], auto_approve=True)
         review.attach(daemon)

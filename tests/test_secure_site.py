@@ -23,7 +23,7 @@ import pytest
 from monitor.service.certs import make_test_certs
 from monitor.service.payload import decode_model
 from monitor.service.store import DB_NAME
-from tests.secure_zenoh import Lines, client_config, free_port, sessions
+from tests.secure_zenoh import MpmProcess, client_config, free_port, sessions
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "deploy" / "compose"
@@ -39,30 +39,6 @@ def _site_copy(src: Path, dest: Path, certs: Path, port: int) -> Path:
     return dest
 
 
-class Proc:
-    def __init__(self, stack: ExitStack, *args: str) -> None:
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "monitor.cli", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            bufsize=1,
-        )
-        stack.callback(self.stop)
-        self.lines = Lines(self.p.stdout)
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
-        assert self.p.stdout is not None
-        self.p.stdout.close()
-
-
 @pytest.fixture()
 def site(tmp_path: Path) -> Iterator[dict[str, Any]]:
     certs = tmp_path / "certs"
@@ -74,7 +50,7 @@ def site(tmp_path: Path) -> Iterator[dict[str, Any]]:
     }
     password = (COMPOSE / "credentials.txt").read_text().split("router.site-a:")[1].split()[0]
     with ExitStack() as stack:
-        router = Proc(
+        router = MpmProcess(
             stack,
             "router",
             "--config",
@@ -95,11 +71,11 @@ def site(tmp_path: Path) -> Iterator[dict[str, Any]]:
 
 def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, Any]) -> None:
     files, stack, state = site["files"], site["stack"], site["state"]
-    monitor = Proc(
+    monitor = MpmProcess(
         stack, "monitor", "--config", str(files["monitor.toml"]), "--state-dir", str(state)
     )
     monitor.lines.wait("ready")
-    sim = Proc(
+    sim = MpmProcess(
         stack,
         "sim",
         "gain-g21",

@@ -12,25 +12,8 @@ import pytest
 from monitor.service.daemon import Daemon
 from monitor.service.store import Store
 from monitor.service.transport import open_session
-from tests.live_helpers import RecordedPlant, hub, trajectory_rows
+from tests.live_helpers import Collect, RecordedPlant, hub, trajectory_rows
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
-
-
-class Collect:
-    """A sink keeping what the daemon reports."""
-
-    def __init__(self) -> None:
-        self.verdicts: list[dict[str, Any]] = []
-        self.events: list[dict[str, Any]] = []
-
-    def samples(self, *args: Any) -> None:
-        return None
-
-    def analysis(self, plant: str, verdict: dict[str, Any]) -> None:
-        self.verdicts.append(verdict)
-
-    def event(self, plant: str, event: dict[str, Any]) -> None:
-        self.events.append(event)
 
 
 class Running:
