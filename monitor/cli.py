@@ -12,7 +12,7 @@ from dataclasses import replace
 from typing import NoReturn, cast
 
 from monitor import __version__
-from monitor.compare import add_compare_command
+from monitor.compare_cli import add_compare_command
 from monitor.deploy_cli import add_certs_command, add_router_command, add_router_config_command
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command

@@ -15,13 +15,8 @@ from typing import Any
 import pytest
 
 from monitor import hookimpl
-from monitor.compare import (
-    COMPARED_RUNS,
-    ComparisonResult,
-    add_compare_command,
-    compare_detectors,
-    parse_seeds,
-)
+from monitor.compare import COMPARED_RUNS, ComparisonResult, compare_detectors
+from monitor.compare_cli import add_compare_command, parse_seeds
 from monitor.config import Config
 from monitor.errors import PluginError
 from monitor.plugin_manager import PluginHost, get_plugin_manager

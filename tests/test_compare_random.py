@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from scipy.stats import binom
 
-from monitor.compare import add_compare_command
+from monitor.compare_cli import add_compare_command
 from monitor.compare_random import DISTRIBUTION, RandomRecord, run_random, to_markdown
 from monitor.config import Config
 from monitor.study import run_study
