@@ -22,8 +22,6 @@ second move is reported next to them.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import threading
 import time
@@ -36,7 +34,7 @@ import numpy as np
 
 from monitor.service.children import Child, ChildError, free_endpoint, stop_all
 
-__all__ = ["DemoOptions", "add_demo_command", "run_demo"]
+__all__ = ["DemoOptions", "run_demo", "settling_text"]
 
 HOLD_AFTER_MOVE_H = 1.0
 """The simulator holds this long after the scenario's last set-point move (h)."""
@@ -196,7 +194,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     import zenoh
 
     from monitor.config import load_config
-    from monitor.service.demo_figures import settling_under, study_settling
+    from monitor.service.demo_figures import observed_settling_h, settling_under, study_settling
     from monitor.service.payload import decode_model, decode_sample
     from monitor.service.store import default_state_dir
     from monitor.service.transport import ZenohSettings, keys, open_session
@@ -338,8 +336,6 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     after = after_fut.result()
     files = sorted(str(p) for p in rrd.parent.glob(f"{rrd.stem}.*.rrd"))
 
-    from monitor.service.demo_figures import observed_settling_h
-
     with seen.lock:
         seqs = np.array(sorted(seen.load), dtype=np.int64)
         load = np.array([seen.load[s] for s in seqs.tolist()], dtype=np.float64)
@@ -400,89 +396,16 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "rrd": files,
         "wall_s": time.monotonic() - t0,
     }
+    h = settling_text
     _say(
-        f"LOAD settling: before {_h(study['mismatch'])} (study mismatch "
-        f"{_h(study['mismatch'])}), after {_h(after)} (study nominal {_h(study['nominal'])}); "
-        f"in the stream after the second move {_h(observed)}"
+        f"LOAD settling: before {h(study['mismatch'])} (study mismatch "
+        f"{h(study['mismatch'])}), after {h(after)} (study nominal {h(study['nominal'])}); "
+        f"in the stream after the second move {h(observed)}"
     )
     _say(f"recording: {', '.join(files) or 'none'}; done in {report['wall_s']:.1f} s")
     return report
 
 
-def _h(value: float | None) -> str:
+def settling_text(value: float | None) -> str:
+    """A LOAD settling time for people: ``"0.189 h"``, or that it never settled."""
     return "not settled in 10 h" if value is None else f"{value:.3f} h"
-
-
-def _interruptible(func: Any, *args: Any) -> Any:
-    """``func(*args)`` with SIGINT and SIGTERM turned into KeyboardInterrupt, so the
-    ``finally`` that stops the children runs either way.
-
-    SIGINT gets an explicit handler too: a process started with SIGINT ignored (as a
-    shell starts background jobs) never gets Python's default Ctrl-C handler.
-    """
-    import signal
-
-    def _interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    stops = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, _interrupt) for s in stops}
-    try:
-        return func(*args)
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    opts = DemoOptions(
-        scenario=args.scenario,
-        router=args.router,
-        secure=args.secure,
-        state_dir=Path(args.state_dir) if args.state_dir else None,
-        rrd=Path(args.rrd) if args.rrd else None,
-        config=args.config,
-    )
-    report = _interruptible(run_demo, opts)
-    if args.json:
-        sys.stdout.write(json.dumps(report, indent=2) + "\n")
-    else:
-        s = report["load_settling_h"]
-        sys.stdout.write(
-            f"{report['plant']}: detected {', '.join(report['detected'])} "
-            f"{report['detection_latency']['plant_h']:.2f} h after the set-point move; "
-            f"proposal {report['proposal']['id']} "
-            f"{'approved' if report['approved'] else 'not approved'}; "
-            f"model versions {[m['version'] for m in report['model_versions']]}; "
-            f"LOAD settling {_h(s['before'])} -> {_h(s['after'])}; after the redesign "
-            f"flagged {', '.join(report['after_redesign_flagged']) or 'nothing'}\n"
-        )
-    ok = report["approved"] and not report["after_redesign_flagged"]
-    return 0 if ok else 1
-
-
-def add_demo_command(subparsers: Any) -> None:
-    """``mpm demo``."""
-    p = subparsers.add_parser(
-        "demo",
-        help="the live service end to end: mpm sim + mpm monitor over Zenoh, approve, redesign",
-        description=(
-            "Start mpm sim SCENARIO (--speed max) and mpm monitor --auto-approve as separate "
-            "processes over Zenoh on loopback, show the excitation, detection, proposal, "
-            "approval and redesign on stderr, and the LOAD settling before and after. Exit 1 "
-            "if nothing was approved or the analysis after the redesign flags something."
-        ),
-    )
-    p.add_argument("scenario", nargs="?", default="gain-g21", help="scenario (gain-g21)")
-    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.add_argument("--router", action="store_true", help="talk through an mpm router process")
-    p.add_argument(
-        "--secure",
-        action="store_true",
-        help="through a secured router (TEST certificates, passwords, access control); "
-        "approved by mpm approve as the approver identity",
-    )
-    p.add_argument("--rrd", help="Rerun recording of the monitor (default: in the state dir)")
-    p.add_argument("--state-dir", help="where runs are kept (default: user data dir/demo)")
-    p.add_argument("--config", help="mpm.toml overriding the bundled defaults")
-    p.set_defaults(func=_cmd_demo)
