@@ -240,6 +240,7 @@ def compare_detectors(
     ``on_window(scenario, seed, run, trajectory, window, outcomes)`` after each run's
     detectors (``mpm compare --rrd`` records them).
     """
+    from monitor.detector_variants import build_variant, parse_variant
     from monitor.plugin_manager import get_plugin_manager
     from monitor.study import run_streams, simulate_run
     from monitor.window import Window
@@ -260,9 +261,9 @@ def compare_detectors(
     built: dict[str, GuardedDetector | str] = {}
     for name in names:
         try:
-            built[name] = host.build_detector(name, opts("detectors", name))
+            built[name] = build_variant(host, config, name)
         except PluginError as err:
-            if name not in host.detectors:
+            if parse_variant(name).name not in host.detectors:
                 raise  # a misspelt name: say so (with the available ones) before simulating
             built[name] = str(err)  # its factory failed: recorded in its rows
 

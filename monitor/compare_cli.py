@@ -55,7 +55,7 @@ def add_compare_command(
         ),
     )
     default = ",".join(DEFAULT_DETECTORS)
-    names = f"comma- or space-separated; default: {default}"
+    names = f"comma- or space-separated; NAME:key=value for a variant; default: {default}"
     parser.add_argument("--detectors", nargs="+", metavar="NAME", default=[default], help=names)
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", help="default: all bundled")
     parser.add_argument("--seeds", type=parse_seeds, default=DEFAULT_SEEDS, help="default: 101-105")

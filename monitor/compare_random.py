@@ -173,6 +173,7 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(detectors: Sequence[str], config_path: str | None) -> None:
     from monitor.config import load_config
+    from monitor.detector_variants import build_variant
     from monitor.plugin_manager import get_plugin_manager
 
     config = load_config(config_path)
@@ -182,9 +183,7 @@ def _init_worker(detectors: Sequence[str], config_path: str | None) -> None:
     _WORKER["check"] = host.build_excitation_check(
         a.excitation, a.options_for("excitation_checks", a.excitation)
     )
-    _WORKER["detectors"] = {
-        d: host.build_detector(d, a.options_for("detectors", d)) for d in detectors
-    }
+    _WORKER["detectors"] = {d: build_variant(host, config, d) for d in detectors}
 
 
 def _true_materiality(window: Any, plant: Any, truth: Sequence[str]) -> dict[str, float]:
@@ -348,20 +347,20 @@ def run_random(
 ) -> tuple[list[RandomRecord], dict[str, Any], dict[str, Any]]:
     """Draw ``count`` scenarios from ``seed`` into ``out_dir`` and score ``detectors``."""
     from monitor.config import load_config
+    from monitor.detector_variants import build_variant, parse_variant
     from monitor.errors import PluginError
     from monitor.plugin_manager import get_plugin_manager
     from sim.scenario import load_scenario
 
     t0 = time.perf_counter()
-    load_config(config_path)  # a bad config fails here, before anything is drawn
+    config = load_config(config_path)  # a bad config fails here, before anything is drawn
     host = get_plugin_manager()
     for d in detectors:
-        if d not in host.detectors:
-            from monitor.errors import PluginError
-
+        if parse_variant(d).name not in host.detectors:
             raise PluginError(
                 f"no detector named {d!r} (have: {', '.join(sorted(host.detectors))})"
             )
+        build_variant(host, config, d)  # and a bad option (NAME:key=value) here too
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     tasks = []

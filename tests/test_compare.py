@@ -18,7 +18,8 @@ from monitor import hookimpl
 from monitor.compare import COMPARED_RUNS, ComparisonResult, compare_detectors
 from monitor.compare_cli import add_compare_command, parse_seeds
 from monitor.config import Config
-from monitor.errors import PluginError
+from monitor.detector_variants import parse_variant
+from monitor.errors import ConfigError, MpmError, PluginError
 from monitor.plugin_manager import PluginHost, get_plugin_manager
 from monitor.study import RUN_NAMES, run_study
 from monitor.types import DetectionResult, DetectorSpec, ExcitationResult
@@ -26,7 +27,8 @@ from monitor.window import Window
 from sim.scenario import load_scenario
 
 SCENARIOS = ("gain-g21", "nominal")
-DETECTORS = ("sensitivity", "cross_correlation", "exploding", "unbuildable")
+VARIANT = "sensitivity:threshold=1e9"  # the same plugin, nothing material
+DETECTORS = ("sensitivity", "cross_correlation", "exploding", "unbuildable", VARIANT)
 
 
 class _Exploding:
@@ -94,6 +96,28 @@ def test_sensitivity_is_exact_on_gain_g21_and_nominal(result: ComparisonResult) 
     for run in COMPARED_RUNS:
         assert _flagged(result, "nominal", run, "sensitivity") == ()
     assert all(r.exact for r in result.records if r.detector == "sensitivity")
+
+
+def test_a_variant_runs_the_same_plugin_with_its_option_on_top(result: ComparisonResult) -> None:
+    assert _flagged(result, "gain-g21", "mismatch", "sensitivity") == ("g21",)
+    assert _flagged(result, "gain-g21", "mismatch", VARIANT) == ()
+
+
+@pytest.mark.parametrize("label", ["sensitivity:threshold", "sensitivity:=1", ":threshold=1"])
+def test_a_malformed_variant_is_refused(label: str) -> None:
+    with pytest.raises(MpmError, match="--detectors"):
+        parse_variant(label)
+
+
+def test_a_variant_with_an_unknown_option_names_it_before_simulating(
+    config: Config, host: PluginHost
+) -> None:
+    with pytest.raises(ConfigError, match="no_such_option"):
+        compare_detectors(["sensitivity:no_such_option=1"], ["nominal"], [101], config, host=host)
+    assert parse_variant("partial_correlation:partialling=oe:max_lag=30").overrides == {
+        "partialling": "oe",
+        "max_lag": 30,
+    }
 
 
 def test_failing_detectors_are_recorded_and_the_others_still_run(result: ComparisonResult) -> None:
