@@ -1,6 +1,6 @@
 """``mpm compare --random N``: detectors on scenarios drawn at random, scored against truth.
 
-Each draw is a scenario (:func:`draw_scenario`, distribution in :data:`DISTRIBUTION`)
+Each draw is a scenario (:mod:`monitor.random_draws`)
 saved as a TOML file, so any case reruns with ``mpm study FILE`` (its ``mismatch`` run
 is the window scored here: the drawn plant under the original model, the study's
 second random stream). The configured excitation check runs once per window and
@@ -15,7 +15,6 @@ of the contribution's rms and a tenth of the CV's predicted movement, above 0.1.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -27,116 +26,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DISTRIBUTION", "RandomRecord", "draw_scenario", "run_random", "scenario_toml"]
+from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
 
-CVS = ("PSE", "LOAD", "SLEV")
-NOISE = {"PSE": 0.0005, "LOAD": 0.0005, "SLEV": 0.05}  # the bundled scenarios' noise
-SETPOINT_MOVE = {"PSE": (0.01, 0.04), "LOAD": (0.02, 0.05), "SLEV": (2.0, 5.0)}
-SETPOINT_RANGE = {"PSE": (0.70, 0.88), "LOAD": (0.35, 0.50), "SLEV": (10.0, 36.0)}
-STEP = {"PSE": (0.002, 0.005), "LOAD": (0.002, 0.005), "SLEV": (0.5, 2.0)}
-RAMP = {"PSE": (0.001, 0.005), "LOAD": (0.001, 0.005), "SLEV": (0.1, 0.5)}
-WALK = {"PSE": (0.0005, 0.002), "LOAD": (0.0005, 0.002), "SLEV": (0.05, 0.2)}
+__all__ = ["RandomRecord", "run_random", "summarise", "to_markdown"]
+
 MATERIALITY = 0.1
 MOVEMENT_FRACTION = 0.1
-
-DISTRIBUTION = f"""\
-* 5 h runs, seed per draw; a third of the draws nominal (plant = model), the others
-  1 (70%) or 2 (30%) mismatched elements anywhere in the 3x3 matrix, distinct;
-* each mismatch one of: gain x f, pole x f (PSE row only: rows 2-3 are
-  near-integrators), time constant x f (static gain kept; on rows 2-3 it acts as a
-  gain), f = exp(+-U(ln 1.25, ln 2)) (x0.5-0.8 or x1.25-2); or a delay change of
-  +-U(0.005, 0.03) h (2-11 samples; only + where the delay is under 0.03 h), equally
-  likely;
-* 1-3 CVs get a set-point move, each at U(0.5, 3) h, by +-U(range) from the nominal
-  ({", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in SETPOINT_MOVE.items())}) clipped to
-  ({", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in SETPOINT_RANGE.items())}), inside the
-  CV limits;
-* white measurement noise: the bundled levels (PSE, LOAD 0.0005, SLEV 0.05 m3) times
-  U(0.5, 4);
-* in half the draws, output disturbances on 1-2 random CVs, each a step (at U(0.5,
-  4.5) h, +-{", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in STEP.items())}), a ramp
-  (from U(0, 3) h, +-{", ".join(f"{k} {a:g}-{b:g}/h" for k, (a, b) in RAMP.items())})
-  or a random walk ({", ".join(f"{k} {a:g}-{b:g}/sqrt(h)" for k, (a, b) in WALK.items())}),
-  or the sum of two of them."""
-
-
-def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
-    return float(rng.uniform(lo, hi) * rng.choice([-1.0, 1.0]))
-
-
-def draw_scenario(rng: np.random.Generator, index: int) -> dict[str, Any]:
-    """One scenario from :data:`DISTRIBUTION`, as the data of a scenario file."""
-    from sim.model import ELEMENT_NAMES, paper_model
-
-    model = paper_model()
-    data: dict[str, Any] = {
-        "name": f"random-{index:04d}",
-        "description": "drawn by mpm compare --random",
-        "duration_h": 5.0,
-        "seed": int(rng.integers(1, 2**31 - 1)),
-    }
-    scale = float(rng.uniform(0.5, 4.0))
-    data["noise"] = {cv: round(v * scale, 8) for cv, v in NOISE.items()}
-    moved = rng.choice(3, size=int(rng.integers(1, 4)), replace=False)
-    setpoints = []
-    for j in sorted(int(v) for v in moved):
-        cv = CVS[j]
-        y0 = {"PSE": 0.80, "LOAD": 0.45, "SLEV": 30.0}[cv]
-        lo, hi = SETPOINT_RANGE[cv]
-        value = float(np.clip(y0 + _signed(rng, *SETPOINT_MOVE[cv]), lo, hi))
-        setpoints.append({"at_h": round(float(rng.uniform(0.5, 3.0)), 4), cv: round(value, 5)})
-    data["setpoint"] = sorted(setpoints, key=lambda s: s["at_h"])
-    if rng.random() >= 1 / 3:
-        count = 1 if rng.random() < 0.7 else 2
-        mismatches = []
-        for element in rng.choice(ELEMENT_NAMES, size=count, replace=False):
-            name = str(element)
-            options = ["gain", "time_constant", "delay"] + (["pole"] if name[1] == "1" else [])
-            kind = str(rng.choice(options))
-            entry: dict[str, Any] = {"element": name}
-            if kind == "delay":
-                th = model[name].th
-                add = _signed(rng, 0.005, 0.03) if th > 0.03 else float(rng.uniform(0.005, 0.03))
-                entry["delay_add_h"] = round(add, 6)
-            else:
-                entry[kind] = round(float(np.exp(_signed(rng, np.log(1.25), np.log(2.0)))), 5)
-            mismatches.append(entry)
-        data["mismatch"] = mismatches
-    if rng.random() < 0.5:
-        disturbances = []
-        for _ in range(int(rng.integers(1, 3))):
-            cv = CVS[int(rng.integers(3))]
-            kinds = rng.choice(["step", "ramp", "random_walk"], size=int(rng.integers(1, 3)))
-            for kind in kinds:
-                if kind == "step":
-                    at, size = rng.uniform(0.5, 4.5), _signed(rng, *STEP[cv])
-                elif kind == "ramp":
-                    at, size = rng.uniform(0.0, 3.0), _signed(rng, *RAMP[cv])
-                else:
-                    at, size = 0.0, float(rng.uniform(*WALK[cv]))
-                disturbances.append(
-                    {"cv": cv, "kind": str(kind), "at_h": round(float(at), 4), "size": size}
-                )
-        data["disturbance"] = disturbances
-    return data
-
-
-def _value(v: Any) -> str:
-    if isinstance(v, str):
-        return json.dumps(v)
-    return repr(float(v)) if isinstance(v, float) else str(int(v))
-
-
-def scenario_toml(data: dict[str, Any]) -> str:
-    """The scenario's TOML text (scalars, one table, arrays of tables: all it uses)."""
-    lines = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict | list)]
-    for key, value in data.items():
-        if isinstance(value, dict):
-            lines += ["", f"[{key}]", *(f"{k} = {_value(v)}" for k, v in value.items())]
-        elif isinstance(value, list):
-            for item in value:
-                lines += ["", f"[[{key}]]", *(f"{k} = {_value(v)}" for k, v in item.items())]
-    return "\n".join(lines) + "\n"
 
 
 @dataclass(frozen=True)
@@ -249,7 +144,10 @@ def _rate(num: int, den: int) -> str:
 
 
 def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict[str, Any]:
-    """Per detector: exact rates, per-element recall and false-positive rate, misses."""
+    """Per detector: exact rates, recall and false-positive rate (pooled and per element),
+    misses."""
+    from sim.model import ELEMENT_NAMES
+
     nominal = [r for r in records if r.nominal]
     target = [r for r in records if r.material_and_excited]
     mismatch = [r for r in records if not r.nominal]
@@ -270,6 +168,19 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             if not r.exact(d)
         ]
         times = [r.detection_s[d] for r in records if d in r.detection_s]
+        per_element = {
+            e: {
+                "recall": [
+                    sum(e in r.truth and e in r.flagged[d] for r in records),
+                    sum(e in r.truth for r in records),
+                ],
+                "false_positive": [
+                    sum(e not in r.truth and e in r.flagged[d] for r in records),
+                    sum(e not in r.truth for r in records),
+                ],
+            }
+            for e in ELEMENT_NAMES
+        }
         out[d] = {
             "exact_all": [sum(r.exact(d) for r in records), len(records)],
             "exact_material_excited": [sum(r.exact(d) for r in target), len(target)],
@@ -281,6 +192,7 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             ],
             "recall": [true_pos, positives],
             "false_positive_elements": [false_pos, negatives],
+            "per_element": per_element,
             "insufficient_excitation": [sum(r.insufficient[d] for r in records), len(records)],
             "errors": sum(d in r.errors for r in records),
             "detection_s_median": float(np.median(times)) if times else None,
@@ -320,6 +232,16 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     med = [summary[d]["detection_s_median"] for d in dets]
     lines.append("| detection time (median) | " + " | ".join(
         f"{m:.3f} s" if m is not None else "-" for m in med) + " |")  # fmt: skip
+    lines += ["", "Per element: recall (flagged where mismatched), false positives (FP: flagged"]
+    lines += ["where not):", ""]
+    lines += [f"| element | {' | '.join(dets)} |", "|---|" + "---|" * len(dets)]
+    for e in summary[dets[0]]["per_element"] if dets else ():
+        cells = []
+        for d in dets:
+            pe = summary[d]["per_element"][e]
+            cells.append(f"recall {pe['recall'][0]}/{pe['recall'][1]}, "
+                         f"FP {pe['false_positive'][0]}/{pe['false_positive'][1]}")  # fmt: skip
+        lines.append(f"| {e} | " + " | ".join(cells) + " |")
     for d in dets:
         misses = summary[d]["misses"]
         if misses:

@@ -17,8 +17,9 @@ import pytest
 from scipy.stats import binom
 
 from monitor.compare_cli import add_compare_command
-from monitor.compare_random import DISTRIBUTION, RandomRecord, run_random, to_markdown
+from monitor.compare_random import RandomRecord, run_random, to_markdown
 from monitor.config import Config
+from monitor.random_draws import DISTRIBUTION
 from monitor.study import run_study
 from sim.scenario import load_scenario
 
@@ -65,6 +66,11 @@ def test_rates_agree_with_the_records(benchmark) -> None:
         tp, pos = s["recall"]
         assert pos == sum(len(r.truth) for r in records) and 0 <= tp <= pos
         assert len(s["misses"]) == meta["target"] - s["exact_material_excited"][0]
+        per = s["per_element"].values()
+        assert sum(p["recall"][0] for p in per) == tp and sum(p["recall"][1] for p in per) == pos
+        assert [sum(p["false_positive"][i] for p in per) for i in (0, 1)] == list(
+            s["false_positive_elements"]
+        )
     text = to_markdown(summary, meta)
     assert text.index(DISTRIBUTION) < text.index("| measure |")  # the distribution first
     assert str(meta["random_seed"]) in text
