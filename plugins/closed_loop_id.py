@@ -49,7 +49,13 @@ max_delay_h : float, default 0.25 (h)
     Upper bound of the estimated delay.
 noise_model : "auto" | "white", default "auto"
     "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
-    times AR, chosen by likelihood; :mod:`plugins.element_fit`); "white" never does.
+    times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
+drift_model : "auto" | "none", default "auto"
+    "auto" lets the data choose (BIC, one parameter per column) whether the residual
+    model also has a level, or a level and a drift (a straight line over the window:
+    a ramp, or after the integrated model's differencing a random walk with drift),
+    estimated jointly with the elements and reported under ``noise_model``
+    (``deterministic``, ``level``, ``drift``); "none" never adds them.
 max_ar_order : int, default 10
     Largest order of the AR part of the noise model.
 hac_lags : "auto" | int, default "auto"

@@ -3,11 +3,9 @@
 Both updaters re-identify only the flagged elements, jointly per CV row (rows are
 independent), and differ only in the estimator. Shared here:
 
-* :func:`element_response`: a candidate ``k/(s+a) exp(-th s)`` simulated with the exact
-  zero-order hold with a fractional delay, and its exact derivatives (``lfilter``).
-* :class:`RowFit`: the residual of one CV row, ``e = y_j - y0_j - sum_l g_jl u_l``
-  (unflagged elements at the model, flagged ones at the candidate, from the window's
-  initial state), its Jacobian, the scaled free parameters and bounds, the prefilter.
+* :func:`element_response`, :class:`RowFit` (from :mod:`plugins.row_fit`, re-exported
+  here): the exact candidate element simulation, and the residual of one CV row with
+  its Jacobian, free parameters, bounds and noise model.
 * :func:`select_noise_model`, :func:`hac_covariance` (from :mod:`plugins.noise_model`,
   re-exported here): the residual's noise model, whose inverse prefilters residual and
   Jacobian (a prediction-error criterion), and the HAC covariance of the scores.
@@ -30,18 +28,18 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
-from scipy import signal
 
 from monitor.plugin_options import Check, choice, either, flag, number, read_options
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
-from plugins.noise_model import apply_prefilter, hac_covariance, sandwich, select_noise_model
+from plugins.noise_model import gauss_newton, hac_covariance, sandwich, select_noise_model
+from plugins.row_fit import FloatArray, Param, RowFit, element_response
 from sim.model import Element, element_index
 
 __all__ = [
     "COMMON_DEFAULTS",
     "FitOutcome",
+    "FloatArray",
     "Param",
     "RowFit",
     "element_response",
@@ -52,7 +50,6 @@ __all__ = [
     "select_noise_model",
 ]
 
-FloatArray = NDArray[np.float64]
 PARAMS = ("k", "a", "th")
 
 COMMON_DEFAULTS: Mapping[str, Any] = {
@@ -61,6 +58,7 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     "fit_delay": "auto",
     "max_delay_h": 0.25,
     "noise_model": "auto",
+    "drift_model": "auto",
     "max_ar_order": 10,
     "hac_lags": "auto",
     "prewhiten": True,
@@ -74,6 +72,7 @@ OPTION_CHECKS: Mapping[str, Check] = {
     "fit_delay": choice("auto", "always", "never"),
     "max_delay_h": number(0.0),
     "noise_model": choice("auto", "white"),
+    "drift_model": choice("auto", "none"),
     "max_ar_order": number(0, 50, integer=True),
     "hac_lags": either(choice("auto"), number(0, integer=True)),
     "prewhiten": flag(),
@@ -90,176 +89,6 @@ def parse_options(
     """Merge ``options`` over ``defaults``; unknown keys and bad values raise ConfigError."""
     checks = {key: (default, OPTION_CHECKS[key]) for key, default in defaults.items()}
     return read_options(f"updater {updater}", options, checks)
-
-
-def element_response(
-    k: float,
-    a: float,
-    th: float,
-    u: FloatArray,
-    y_init: float,
-    past: FloatArray,
-    T: float,
-    derivs: Sequence[str] = (),
-) -> tuple[FloatArray, FloatArray]:
-    """Exact ZOH response of ``k/(s+a) exp(-th s)`` and its parameter derivatives.
-
-    Parameters
-    ----------
-    k, a, th : element parameters (CV unit/(MV unit h), 1/h, h).
-    u : (N,) input deviations (MV units).
-    y_init : the element's output at sample 0 (CV units).
-    past : inputs before the window, ``past[m] = u[-1-m]``; older ones repeat the last.
-    T : sample time, h.
-    derivs : names among ``"k", "a", "th"`` to differentiate by.
-
-    Returns
-    -------
-    y : (N,) element output (CV units).
-    D : (N, len(derivs)) ``dy/dparam`` (at a fixed integer delay part ``floor(th/T)``).
-    """
-    N = len(u)
-    d = math.floor(th / T + 1e-12)
-    tau = max(th - d * T, 0.0)
-    s = T - tau
-    hist = np.full(d + 1, past[-1] if len(past) else 0.0)
-    m = min(d + 1, len(past))
-    hist[d + 1 - m :] = past[:m][::-1]
-    u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
-    um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
-    p = math.exp(-a * T)
-    if a * T > 1e-6:
-        e_s = math.exp(-a * s)
-        c1 = -math.expm1(-a * s) / a
-        c2 = -e_s * math.expm1(-a * tau) / a
-        dc1 = (s * e_s - c1) / a
-        dc2 = (T * p - s * e_s - c2) / a
-    else:  # series in a: exact enough below a T = 1e-6 (near-integrators)
-        e_s = math.exp(-a * s)
-        c1, c2 = s - a * s * s / 2, tau - a * (T * T - s * s) / 2
-        dc1, dc2 = -s * s / 2, -(T * T - s * s) / 2
-    unit = c1 * um + c2 * um1
-    y = np.empty(N)
-    y[0] = y_init
-    if N > 1:
-        y[1:] = signal.lfilter([1.0], [1.0, -p], k * unit, zi=[p * y_init])[0]
-    D = np.zeros((N, len(derivs)))
-    if derivs and N > 1:
-        forcing = {
-            "k": lambda: unit,
-            "a": lambda: k * (dc1 * um + dc2 * um1) - T * p * y[:-1],
-            "th": lambda: k * e_s * (um1 - um),
-        }
-        F = np.vstack([forcing[name]() for name in derivs])
-        D[1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1).T
-    return y, D
-
-
-@dataclass(frozen=True)
-class Param:
-    """One free parameter: ``value = x * scale``, with bounds on ``x``."""
-
-    element: str
-    name: str
-    scale: float
-    lower: float
-    upper: float
-
-
-class RowFit:
-    """The residual of one CV row as a function of its flagged elements' free parameters.
-
-    Parameters
-    ----------
-    window : the data and the model in force.
-    row : zero-based CV index.
-    elements : flagged element names of this row.
-    starts : starting parameters per element (model, or a valid hint).
-    opts : parsed options (see :data:`COMMON_DEFAULTS`).
-    """
-
-    def __init__(
-        self,
-        window: Window,
-        row: int,
-        elements: Sequence[str],
-        starts: Mapping[str, Element],
-        opts: Mapping[str, Any],
-    ) -> None:
-        self.window, self.row, self.elements = window, row, list(elements)
-        self.cols = [element_index(n)[1] for n in self.elements]
-        self.T = window.sample_time_h
-        model = window.model
-        others = [c for c in range(model.shape[1]) if c not in self.cols]
-        self.baseline: FloatArray = (
-            window.y[:, row] - window.y0[row] - window.element_outputs[:, row, others].sum(axis=1)
-        )
-        self.fixed: dict[str, dict[str, float]] = {}
-        self.held: dict[str, list[str]] = {}
-        params: list[Param] = []
-        x0: list[float] = []
-        for name in self.elements:
-            el, start = model[name], starts[name]
-            self.fixed[name], self.held[name] = start.as_dict(), []
-            sign, kscale = (1.0 if el.k >= 0 else -1.0), (abs(el.k) or 1.0)
-            lo, hi = (1e-3, 1e3) if el.k != 0 else (-1e3, 1e3)
-            params.append(Param(name, "k", sign * kscale, lo, hi))
-            x0.append(start.k / (sign * kscale))
-            if el.a >= opts["hold_pole_below"] and el.a > 0:
-                params.append(Param(name, "a", el.a, 1e-3 / el.a, 1.0 / (self.T * el.a)))
-                x0.append(start.a / el.a)
-            else:
-                self.held[name].append("a")
-                self.fixed[name]["a"] = el.a
-            if opts["fit_delay"] == "always" or (opts["fit_delay"] == "auto" and el.th > 0):
-                params.append(Param(name, "th", self.T, 0.0, opts["max_delay_h"] / self.T))
-                x0.append(start.th / self.T)
-            else:
-                self.held[name].append("th")
-                self.fixed[name]["th"] = el.th
-        self.params = params
-        self.lower = np.array([p.lower for p in params])
-        self.upper = np.array([p.upper for p in params])
-        self.x0: FloatArray = np.clip(np.array(x0), self.lower, self.upper)
-        self.prefilter: tuple[FloatArray, FloatArray] = (np.ones(1), np.ones(1))
-        self.drop = opts["max_ar_order"] + 1 if opts["noise_model"] == "auto" else 0
-
-    def values(self, x: FloatArray) -> dict[str, dict[str, float]]:
-        """Element parameters (model units) for scaled parameters ``x``."""
-        out = {n: dict(v) for n, v in self.fixed.items()}
-        for p, xi in zip(self.params, x, strict=True):
-            out[p.element][p.name] = float(xi * p.scale)
-        return out
-
-    def predict(self, x: FloatArray, inputs: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Flagged elements' summed output on ``inputs`` (N, n_mv) and ``d/dx`` (N, p)."""
-        vals, state = self.values(x), self.window.initial_state
-        total = np.zeros(inputs.shape[0])
-        J = np.zeros((inputs.shape[0], len(self.params)))
-        for name, col in zip(self.elements, self.cols, strict=True):
-            idx = [i for i, p in enumerate(self.params) if p.element == name]
-            v = vals[name]
-            y, D = element_response(
-                v["k"], v["a"], v["th"], inputs[:, col], float(state.outputs[self.row, col]),
-                state.past_inputs[col], self.T, [self.params[i].name for i in idx],
-            )  # fmt: skip
-            total += y
-            J[:, idx] = D * np.array([self.params[i].scale for i in idx])
-        return total, J
-
-    def residual(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``e(x)`` on the measured MVs and ``dyhat/dx`` (so ``de/dx = -J``)."""
-        yhat, J = self.predict(x, self.window.du)
-        return self.baseline - yhat, J
-
-    def whiten(self, z: FloatArray) -> FloatArray:
-        """``z`` (N, ...) through the inverse noise model; the first ``drop`` samples go."""
-        return apply_prefilter(self.prefilter, z, self.drop)
-
-    def whitened(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Prefiltered residual and Jacobian."""
-        e, J = self.residual(x)
-        return self.whiten(e), self.whiten(J)
 
 
 @dataclass(frozen=True)
@@ -303,6 +132,29 @@ def flagged_rows(flagged: Sequence[str]) -> dict[int, list[str]]:
     for name in dict.fromkeys(flagged):
         rows.setdefault(element_index(name)[0], []).append(name)
     return {r: sorted(v) for r, v in sorted(rows.items())}
+
+
+def _holdout(
+    fit: RowFit, estimator: Estimator, opts: Mapping[str, Any], n_est: int
+) -> tuple[float, float, FloatArray, RowFit]:
+    """Refit on the first ``n_est`` samples under ``fit``'s noise model; RMS hold-out
+    residuals of the model and of the refit, and the refit.
+
+    With a level or drift in the noise model both candidates' residuals lose that
+    deterministic part, fitted on the estimation samples (at the model, and jointly
+    with the refit) and extrapolated over the tail: an element fitted to a ramp must
+    not be credited with predicting the ramp.
+    """
+    part = RowFit(fit.window.slice(0, n_est), fit.row, fit.elements, fit.starts, fit.opts)
+    part.prefilter, part.nuisance = fit.prefilter, fit.nuisance[:n_est]
+    x_val = estimator(part, gauss_newton(part, part.x0), opts).x
+    x_model = np.clip(part.scaled_model(), part.lower, part.upper)
+    rms = []
+    for x in (x_model, x_val):
+        e, _ = fit.residual(x)
+        e = e - fit.nuisance @ part.nuisance_coef(x)
+        rms.append(float(np.sqrt(np.mean(e[n_est:] ** 2))))
+    return rms[0], rms[1], x_val, part
 
 
 def run_update(
@@ -369,11 +221,7 @@ def run_update(
             **outcome.details,
         }
         if N - n_est >= 2 and n_est >= 10 * (fit.drop + 1):
-            part = RowFit(window.slice(0, n_est), row, names, starts, opts)
-            x_val = estimator(part, select_noise_model(part, part.x0, opts)[0], opts).x
-            e_val, _ = fit.residual(x_val)
-            rb = float(np.sqrt(np.mean(e_before[n_est:] ** 2)))
-            ra = float(np.sqrt(np.mean(e_val[n_est:] ** 2)))
+            rb, ra, x_val, part = _holdout(fit, estimator, opts, n_est)
             validation["rms_before"][cv], validation["rms_after"][cv] = rb, ra
             floor = 1e-9 * float(np.sqrt(np.mean((window.y[:, row] - window.y0[row]) ** 2)))
             validation["improvement"][cv] = 1.0 - ra / rb if rb > floor else 0.0

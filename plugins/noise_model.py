@@ -30,7 +30,7 @@ residual. White residuals (the bundled scenarios) get ``c = 1``: plain least squ
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,14 +38,16 @@ from scipy import signal
 from statsmodels.stats.sandwich_covariance import S_hac_simple
 
 if TYPE_CHECKING:
-    from plugins.element_fit import FloatArray, RowFit
+    from plugins.row_fit import FloatArray, RowFit
 
 __all__ = [
     "C_GRID",
+    "DETERMINISTIC_CHOICES",
     "apply_prefilter",
     "gauss_newton",
     "hac_covariance",
     "lsq",
+    "nuisance_columns",
     "sandwich",
     "select_noise_model",
 ]
@@ -58,7 +60,7 @@ def apply_prefilter(
     prefilter: tuple[FloatArray, FloatArray], z: FloatArray, drop: int
 ) -> FloatArray:
     """``z`` (N, ...) through the filter ``b(q)/a(q)`` (the inverse noise model) along
-    axis 0; the first ``drop`` samples go. Backs :meth:`plugins.element_fit.RowFit.whiten`.
+    axis 0; the first ``drop`` samples go. Backs :meth:`plugins.row_fit.RowFit.whiten`.
     """
     b, a = prefilter
     if len(b) == 1 and len(a) == 1:
@@ -128,36 +130,92 @@ def _ar_bic(z: FloatArray, m: int) -> FloatArray:
     return A
 
 
-def select_noise_model(
+DETERMINISTIC_CHOICES: tuple[tuple[str, ...], ...] = ((), ("level",), ("level", "drift"))
+"""Deterministic parts of the disturbance the data choose among (``drift_model="auto"``)."""
+
+
+def nuisance_columns(t_h: FloatArray, terms: Sequence[str]) -> FloatArray:
+    """The residual model's deterministic columns over a window's sample times ``t_h`` (h).
+
+    ``"level"``: a constant (CV units); ``"drift"``: the hours since the window's first
+    sample, so its coefficient is a ramp rate in CV units per hour. After the
+    integrated noise model's differencing the drift column is a constant, so a ramp
+    and a random walk with drift are both covered.
+    """
+    cols = {"level": np.ones(len(t_h)), "drift": np.asarray(t_h - t_h[0], dtype=np.float64)}
+    return np.column_stack([cols[t] for t in terms]) if terms else np.zeros((len(t_h), 0))
+
+
+def _criterion(fit: RowFit, x: FloatArray, n_noise: int) -> float:
+    """BIC of the row fit at ``x``: ``n log(rss/n) + log(n)`` per noise-model and
+    deterministic parameter (the element parameters are common to every candidate)."""
+    e, _ = fit.whitened(x)
+    n = len(e)
+    k = n_noise + fit.nuisance.shape[1]
+    return n * math.log(max(float(e @ e) / n, 1e-300)) + k * math.log(n)
+
+
+def _select_filter(
     fit: RowFit, x0: FloatArray, opts: Mapping[str, Any]
-) -> tuple[FloatArray, dict[str, Any]]:
-    """Choose and install ``fit.prefilter`` (module docstring); returns a start and info."""
-    fit.prefilter = (np.ones(1), np.ones(1))
-    info: dict[str, Any] = {"kind": opts["noise_model"], "c": 1.0, "ar": []}
-    if opts["noise_model"] == "white":
-        return x0, info
+) -> tuple[FloatArray, dict[str, Any], float]:
+    """The ARIMA part for the installed deterministic columns: ``c`` by profile
+    likelihood, then the AR order by BIC; returns the start, its info and the BIC."""
+    one = np.ones(1)
+    fit.prefilter = (one, one)
     x_white = gauss_newton(fit, x0)
-    e, _ = fit.whitened(x_white)
-    if float(e @ e) <= 1e-24 * max(float(fit.baseline @ fit.baseline), 1e-300):
-        return x_white, info  # an exact fit leaves no noise to model
+    info: dict[str, Any] = {"c": 1.0, "ar": []}
+    if opts["noise_model"] == "white":
+        return x_white, info, _criterion(fit, x_white, 0)
     best = (math.inf, 1.0, x_white)
     for c in C_GRID[::-1]:
-        one = np.ones(1)
         fit.prefilter = (np.array([1.0, -1.0]), np.array([1.0, -c])) if c < 1 else (one, one)
         x = gauss_newton(fit, x_white) if c < 1 else x_white
-        e, _ = fit.whitened(x)
-        n = len(e)
-        crit = n * math.log(max(float(e @ e) / n, 1e-300)) + (math.log(n) if c < 1 else 0.0)
+        crit = _criterion(fit, x, int(c < 1))
         if crit < best[0]:
             best = (crit, c, x)
     _, c, x = best
-    diff = np.array([1.0, -1.0]) if c < 1 else np.ones(1)
-    fit.prefilter = (diff, np.array([1.0, -c]) if c < 1 else np.ones(1))
+    diff = np.array([1.0, -1.0]) if c < 1 else one
+    fit.prefilter = (diff, np.array([1.0, -c]) if c < 1 else one)
     A = _ar_bic(fit.whitened(x)[0], opts["max_ar_order"])
     fit.prefilter = (np.convolve(A, diff), fit.prefilter[1])
     if len(A) > 1:
         x = gauss_newton(fit, x)
     info.update(c=c, ar=[float(-v) for v in A[1:]])
+    return x, info, _criterion(fit, x, int(c < 1) + len(A) - 1)
+
+
+def select_noise_model(
+    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any]
+) -> tuple[FloatArray, dict[str, Any]]:
+    """Choose and install ``fit.prefilter`` and ``fit.nuisance`` (module docstring).
+
+    Returns the start for the estimator and the noise model's description: ``c``,
+    ``ar``, ``deterministic`` (the nuisance terms chosen, ``[]``, ``["level"]`` or
+    ``["level", "drift"]``), their estimates at the start (``level`` in CV units,
+    ``drift`` in CV units per hour) and the BIC of every candidate.
+    """
+    one = np.ones(1)
+    fit.prefilter, fit.nuisance = (one, one), nuisance_columns(fit.t_h, ())
+    info: dict[str, Any] = {"kind": opts["noise_model"], "c": 1.0, "ar": [], "deterministic": []}
+    if opts["noise_model"] == "white" and opts["drift_model"] == "none":
+        return x0, info
+    x_white = gauss_newton(fit, x0)
+    e, _ = fit.whitened(x_white)
+    if float(e @ e) <= 1e-24 * max(float(fit.baseline @ fit.baseline), 1e-300):
+        return x_white, info  # an exact fit leaves no noise to model
+    choices = DETERMINISTIC_CHOICES if opts["drift_model"] == "auto" else ((),)
+    bics: dict[str, float] = {}
+    best = math.inf
+    for candidate in choices:
+        fit.nuisance = nuisance_columns(fit.t_h, candidate)
+        x_c, part_c, crit = _select_filter(fit, x_white, opts)
+        bics["+".join(candidate) or "none"] = crit
+        if crit < best:
+            best, terms, x, part, prefilter = crit, candidate, x_c, part_c, fit.prefilter
+    fit.nuisance = nuisance_columns(fit.t_h, terms)
+    fit.prefilter = prefilter
+    info.update(part, deterministic=list(terms), bic=bics)
+    info.update(dict(zip(terms, fit.nuisance_coef(x).tolist(), strict=True)))
     return x, info
 
 
