@@ -25,6 +25,21 @@ white noise (``c = 1``, ``A = 1``) and integrated noise (``c < 1``). ``c`` is ch
 on a grid by the profile likelihood (a Gauss-Newton fit of the parameters for each
 ``c``; one BIC parameter for ``c < 1``), then ``A`` (order by BIC) on the whitened
 residual. White residuals (the bundled scenarios) get ``c = 1``: plain least squares.
+
+Level and drift (``drift_model = "auto"``). A ramp disturbance (a slowly drifting
+product size or sump level) is neither white nor a random walk: without a term for it
+the element fitted to the window absorbs the ramp through the MV the controller moves
+against it, confidently wrong (perfect model, PSE ramp 0.005/h: g11's pole 3-5
+standard errors off, and a hold-out "improvement" of 55-78 %). The residual model
+therefore also has a deterministic part, ``e = beta_0 + beta_1 t + v`` with ``v`` the
+ARIMA noise above; the candidates none, level, and level plus drift are each given
+their own ``c`` and AR part, and the smallest BIC wins (one parameter per column,
+one for ``c < 1``, one per AR coefficient). Under the integrated model the drift
+column becomes a constant after differencing, so a random walk with drift is covered
+too. The columns are prefiltered like the residual and projected out of residual,
+Jacobian and instruments (:meth:`plugins.row_fit.RowFit.whiten`), which is the joint
+least-squares (or IV, with the columns as their own instruments) fit of elements and
+nuisance coefficients (Frisch-Waugh-Lovell), so the standard errors account for them.
 """
 
 from __future__ import annotations
