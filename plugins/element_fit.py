@@ -32,7 +32,13 @@ import numpy as np
 from monitor.plugin_options import Check, choice, either, flag, number, read_options
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
-from plugins.noise_model import gauss_newton, hac_covariance, sandwich, select_noise_model
+from plugins.noise_model import (
+    apply_prefilter,
+    gauss_newton,
+    hac_covariance,
+    sandwich,
+    select_noise_model,
+)
 from plugins.row_fit import FloatArray, Param, RowFit, element_response
 from sim.model import Element, element_index
 
@@ -138,12 +144,14 @@ def _holdout(
     fit: RowFit, estimator: Estimator, opts: Mapping[str, Any], n_est: int
 ) -> tuple[float, float, FloatArray, RowFit]:
     """Refit on the first ``n_est`` samples under ``fit``'s noise model; RMS hold-out
-    residuals of the model and of the refit, and the refit.
+    prediction errors of the model and of the refit, and the refit.
 
-    With a level or drift in the noise model both candidates' residuals lose that
-    deterministic part, fitted on the estimation samples (at the model, and jointly
-    with the refit) and extrapolated over the tail: an element fitted to a ramp must
-    not be credited with predicting the ramp.
+    Each candidate's residual over the whole window loses its level and drift (fitted
+    on the estimation samples, at the model and jointly with the refit, extrapolated
+    over the tail) and goes through the inverse noise model: the one-step-ahead
+    prediction errors, whose RMS over the tail is compared (with a white noise model
+    and no level or drift: the plain residuals). So an element fitted to a ramp or a
+    random walk is not credited with predicting it.
     """
     part = RowFit(fit.window.slice(0, n_est), fit.row, fit.elements, fit.starts, fit.opts)
     part.prefilter, part.nuisance = fit.prefilter, fit.nuisance[:n_est]
@@ -152,8 +160,8 @@ def _holdout(
     rms = []
     for x in (x_model, x_val):
         e, _ = fit.residual(x)
-        e = e - fit.nuisance @ part.nuisance_coef(x)
-        rms.append(float(np.sqrt(np.mean(e[n_est:] ** 2))))
+        e = apply_prefilter(fit.prefilter, e - fit.nuisance @ part.nuisance_coef(x), fit.drop)
+        rms.append(float(np.sqrt(np.mean(e[n_est - fit.drop :] ** 2))))
     return rms[0], rms[1], x_val, part
 
 
@@ -171,9 +179,10 @@ def run_update(
     The reported parameters come from the whole window; the objective is the paper's
     (30) in least squares, ``sum_n e_j[n]^2`` (CV units squared) summed over the rows,
     for the model (before) and the estimate (after). The validation refits on the
-    first ``1 - holdout_fraction`` of the window and compares the RMS residual of the
-    model and of that refit on the held-out tail, simulated over the whole window so
-    the tail starts from each candidate's own state.
+    first ``1 - holdout_fraction`` of the window (under the noise model chosen on the
+    whole window) and compares the RMS one-step prediction errors of the model and of
+    that refit on the held-out tail (:func:`_holdout`), simulated over the whole
+    window so the tail starts from each candidate's own state.
     """
     rows = flagged_rows(flagged)
     starts, used_hints = _starts(window, [n for v in rows.values() for n in v], hints)

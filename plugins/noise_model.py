@@ -161,31 +161,36 @@ def nuisance_columns(t_h: FloatArray, terms: Sequence[str]) -> FloatArray:
     return np.column_stack([cols[t] for t in terms]) if terms else np.zeros((len(t_h), 0))
 
 
-def _criterion(fit: RowFit, x: FloatArray, n_noise: int) -> float:
-    """BIC of the row fit at ``x``: ``n log(rss/n) + log(n)`` per noise-model and
-    deterministic parameter (the element parameters are common to every candidate)."""
+def _criterion(fit: RowFit, x: FloatArray, n_noise: int, free: bool) -> float:
+    """BIC of the row fit at ``x``: ``n log(rss/n) + log(n)`` per parameter: the noise
+    model's, the deterministic columns and, when ``free``, the element parameters."""
     e, _ = fit.whitened(x)
     n = len(e)
-    k = n_noise + fit.nuisance.shape[1]
+    k = n_noise + fit.nuisance.shape[1] + (len(fit.params) if free else 0)
     return n * math.log(max(float(e @ e) / n, 1e-300)) + k * math.log(n)
 
 
 def _select_filter(
-    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any]
+    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any], free: bool = True
 ) -> tuple[FloatArray, dict[str, Any], float]:
     """The ARIMA part for the installed deterministic columns: ``c`` by profile
-    likelihood, then the AR order by BIC; returns the start, its info and the BIC."""
+    likelihood, then the AR order by BIC; returns the start, its info and the BIC.
+    ``free=False`` keeps the elements at ``x0`` (the residual alone)."""
+
+    def refit(x: FloatArray) -> FloatArray:
+        return gauss_newton(fit, x) if free else x
+
     one = np.ones(1)
     fit.prefilter = (one, one)
-    x_white = gauss_newton(fit, x0)
+    x_white = refit(x0)
     info: dict[str, Any] = {"c": 1.0, "ar": []}
     if opts["noise_model"] == "white":
-        return x_white, info, _criterion(fit, x_white, 0)
+        return x_white, info, _criterion(fit, x_white, 0, free)
     best = (math.inf, 1.0, x_white)
     for c in C_GRID[::-1]:
         fit.prefilter = (np.array([1.0, -1.0]), np.array([1.0, -c])) if c < 1 else (one, one)
-        x = gauss_newton(fit, x_white) if c < 1 else x_white
-        crit = _criterion(fit, x, int(c < 1))
+        x = refit(x_white) if c < 1 else x_white
+        crit = _criterion(fit, x, int(c < 1), free)
         if crit < best[0]:
             best = (crit, c, x)
     _, c, x = best
@@ -194,9 +199,9 @@ def _select_filter(
     A = _ar_bic(fit.whitened(x)[0], opts["max_ar_order"])
     fit.prefilter = (np.convolve(A, diff), fit.prefilter[1])
     if len(A) > 1:
-        x = gauss_newton(fit, x)
+        x = refit(x)
     info.update(c=c, ar=[float(-v) for v in A[1:]])
-    return x, info, _criterion(fit, x, int(c < 1) + len(A) - 1)
+    return x, info, _criterion(fit, x, int(c < 1) + len(A) - 1, free)
 
 
 def select_noise_model(
@@ -204,10 +209,14 @@ def select_noise_model(
 ) -> tuple[FloatArray, dict[str, Any]]:
     """Choose and install ``fit.prefilter`` and ``fit.nuisance`` (module docstring).
 
+    The deterministic terms are those of the smallest BIC among every candidate
+    fitted two ways: with the elements free, and with the elements at the model (the
+    residual alone, charged no element parameters), so that a drift the elements
+    could absorb is not left to them; the elements are then fitted with those terms.
     Returns the start for the estimator and the noise model's description: ``c``,
-    ``ar``, ``deterministic`` (the nuisance terms chosen, ``[]``, ``["level"]`` or
-    ``["level", "drift"]``), their estimates at the start (``level`` in CV units,
-    ``drift`` in CV units per hour) and the BIC of every candidate.
+    ``ar``, ``deterministic`` (``[]``, ``["level"]`` or ``["level", "drift"]``), their
+    estimates at the start (``level`` in CV units, ``drift`` in CV units per hour) and
+    the BIC of every candidate (``bic``, elements free; ``bic_at_model``).
     """
     one = np.ones(1)
     fit.prefilter, fit.nuisance = (one, one), nuisance_columns(fit.t_h, ())
@@ -218,18 +227,25 @@ def select_noise_model(
     e, _ = fit.whitened(x_white)
     if float(e @ e) <= 1e-24 * max(float(fit.baseline @ fit.baseline), 1e-300):
         return x_white, info  # an exact fit leaves no noise to model
-    choices = DETERMINISTIC_CHOICES if opts["drift_model"] == "auto" else ((),)
+    auto = opts["drift_model"] == "auto"
+    x_model = np.clip(fit.scaled_model(), fit.lower, fit.upper)
     bics: dict[str, float] = {}
-    best = math.inf
-    for candidate in choices:
-        fit.nuisance = nuisance_columns(fit.t_h, candidate)
-        x_c, part_c, crit = _select_filter(fit, x_white, opts)
-        bics["+".join(candidate) or "none"] = crit
-        if crit < best:
-            best, terms, x, part, prefilter = crit, candidate, x_c, part_c, fit.prefilter
+    bics_model: dict[str, float] = {}
+    fits: dict[str, tuple[tuple[str, ...], FloatArray, dict[str, Any], Any]] = {}
+    for terms in DETERMINISTIC_CHOICES if auto else ((),):
+        name = "+".join(terms) or "none"
+        fit.nuisance = nuisance_columns(fit.t_h, terms)
+        x, part, bics[name] = _select_filter(fit, x_white, opts)
+        fits[name] = (terms, x, part, fit.prefilter)
+        if auto:
+            bics_model[name] = _select_filter(fit, x_model, opts, free=False)[2]
+    best = min(bics, key=lambda k: min(bics[k], bics_model.get(k, math.inf)))
+    terms, x, part, prefilter = fits[best]
     fit.nuisance = nuisance_columns(fit.t_h, terms)
     fit.prefilter = prefilter
     info.update(part, deterministic=list(terms), bic=bics)
+    if auto:
+        info["bic_at_model"] = bics_model
     info.update(dict(zip(terms, fit.nuisance_coef(x).tolist(), strict=True)))
     return x, info
 
