@@ -1,0 +1,196 @@
+"""The element updaters when the residual drifts: ramps, and random walks with drift.
+
+Windows are real closed-loop runs (``monitor.study.simulate_run``, the study's own
+randomness) of a perfect model (plant = model) with a ramp disturbance, and of a
+``gain-g21`` mismatch with a LOAD random walk with drift. Each updater is forced onto
+the element a detector without a drift model flagged (g11 for a PSE ramp, g32 for a
+SLEV ramp). Without a drift term in the residual model the fit lets the element absorb
+the ramp: g11's pole 3-5 standard errors off and a hold-out "improvement" of 55-78 %.
+
+Seeds and ramp rates are drawn per run from a printed seed (``MPM_TEST_SEED=<seed>
+pytest ...`` reproduces a failure).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from monitor.config import Config
+from monitor.study import simulate_run
+from monitor.types import Updater
+from monitor.window import Window
+from plugins import closed_loop_id, sqp
+from sim.model import ModelMatrix, paper_model
+from sim.operating_point import PAPER_OPERATING_POINT
+from sim.scenario import parse_scenario
+
+UPDATERS: dict[str, Callable[..., Updater]] = {
+    "sqp": sqp.SqpUpdater,
+    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
+}
+RAMP_SEEDS = 5
+COVERAGE_WINDOWS = 6
+MATERIAL_IMPROVEMENT = 0.02
+"""A hold-out improvement above this is a claim (noise alone gives about +-0.01)."""
+# Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
+# x (3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
+ALPHA = 0.01 / 8
+
+
+def run_seed() -> int:
+    """A seed that changes per run (or ``MPM_TEST_SEED``), printed for reproduction."""
+    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
+    print(f"MPM_TEST_SEED={seed}")
+    return seed
+
+
+def drift_window(
+    config: Config,
+    disturbances: list[dict[str, Any]],
+    seed: int,
+    mismatch: list[dict[str, Any]] | None = None,
+) -> tuple[Window, ModelMatrix]:
+    """The study's mismatch-run window of a scenario with ``disturbances``, and its plant."""
+    data: dict[str, Any] = {
+        "name": "drift",
+        "duration_h": 5.0,
+        "seed": seed,
+        "noise": {"PSE": 0.0005, "LOAD": 0.0005, "SLEV": 0.05},
+        "setpoint": [{"at_h": 1.0, "LOAD": 0.50}],
+        "disturbance": disturbances,
+        "mismatch": mismatch or [],
+    }
+    scenario = parse_scenario(data, "<drift test>")
+    model = paper_model()
+    plant = scenario.plant_model(model)
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
+    traj = simulate_run(scenario, plant, model, config, streams[1], noise_scale=1.0)
+    return Window.from_trajectory(traj, model, PAPER_OPERATING_POINT), plant
+
+
+def z_scores(
+    updater: Updater, window: Window, plant: ModelMatrix, element: str
+) -> tuple[dict[str, float], dict[str, Any], float]:
+    """(estimate - truth) / se per free parameter, the row's noise model, the improvement."""
+    result = updater.update(window, [element])
+    est = result.elements[element]
+    cv = window.model.cv_names[int(element[1]) - 1]
+    z = {p: (getattr(est, p) - getattr(plant[element], p)) / est.se[p] for p in ("k", "a", "th")
+         if est.se[p] is not None}  # fmt: skip
+    return z, result.details["rows"][cv]["noise_model"], result.validation["improvement"][cv]
+
+
+RAMPS = {"pse": ("PSE", "g11"), "slev": ("SLEV", "g32")}
+
+
+@pytest.fixture(scope="module")
+def ramp_windows(config: Config) -> Callable[[str], list[tuple[Window, ModelMatrix, float]]]:
+    """``ramp_windows(kind)``: RAMP_SEEDS perfect-model windows with a ramp (cached)."""
+    rng = np.random.default_rng(run_seed())
+    cache: dict[str, list[tuple[Window, ModelMatrix, float]]] = {}
+
+    def get(kind: str) -> list[tuple[Window, ModelMatrix, float]]:
+        if kind not in cache:
+            cv, _ = RAMPS[kind]
+            out = []
+            for _ in range(RAMP_SEEDS):
+                seed, sign = int(rng.integers(1, 2**31)), float(rng.choice([-1.0, 1.0]))
+                rate = sign * (0.005 if kind == "pse" else float(rng.uniform(0.1, 0.5)))
+                dist = [{"cv": cv, "kind": "ramp", "at_h": 0.0, "size": rate}]
+                print(f"{kind} ramp: seed {seed}, rate {rate:+.4f}/h")
+                out.append((*drift_window(config, dist, seed), rate))
+            cache[kind] = out
+        return cache[kind]
+
+    return get
+
+
+@pytest.mark.parametrize("updater", list(UPDATERS))
+@pytest.mark.parametrize("kind", list(RAMPS))
+def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater, kind):
+    """The truth (the model) within 3 reported standard errors in 4 of 5 seeds per
+    parameter (5 of 5 expected; 4 tolerates one miss), no material hold-out
+    improvement, and the drift found and reported in the noise model."""
+    _, element = RAMPS[kind]
+    up = UPDATERS[updater]({})
+    inside: dict[str, int] = {}
+    for window, plant, rate in ramp_windows(kind):
+        z, noise, improvement = z_scores(up, window, plant, element)
+        print(kind, updater, {p: round(v, 2) for p, v in z.items()}, round(improvement, 4))
+        for p, v in z.items():
+            inside[p] = inside.get(p, 0) + int(abs(v) <= 3)
+        assert improvement < MATERIAL_IMPROVEMENT, (z, improvement)
+        assert noise["deterministic"] == ["level", "drift"], noise
+        assert noise["drift"] == pytest.approx(rate, rel=0.2), noise
+    assert len(inside) == (3 if element == "g11" else 1)
+    assert all(v >= RAMP_SEEDS - 1 for v in inside.values()), inside
+
+
+COVERAGE_CASES = ("pse-ramp", "load-walk-with-drift")
+
+
+@pytest.fixture(scope="module")
+def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, ModelMatrix]]]:
+    """``coverage_windows(case)``: COVERAGE_WINDOWS windows with drawn seeds and rates."""
+    rng = np.random.default_rng(run_seed())
+    cache: dict[str, list[tuple[Window, ModelMatrix]]] = {}
+
+    def get(case: str) -> list[tuple[Window, ModelMatrix]]:
+        if case not in cache:
+            out = []
+            for _ in range(COVERAGE_WINDOWS):
+                seed, sign = int(rng.integers(1, 2**31)), float(rng.choice([-1.0, 1.0]))
+                if case == "pse-ramp":  # perfect model
+                    rate, mismatch = sign * float(rng.uniform(0.002, 0.01)), None
+                    dist = [{"cv": "PSE", "kind": "ramp", "at_h": 0.0, "size": rate}]
+                else:  # gain-g21 mismatch, LOAD random walk with drift
+                    rate, mismatch = (
+                        sign * float(rng.uniform(0.005, 0.02)),
+                        [{"element": "g21", "gain": 1.5}],
+                    )
+                    dist = [
+                        {"cv": "LOAD", "kind": "ramp", "at_h": 0.0, "size": rate},
+                        {"cv": "LOAD", "kind": "random_walk", "at_h": 0.0, "size": 0.005},
+                    ]
+                print(f"{case}: seed {seed}, drift {rate:+.4f}/h")
+                out.append(drift_window(config, dist, seed, mismatch))
+            cache[case] = out
+        return cache[case]
+
+    return get
+
+
+@pytest.mark.parametrize("case", COVERAGE_CASES)
+def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case):
+    """Over windows with drawn seeds and drift rates, sum z^2 of every parameter stays
+    below the chi-square(n) quantile at ALPHA: an se too small by a factor of about 1.9
+    (a z-variance 3.6 times too large) fails. Without the drift term (the previous
+    residual model, ``drift_model = "none"``) the PSE ramp fails it."""
+    element = "g11" if case == "pse-ramp" else "g21"
+    n = COVERAGE_WINDOWS
+    limit = float(stats.chi2.ppf(1 - ALPHA, n))
+    zs: dict[tuple[str, str], list[float]] = {}
+    z_old: dict[str, list[float]] = {}
+    old = sqp.SqpUpdater({"drift_model": "none"})
+    for window, plant in coverage_windows(case):
+        for name, factory in UPDATERS.items():
+            z, _, _ = z_scores(factory({}), window, plant, element)
+            for p, v in z.items():
+                zs.setdefault((name, p), []).append(v)
+        if case == "pse-ramp":
+            for p, v in z_scores(old, window, plant, element)[0].items():
+                z_old.setdefault(p, []).append(v)
+    for key, values in zs.items():
+        print(case, key, "rms z", round(math.sqrt(float(np.mean(np.square(values)))), 2))
+        assert float(np.sum(np.square(values))) <= limit, (key, values, limit)
+    if z_old:  # the test would catch the residual model without its drift term
+        worst = max(float(np.sum(np.square(v))) for v in z_old.values())
+        assert worst > limit, z_old
