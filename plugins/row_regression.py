@@ -1,10 +1,11 @@
 """Regression of one CV's residual on element blocks, with a fitted disturbance model.
 
 Used by the ``sensitivity`` detector. Each element contributes a *block* of columns
-(its parameter sensitivities). The noise model is white measurement noise plus a
-random-walk disturbance (the ARIMA(0,1,1) a drifting plant gives), with an AR(2)
-correction on top, fitted jointly with the regression (feasible GLS); on the
-whitened data ordinary least squares with the classical covariance is valid. A
+(its parameter sensitivities). The noise model (:mod:`plugins.row_noise`: white
+measurement noise plus a random-walk disturbance, with an AR(2) correction on top,
+a level and an optional drift) is fitted jointly with the regression (feasible
+GLS); on the whitened data ordinary least squares with the classical covariance is
+valid. A
 Monte Carlo check (tests) shows the resulting tests keep their size under white
 noise, a random walk and a step disturbance, where Newey-West covariances on these
 smooth regressors did not (false-alarm rates of 7-27% at a nominal 1%).
@@ -18,15 +19,14 @@ from itertools import combinations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal, stats
+from scipy import stats
+
+from plugins.row_noise import compose, fit_ar, fit_drift, loglik, nuisance_columns, ols
 
 __all__ = ["Block", "BlockStats", "RowSelection", "select_row"]
 
 FloatArray = NDArray[np.float64]
 Filter = Callable[[FloatArray], FloatArray]
-
-THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
-"""MA coefficients tried for the drift model; 1.0 is "no drift"."""
 
 SWAP_MARGIN = 3.0
 """Log-likelihood (BIC) lead a chosen element needs over a swap for another element of
@@ -100,81 +100,6 @@ class RowSelection:
     reference: float = 0.0
 
 
-def _ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Least squares with the classical covariance ``s^2 (X'X)^-1``."""
-    solution = np.linalg.lstsq(X, e, rcond=None)
-    coef: FloatArray = np.asarray(solution[0], dtype=np.float64)
-    resid = e - X @ coef
-    dof = max(len(e) - X.shape[1], 1)
-    cov: FloatArray = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
-    return coef, cov
-
-
-def _drift_filter(theta: float) -> Filter:
-    """Innovations filter ``(1 - q^-1) / (1 - theta q^-1)`` of ARIMA(0,1,1) noise."""
-    if theta >= 1.0:
-        return lambda x: x[1:]  # no drift: the data as they are (first sample dropped)
-
-    def whiten(x: FloatArray) -> FloatArray:
-        out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], x - x[0], axis=0)[1:]
-        return out
-
-    return whiten
-
-
-def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
-    """Drift model of ``e`` given regressors ``X``: ``theta`` by concentrated likelihood.
-
-    The filter is monic and minimum phase, so the Gaussian likelihoods of the
-    whitened regressions compare directly across ``theta``.
-    """
-    best_theta, best_ll = 1.0, -np.inf
-    for theta in THETA_GRID:
-        f = _drift_filter(theta)
-        ew, Xw = f(e), f(X)
-        coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
-        rss = float(np.sum((ew - Xw @ coef) ** 2))
-        ll = -0.5 * len(ew) * np.log(max(rss, 1e-300) / len(ew))
-        if ll > best_ll:
-            best_theta, best_ll = theta, ll
-    return best_theta, _drift_filter(best_theta)
-
-
-def _ar_filter(resid: FloatArray, order: int) -> tuple[FloatArray, Filter]:
-    """AR(order) Yule-Walker fit of ``resid`` (statsmodels) and its whitening filter."""
-    from statsmodels.regression.linear_model import yule_walker
-
-    if order <= 0:
-        return np.zeros(0), lambda x: x
-    phi = yule_walker(resid, order=order, method="mle", result_object=True).rho
-    roots = np.roots(np.concatenate([[1.0], -np.asarray(phi, dtype=float)]))
-    big = np.abs(roots) > 0.999
-    roots[big] = roots[big] / np.abs(roots[big]) * 0.999
-    a = np.real(np.poly(roots))
-
-    def whiten(x: FloatArray) -> FloatArray:
-        out: FloatArray = signal.lfilter(a, [1.0], x, axis=0)[order:]
-        return out
-
-    return -a[1:], whiten
-
-
-def fit_ar(
-    e: FloatArray, X: FloatArray, order: int, iterations: int = 8
-) -> tuple[FloatArray, Filter]:
-    """Iterated Cochrane-Orcutt AR(order) noise model of the regression of ``e`` on ``X``."""
-    coef, _ = _ols(e, X)
-    phi, whiten = _ar_filter(e - X @ coef, order)
-    for _ in range(iterations):
-        coef, _ = _ols(whiten(e), whiten(X))
-        new_phi, new_whiten = _ar_filter(e - X @ coef, order)
-        settled = bool(np.allclose(new_phi, phi, atol=1e-4))
-        phi, whiten = new_phi, new_whiten
-        if settled:
-            break
-    return phi, whiten
-
-
 @dataclass(frozen=True)
 class _Fit:
     """A (relinearised) least-squares fit of one row: the state after the last step."""
@@ -186,19 +111,6 @@ class _Fit:
     cov: FloatArray
     rss: float
     n_nuisance: int
-
-
-def nuisance_columns(n: int, trend: bool) -> FloatArray:
-    """The deterministic part of the disturbance model: a level and, if wanted, a drift.
-
-    The drift column is a straight line over the window (a ramp disturbance); after
-    the random-walk filter it is a constant, so ramps and random walks with drift
-    are both covered.
-    """
-    cols = [np.ones(n)]
-    if trend:
-        cols.append(np.arange(n, dtype=np.float64) / max(n - 1, 1))
-    return np.column_stack(cols)
 
 
 def _gauss_newton(
@@ -221,7 +133,7 @@ def _gauss_newton(
     for step in range(steps):
         target = whiten(e - sum(offsets, np.zeros(len(e))))
         X = np.hstack([wn, *(whiten(c) for c in columns)])
-        coef, cov = _ols(target, X)
+        coef, cov = ols(target, X)
         rss = float(np.sum((target - X @ coef) ** 2))
         start = m
         for n, b in enumerate(blocks):
@@ -287,11 +199,6 @@ def block_stats(
     return _stats(fit, blocks, index, alpha, reference)
 
 
-def _loglik(rss: float, n: int) -> float:
-    """Concentrated Gaussian log-likelihood of a fit with residual sum of squares ``rss``."""
-    return -0.5 * n * float(np.log(max(rss, 1e-300) / n))
-
-
 def select_row(
     e: FloatArray,
     blocks: list[Block],
@@ -348,7 +255,7 @@ def select_row(
         if any(theta == other[0] for other in noise):
             continue
         ar, ar_whiten = fit_ar(drift(e_ref), drift(X_ref), int(options["ar_order"]))
-        noise.append((theta, ar, _compose(ar_whiten, drift)))
+        noise.append((theta, ar, compose(ar_whiten, drift)))
 
     order = [b.element for b in blocks]
     fits: dict[tuple[tuple[str, ...], int, int], tuple[_Fit, list[Block]]] = {}
@@ -387,7 +294,7 @@ def select_row(
     def bic(names: set[str], v: Key) -> float:
         fit, chosen = fit_of(names, v)
         n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY * v[0]
-        return _loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
+        return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
     # The drift column and the noise model are candidates too: every subset is tried
     # with each, and the best admissible (subset, drift, noise model) wins.
@@ -422,16 +329,3 @@ def select_row(
     selected = [nm for nm in order if nm in chosen_set]
     theta, ar, _ = noise[chosen_v[1]]
     return RowSelection(selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference)
-
-
-def _compose(outer: Filter, inner: Filter) -> Filter:
-    def whiten(x: FloatArray) -> FloatArray:
-        return outer(inner(x))
-
-    return whiten
-
-
-def _ll_of(e: FloatArray, X: FloatArray, f: Filter) -> float:
-    ew, Xw = f(e), f(X)
-    coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
-    return _loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))

@@ -1,0 +1,121 @@
+"""The disturbance model of one CV row's regression: random walk, AR(2), level, drift.
+
+Used by :mod:`plugins.row_regression`. The noise is white measurement noise plus a
+random-walk disturbance (the ARIMA(0,1,1) a drifting plant gives), with an AR
+correction on top; the deterministic part is a level and, when the data want it, a
+straight-line drift. Each model is a monic, minimum-phase whitening filter, so the
+Gaussian likelihoods of whitened regressions compare directly across models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+__all__ = ["THETA_GRID", "compose", "fit_ar", "fit_drift", "loglik", "nuisance_columns", "ols"]
+
+FloatArray = NDArray[np.float64]
+Filter = Callable[[FloatArray], FloatArray]
+
+THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
+"""MA coefficients tried for the drift model; 1.0 is "no drift"."""
+
+
+def ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Least squares with the classical covariance ``s^2 (X'X)^-1``."""
+    solution = np.linalg.lstsq(X, e, rcond=None)
+    coef: FloatArray = np.asarray(solution[0], dtype=np.float64)
+    resid = e - X @ coef
+    dof = max(len(e) - X.shape[1], 1)
+    cov: FloatArray = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
+    return coef, cov
+
+
+def loglik(rss: float, n: int) -> float:
+    """Concentrated Gaussian log-likelihood of a fit with residual sum of squares ``rss``."""
+    return -0.5 * n * float(np.log(max(rss, 1e-300) / n))
+
+
+def _drift_filter(theta: float) -> Filter:
+    """Innovations filter ``(1 - q^-1) / (1 - theta q^-1)`` of ARIMA(0,1,1) noise."""
+    if theta >= 1.0:
+        return lambda x: x[1:]  # no drift: the data as they are (first sample dropped)
+
+    def whiten(x: FloatArray) -> FloatArray:
+        out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], x - x[0], axis=0)[1:]
+        return out
+
+    return whiten
+
+
+def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
+    """Drift model of ``e`` given regressors ``X``: ``theta`` by concentrated likelihood."""
+    best_theta, best_ll = 1.0, -np.inf
+    for theta in THETA_GRID:
+        f = _drift_filter(theta)
+        ew, Xw = f(e), f(X)
+        coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
+        ll = loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))
+        if ll > best_ll:
+            best_theta, best_ll = theta, ll
+    return best_theta, _drift_filter(best_theta)
+
+
+def _ar_filter(resid: FloatArray, order: int) -> tuple[FloatArray, Filter]:
+    """AR(order) Yule-Walker fit of ``resid`` (statsmodels) and its whitening filter."""
+    from statsmodels.regression.linear_model import yule_walker
+
+    if order <= 0:
+        return np.zeros(0), lambda x: x
+    phi = yule_walker(resid, order=order, method="mle", result_object=True).rho
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(phi, dtype=float)]))
+    big = np.abs(roots) > 0.999
+    roots[big] = roots[big] / np.abs(roots[big]) * 0.999
+    a = np.real(np.poly(roots))
+
+    def whiten(x: FloatArray) -> FloatArray:
+        out: FloatArray = signal.lfilter(a, [1.0], x, axis=0)[order:]
+        return out
+
+    return -a[1:], whiten
+
+
+def fit_ar(
+    e: FloatArray, X: FloatArray, order: int, iterations: int = 8
+) -> tuple[FloatArray, Filter]:
+    """Iterated Cochrane-Orcutt AR(order) noise model of the regression of ``e`` on ``X``."""
+    coef, _ = ols(e, X)
+    phi, whiten = _ar_filter(e - X @ coef, order)
+    for _ in range(iterations):
+        coef, _ = ols(whiten(e), whiten(X))
+        new_phi, new_whiten = _ar_filter(e - X @ coef, order)
+        settled = bool(np.allclose(new_phi, phi, atol=1e-4))
+        phi, whiten = new_phi, new_whiten
+        if settled:
+            break
+    return phi, whiten
+
+
+def nuisance_columns(n: int, trend: bool) -> FloatArray:
+    """The deterministic part of the disturbance model: a level and, if wanted, a drift.
+
+    The drift column is a straight line over the window (a ramp disturbance); after
+    the random-walk filter it is a constant, so ramps and random walks with drift
+    are both covered.
+    """
+    cols = [np.ones(n)]
+    if trend:
+        cols.append(np.arange(n, dtype=np.float64) / max(n - 1, 1))
+    return np.column_stack(cols)
+
+
+def compose(outer: Filter, inner: Filter) -> Filter:
+    """The filter ``outer(inner(x))``."""
+
+    def whiten(x: FloatArray) -> FloatArray:
+        return outer(inner(x))
+
+    return whiten
