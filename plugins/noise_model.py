@@ -107,8 +107,13 @@ def lsq(X: FloatArray, Y: FloatArray) -> FloatArray:
     return out
 
 
-def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30) -> FloatArray:
-    """Bounded (projected) Gauss-Newton on the prefiltered sum of squares, with halving."""
+def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30, rtol: float = 0.0) -> FloatArray:
+    """Bounded (projected) Gauss-Newton on the prefiltered sum of squares, with halving.
+
+    Stops when a step moves ``x`` by less than 1e-10, or when the sum of squares falls
+    by less than ``rtol`` of itself (a looser ``rtol`` serves the noise-model search,
+    which compares log-likelihoods, not digits of the parameters).
+    """
     e, J = fit.whitened(x)
     v = float(e @ e)
     for _ in range(max_iter):
@@ -122,8 +127,9 @@ def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30) -> FloatArray:
             t /= 2
         else:
             return x
-        done = float(np.max(np.abs(xn - x), initial=0.0)) < 1e-10
-        x, e, J, v = xn, en, Jn, float(en @ en)
+        vn = float(en @ en)
+        done = float(np.max(np.abs(xn - x), initial=0.0)) < 1e-10 or v - vn <= rtol * vn
+        x, e, J, v = xn, en, Jn, vn
         if done:
             break
     return x
@@ -144,6 +150,10 @@ def _ar_bic(z: FloatArray, m: int) -> FloatArray:
             best, A = bic, np.concatenate([[1.0], -phi])
     return A
 
+
+SEARCH_RTOL = 1e-9
+"""Relative fall of the sum of squares that ends a Gauss-Newton fit in the search
+(a log-likelihood change of ``n * 1e-9``, far below one BIC unit)."""
 
 DETERMINISTIC_CHOICES: tuple[tuple[str, ...], ...] = ((), ("level",), ("level", "drift"))
 """Deterministic parts of the disturbance the data choose among (``drift_model="auto"``)."""
@@ -178,7 +188,7 @@ def _select_filter(
     ``free=False`` keeps the elements at ``x0`` (the residual alone)."""
 
     def refit(x: FloatArray) -> FloatArray:
-        return gauss_newton(fit, x) if free else x
+        return gauss_newton(fit, x, rtol=SEARCH_RTOL) if free else x
 
     one = np.ones(1)
     fit.prefilter = (one, one)
@@ -186,10 +196,10 @@ def _select_filter(
     info: dict[str, Any] = {"c": 1.0, "ar": []}
     if opts["noise_model"] == "white":
         return x_white, info, _criterion(fit, x_white, 0, free)
-    best = (math.inf, 1.0, x_white)
-    for c in C_GRID[::-1]:
+    best, x = (math.inf, 1.0, x_white), x_white
+    for c in C_GRID[::-1]:  # from white down, each fit starting from its neighbour's
         fit.prefilter = (np.array([1.0, -1.0]), np.array([1.0, -c])) if c < 1 else (one, one)
-        x = refit(x_white) if c < 1 else x_white
+        x = refit(x) if c < 1 else x_white
         crit = _criterion(fit, x, int(c < 1), free)
         if crit < best[0]:
             best = (crit, c, x)
@@ -243,6 +253,7 @@ def select_noise_model(
     terms, x, part, prefilter = fits[best]
     fit.nuisance = nuisance_columns(fit.t_h, terms)
     fit.prefilter = prefilter
+    x = gauss_newton(fit, x)  # to full precision under the chosen model
     info.update(part, deterministic=list(terms), bic=bics)
     if auto:
         info["bic_at_model"] = bics_model
