@@ -205,6 +205,8 @@ def run_update(
         e_before = window.residuals[:, row]
         x_start, noise = select_noise_model(fit, fit.x0, opts)
         outcome = estimator(fit, x_start, opts)
+        coef = fit.nuisance_coef(outcome.x).tolist()
+        noise.update(zip(noise["deterministic"], coef, strict=True))
         e_after, _ = fit.residual(outcome.x)
         se = np.sqrt(np.abs(np.diag(outcome.cov))) * np.abs([p.scale for p in fit.params])
         vals = fit.values(outcome.x)

@@ -225,7 +225,8 @@ def select_noise_model(
     could absorb is not left to them; the elements are then fitted with those terms.
     Returns the start for the estimator and the noise model's description: ``c``,
     ``ar``, ``deterministic`` (``[]``, ``["level"]`` or ``["level", "drift"]``), their
-    estimates at the start (``level`` in CV units, ``drift`` in CV units per hour) and
+    estimates (``level`` in CV units, ``drift`` in CV units per hour; at the start
+    here, at the estimate in the update result) and
     the BIC of every candidate (``bic``, elements free; ``bic_at_model``).
     """
     one = np.ones(1)

@@ -273,6 +273,13 @@ def test_truth_within_three_standard_errors_in_four_of_five_seeds(
             hits[(name, p)] = hits.get((name, p), 0) + int(inside)
     assert len(hits) == sum(3 if n == "g11" else 1 for n in CASES[scenario])
     assert all(v >= 4 for v in hits.values()), hits
+    # No level or drift where the residual is white: the data choose none (BIC charges
+    # about a 1 % chance per window of a spurious one; one of five is tolerated).
+    drifting = 0
+    for seed in SEEDS:
+        rows = update(updater, scenario, seed, 1.0)[0].details["rows"]
+        drifting += any(row["noise_model"]["deterministic"] for row in rows.values())
+    assert drifting <= 1
 
 
 # Each (updater, element, parameter) is one check; 12 in all (2 x (1 + 2 + 3)).
