@@ -1,11 +1,12 @@
 """The element updaters when the residual drifts: ramps, and random walks with drift.
 
 Windows are real closed-loop runs (``monitor.study.simulate_run``, the study's own
-randomness) of a perfect model (plant = model) with a ramp disturbance, and of a
-``gain-g21`` mismatch with a LOAD random walk with drift. Each updater is forced onto
-the element a detector without a drift model flagged (g11 for a PSE ramp, g32 for a
-SLEV ramp). Without a drift term in the residual model the fit lets the element absorb
-the ramp: g11's pole 3-5 standard errors off and a hold-out "improvement" of 55-78 %.
+randomness) of a perfect model (plant = model) with a ramp disturbance, alone and with
+a LOAD step, and of a ``gain-g21`` mismatch with a LOAD random walk with drift. Each
+updater is forced onto the element a detector without a drift model flagged (g11 for
+a PSE ramp, g32 for a SLEV ramp). Without a drift term in the residual model the fit
+lets the element absorb the ramp: g11's pole 3-5 standard errors off and a hold-out
+"improvement" of 55-78 %.
 
 Seeds and ramp rates are drawn per run from a printed seed (``MPM_TEST_SEED=<seed>
 pytest ...`` reproduces a failure).
@@ -88,7 +89,14 @@ def z_scores(
     return z, result.details["rows"][cv]["noise_model"], result.validation["improvement"][cv]
 
 
-RAMPS = {"pse": ("PSE", "g11"), "slev": ("SLEV", "g32")}
+RAMPS = {
+    "pse": ("PSE", "g11"),
+    "slev": ("SLEV", "g32"),
+    "pse+load": ("PSE", "g11"),
+    "slev+load": ("SLEV", "g32"),
+}
+"""Ramp on the CV, alone or with a LOAD step at 2 h, and the element forced."""
+LOAD_STEP = {"cv": "LOAD", "kind": "step", "at_h": 2.0, "size": 0.005}
 
 
 @pytest.fixture(scope="module")
@@ -103,8 +111,9 @@ def ramp_windows(config: Config) -> Callable[[str], list[tuple[Window, ModelMatr
             out = []
             for _ in range(RAMP_SEEDS):
                 seed, sign = int(rng.integers(1, 2**31)), float(rng.choice([-1.0, 1.0]))
-                rate = sign * (0.005 if kind == "pse" else float(rng.uniform(0.1, 0.5)))
+                rate = sign * (0.005 if cv == "PSE" else float(rng.uniform(0.1, 0.5)))
                 dist = [{"cv": cv, "kind": "ramp", "at_h": 0.0, "size": rate}]
+                dist += [LOAD_STEP] if kind.endswith("+load") else []
                 print(f"{kind} ramp: seed {seed}, rate {rate:+.4f}/h")
                 out.append((*drift_window(config, dist, seed), rate))
             cache[kind] = out
