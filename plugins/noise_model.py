@@ -136,7 +136,9 @@ def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30, rtol: float = 0
 
 
 def _ar_bic(z: FloatArray, m: int) -> FloatArray:
-    """AR polynomial ``[1, -phi_1, ...]`` of ``z`` by least squares, order <= m by BIC."""
+    """AR polynomial ``[1, -phi_1, ...]`` of ``z`` by least squares, order <= m by BIC
+    (and <= a quarter of the samples: a very short window gets fewer lags or none)."""
+    m = min(m, max((len(z) - 1) // 4, 0))
     target = z[m:]
     lagged = np.column_stack([z[m - i : len(z) - i] for i in range(1, m + 1)] or [target[:0]])
     lagged = lagged.reshape(len(target), m)

@@ -423,6 +423,17 @@ def test_rows_are_fitted_independently_and_hints_are_used(update, window, update
     assert wrong_sign.details["rows"]["PSE"]["hints_used"]["g11"] == []
 
 
+@pytest.mark.parametrize("samples", [15, 40])
+def test_a_very_short_window_gets_an_estimate_without_a_validation(window, samples):
+    """Fewer samples than the noise model's lags (the AR order is capped to a quarter
+    of what is left after the prefilter's start-up), and too few for a hold-out."""
+    w, _ = window("gain-g21", 101, 1.0)
+    result = sqp.SqpUpdater({}).update(w.slice(0, samples), ["g21"])
+    est = result.elements["g21"]
+    assert math.isfinite(est.k) and est.k * paper_model()["g21"].k > 0
+    assert result.validation["improvement"] == {}
+
+
 def test_closed_loop_id_needs_a_set_point_change(window):
     w, _ = window("no-excitation", 101, 1.0)
     result = closed_loop_id.ClosedLoopIdUpdater({}).update(w, ["g21"])
