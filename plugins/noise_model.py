@@ -36,7 +36,12 @@ ARIMA noise above; the candidates none, level, and level plus drift are each giv
 their own ``c`` and AR part, and the smallest BIC wins (one parameter per column,
 one for ``c < 1``, one per AR coefficient). Under the integrated model the drift
 column becomes a constant after differencing, so a random walk with drift is covered
-too. The columns are prefiltered like the residual and projected out of residual,
+too. A drift that starts inside the window (a ramp from 2 h) is a fourth candidate,
+a broken line: level, drift from the start, and a step there, the step being the
+drift's derivative by its start, so that the start's uncertainty reaches the
+standard errors; the start is scanned with the elements at the model and again at
+the fit (:func:`_drift_start`) and costs one more BIC parameter. The columns are
+prefiltered like the residual and projected out of residual,
 Jacobian and instruments (:meth:`plugins.row_fit.RowFit.whiten`), which is the joint
 least-squares (or IV, with the columns as their own instruments) fit of elements and
 nuisance coefficients (Frisch-Waugh-Lovell), so the standard errors account for them.
@@ -161,59 +166,114 @@ DETERMINISTIC_CHOICES: tuple[tuple[str, ...], ...] = ((), ("level",), ("level", 
 """Deterministic parts of the disturbance the data choose among (``drift_model="auto"``)."""
 
 
-def nuisance_columns(t_h: FloatArray, terms: Sequence[str]) -> FloatArray:
+LATE_DRIFT = ("level", "drift", "step")
+"""Terms of a drift that starts inside the window: the step at its start is the drift's
+derivative by the start time, so projecting it out carries the start's uncertainty
+into the elements' standard errors (it also takes a level shift there)."""
+
+DRIFT_STARTS = tuple(round(0.01 * i, 2) for i in range(5, 81))
+"""Start times tried for a drift that begins inside the window, as fractions of its
+length (0.05 to 0.8 in steps of 0.01; a drift starting later barely touches the fit)."""
+
+
+def nuisance_columns(t_h: FloatArray, terms: Sequence[str], start_h: float = 0.0) -> FloatArray:
     """The residual model's deterministic columns over a window's sample times ``t_h`` (h).
 
-    ``"level"``: a constant (CV units); ``"drift"``: the hours since the window's first
-    sample, so its coefficient is a ramp rate in CV units per hour. After the
-    integrated noise model's differencing the drift column is a constant, so a ramp
-    and a random walk with drift are both covered.
+    ``"level"``: a constant (CV units); ``"drift"``: the hours since ``start_h`` hours
+    after the window's first sample (zero before), so its coefficient is a ramp rate
+    in CV units per hour. After the integrated noise model's differencing the drift
+    column is a constant (from ``start_h``), so a ramp and a random walk with drift
+    are both covered.
     """
-    cols = {"level": np.ones(len(t_h)), "drift": np.asarray(t_h - t_h[0], dtype=np.float64)}
+    since = np.asarray(t_h - t_h[0], dtype=np.float64)
+    cols = {
+        "level": np.ones(len(t_h)),
+        "drift": np.maximum(since - start_h, 0.0),
+        "step": (since >= start_h).astype(np.float64),
+    }
     return np.column_stack([cols[t] for t in terms]) if terms else np.zeros((len(t_h), 0))
 
 
-def _criterion(fit: RowFit, x: FloatArray, n_noise: int, free: bool) -> float:
-    """BIC of the row fit at ``x``: ``n log(rss/n) + log(n)`` per parameter: the noise
-    model's, the deterministic columns and, when ``free``, the element parameters."""
-    e, _ = fit.whitened(x)
+def _bic(e: FloatArray, k: int) -> float:
+    """``n log(rss/n) + k log(n)`` of the whitened residual ``e``."""
     n = len(e)
-    k = n_noise + fit.nuisance.shape[1] + (len(fit.params) if free else 0)
     return n * math.log(max(float(e @ e) / n, 1e-300)) + k * math.log(n)
 
 
 def _select_filter(
-    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any], free: bool = True
+    fit: RowFit, x0: FloatArray, opts: Mapping[str, Any], free: bool = True, extra: int = 0
 ) -> tuple[FloatArray, dict[str, Any], float]:
     """The ARIMA part for the installed deterministic columns: ``c`` by profile
     likelihood, then the AR order by BIC; returns the start, its info and the BIC.
-    ``free=False`` keeps the elements at ``x0`` (the residual alone)."""
+
+    The BIC charges one parameter per noise-model coefficient, per deterministic
+    column, ``extra`` more (a drift's start time) and, when ``free``, the element
+    parameters; ``free=False`` keeps the elements at ``x0`` (the residual alone).
+    """
+    e0 = fit.residual(x0)[0]
 
     def refit(x: FloatArray) -> FloatArray:
         return gauss_newton(fit, x, rtol=SEARCH_RTOL) if free else x
+
+    def whitened(x: FloatArray) -> FloatArray:
+        return fit.whitened(x)[0] if free else fit.whiten(e0)
+
+    def crit(x: FloatArray, n_noise: int) -> float:
+        k = n_noise + fit.nuisance.shape[1] + extra + (len(fit.params) if free else 0)
+        return _bic(whitened(x), k)
 
     one = np.ones(1)
     fit.prefilter = (one, one)
     x_white = refit(x0)
     info: dict[str, Any] = {"c": 1.0, "ar": []}
     if opts["noise_model"] == "white":
-        return x_white, info, _criterion(fit, x_white, 0, free)
+        return x_white, info, crit(x_white, 0)
     best, x = (math.inf, 1.0, x_white), x_white
     for c in C_GRID[::-1]:  # from white down, each fit starting from its neighbour's
         fit.prefilter = (np.array([1.0, -1.0]), np.array([1.0, -c])) if c < 1 else (one, one)
         x = refit(x) if c < 1 else x_white
-        crit = _criterion(fit, x, int(c < 1), free)
-        if crit < best[0]:
-            best = (crit, c, x)
+        value = crit(x, int(c < 1))
+        if value < best[0]:
+            best = (value, c, x)
     _, c, x = best
     diff = np.array([1.0, -1.0]) if c < 1 else one
     fit.prefilter = (diff, np.array([1.0, -c]) if c < 1 else one)
-    A = _ar_bic(fit.whitened(x)[0], opts["max_ar_order"])
+    A = _ar_bic(whitened(x), opts["max_ar_order"])
     fit.prefilter = (np.convolve(A, diff), fit.prefilter[1])
     if len(A) > 1:
         x = refit(x)
     info.update(c=c, ar=[float(-v) for v in A[1:]])
-    return x, info, _criterion(fit, x, int(c < 1) + len(A) - 1, free)
+    return x, info, crit(x, int(c < 1) + len(A) - 1)
+
+
+def _drift_start(fit: RowFit, x: FloatArray, prefilter: tuple[FloatArray, FloatArray]) -> float:
+    """Start (h after the window's first sample) of a drift that begins inside the
+    window: least squares over :data:`DRIFT_STARTS`, then sample by sample around the
+    best, elements held at ``x``, under ``prefilter`` (a scan: the noise model is
+    held too)."""
+    fit.prefilter = prefilter
+    e0 = fit.residual(x)[0]
+    since = fit.t_h - fit.t_h[0]
+    span = float(since[-1])
+
+    def rss(start: float) -> float:
+        fit.nuisance = nuisance_columns(fit.t_h, LATE_DRIFT, start)
+        e = fit.whiten(e0)
+        return float(e @ e)
+
+    coarse = min((rss(f * span), f * span) for f in DRIFT_STARTS)[1]
+    step = (DRIFT_STARTS[1] - DRIFT_STARTS[0]) * span
+    near = since[(since > coarse - step) & (since < coarse + step)]
+    return min([(rss(float(t)), float(t)) for t in near] + [(rss(coarse), coarse)])[1]
+
+
+Candidate = tuple[tuple[str, ...], float]
+"""Deterministic terms and the drift's start (h after the window's first sample)."""
+
+
+def _name(candidate: Candidate) -> str:
+    terms, start = candidate
+    return ("+".join(terms) or "none") + (f"@{start:.4g}h" if start > 0 else "")
 
 
 def select_noise_model(
@@ -225,11 +285,14 @@ def select_noise_model(
     fitted two ways: with the elements free, and with the elements at the model (the
     residual alone, charged no element parameters), so that a drift the elements
     could absorb is not left to them; the elements are then fitted with those terms.
-    Returns the start for the estimator and the noise model's description: ``c``,
-    ``ar``, ``deterministic`` (``[]``, ``["level"]`` or ``["level", "drift"]``), their
-    estimates (``level`` in CV units, ``drift`` in CV units per hour; at the start
-    here, at the estimate in the update result) and
-    the BIC of every candidate (``bic``, elements free; ``bic_at_model``).
+    Candidates: none, a level, a level and a drift over the whole window, and a level
+    and a drift that starts inside the window (its start scanned with the elements
+    at the model, one more BIC parameter). Returns the start for the estimator and
+    the noise model's description: ``c``, ``ar``, ``deterministic`` (``[]``,
+    ``["level"]`` or ``["level", "drift"]``), ``drift_start_h`` (0: from the window's
+    start), their estimates (``level`` in CV units, ``drift`` in CV units per hour;
+    at the start here, at the estimate in the update result) and the BIC of every
+    candidate (``bic``, elements free; ``bic_at_model``).
     """
     one = np.ones(1)
     fit.prefilter, fit.nuisance = (one, one), nuisance_columns(fit.t_h, ())
@@ -244,20 +307,31 @@ def select_noise_model(
     x_model = np.clip(fit.scaled_model(), fit.lower, fit.upper)
     bics: dict[str, float] = {}
     bics_model: dict[str, float] = {}
-    fits: dict[str, tuple[tuple[str, ...], FloatArray, dict[str, Any], Any]] = {}
-    for terms in DETERMINISTIC_CHOICES if auto else ((),):
-        name = "+".join(terms) or "none"
-        fit.nuisance = nuisance_columns(fit.t_h, terms)
-        x, part, bics[name] = _select_filter(fit, x_white, opts)
-        fits[name] = (terms, x, part, fit.prefilter)
+    fits: dict[str, tuple[Candidate, FloatArray, dict[str, Any], Any]] = {}
+    candidates: list[Candidate] = [(t, 0.0) for t in DETERMINISTIC_CHOICES] if auto else [((), 0.0)]
+    line_filter = None
+    for i, candidate in enumerate(candidates):
+        name, extra = _name(candidate), int(candidate[1] > 0)
+        fit.nuisance = nuisance_columns(fit.t_h, *candidate)
+        x, part, bics[name] = _select_filter(fit, x_white, opts, extra=extra)
+        fits[name] = (candidate, x, part, fit.prefilter)
         if auto:
-            bics_model[name] = _select_filter(fit, x_model, opts, free=False)[2]
+            bics_model[name] = _select_filter(fit, x_model, opts, free=False, extra=extra)[2]
+            if candidate == (("level", "drift"), 0.0):
+                line_filter = fit.prefilter
+        if auto and i == len(DETERMINISTIC_CHOICES) - 1 and line_filter is not None:
+            start = _drift_start(fit, x_model, line_filter)
+            candidates.append((LATE_DRIFT, start))
+        elif auto and i == len(DETERMINISTIC_CHOICES):  # the start again, at the fit
+            start = _drift_start(fit, x, fit.prefilter)
+            if _name((LATE_DRIFT, start)) not in fits:
+                candidates.append((LATE_DRIFT, start))
     best = min(bics, key=lambda k: min(bics[k], bics_model.get(k, math.inf)))
-    terms, x, part, prefilter = fits[best]
-    fit.nuisance = nuisance_columns(fit.t_h, terms)
+    (terms, start), x, part, prefilter = fits[best]
+    fit.nuisance = nuisance_columns(fit.t_h, terms, start)
     fit.prefilter = prefilter
     x = gauss_newton(fit, x)  # to full precision under the chosen model
-    info.update(part, deterministic=list(terms), bic=bics)
+    info.update(part, deterministic=list(terms), drift_start_h=start, bic=bics)
     if auto:
         info["bic_at_model"] = bics_model
     info.update(dict(zip(terms, fit.nuisance_coef(x).tolist(), strict=True)))

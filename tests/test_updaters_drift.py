@@ -39,11 +39,12 @@ UPDATERS: dict[str, Callable[..., Updater]] = {
 }
 RAMP_SEEDS = 5
 COVERAGE_WINDOWS = 6
-MATERIAL_IMPROVEMENT = 0.02
-"""A hold-out improvement above this is a claim (noise alone gives about +-0.01)."""
+MATERIAL_IMPROVEMENT = 0.03
+"""A hold-out improvement above this is a claim (on a perfect model under a ramp the
+figure spreads over about -0.15 to +0.025 from the noise alone)."""
 # Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
-# x (3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
-ALPHA = 0.01 / 8
+# x (3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
+ALPHA = 0.01 / 14
 
 
 def run_seed() -> int:
@@ -143,7 +144,7 @@ def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater
     assert all(v >= RAMP_SEEDS - 1 for v in inside.values()), inside
 
 
-COVERAGE_CASES = ("pse-ramp", "load-walk-with-drift")
+COVERAGE_CASES = ("pse-ramp", "pse-ramp-late", "load-walk-with-drift")
 
 
 @pytest.fixture(scope="module")
@@ -157,9 +158,10 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
             out = []
             for _ in range(COVERAGE_WINDOWS):
                 seed, sign = int(rng.integers(1, 2**31)), float(rng.choice([-1.0, 1.0]))
-                if case == "pse-ramp":  # perfect model
+                if case.startswith("pse-ramp"):  # perfect model; late: starts at 0.5-3 h
                     rate, mismatch = sign * float(rng.uniform(0.002, 0.01)), None
-                    dist = [{"cv": "PSE", "kind": "ramp", "at_h": 0.0, "size": rate}]
+                    at = float(rng.uniform(0.5, 3.0)) if case.endswith("late") else 0.0
+                    dist = [{"cv": "PSE", "kind": "ramp", "at_h": at, "size": rate}]
                 else:  # gain-g21 mismatch, LOAD random walk with drift
                     rate, mismatch = (
                         sign * float(rng.uniform(0.005, 0.02)),
@@ -169,7 +171,7 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
                         {"cv": "LOAD", "kind": "ramp", "at_h": 0.0, "size": rate},
                         {"cv": "LOAD", "kind": "random_walk", "at_h": 0.0, "size": 0.005},
                     ]
-                print(f"{case}: seed {seed}, drift {rate:+.4f}/h")
+                print(f"{case}: seed {seed}, drift {rate:+.4f}/h from {dist[0]['at_h']:.2f} h")
                 out.append(drift_window(config, dist, seed, mismatch))
             cache[case] = out
         return cache[case]
@@ -180,10 +182,10 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
 @pytest.mark.parametrize("case", COVERAGE_CASES)
 def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case):
     """Over windows with drawn seeds and drift rates, sum z^2 of every parameter stays
-    below the chi-square(n) quantile at ALPHA: an se too small by a factor of about 1.9
-    (a z-variance 3.6 times too large) fails. Without the drift term (the previous
+    below the chi-square(n) quantile at ALPHA: an se too small by a factor of about 2
+    (a z-variance 3.9 times too large) fails. Without the drift term (the previous
     residual model, ``drift_model = "none"``) the PSE ramp fails it."""
-    element = "g11" if case == "pse-ramp" else "g21"
+    element = "g11" if case.startswith("pse-ramp") else "g21"
     n = COVERAGE_WINDOWS
     limit = float(stats.chi2.ppf(1 - ALPHA, n))
     zs: dict[tuple[str, str], list[float]] = {}
