@@ -15,7 +15,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-__all__ = ["THETA_GRID", "compose", "fit_ar", "fit_drift", "loglik", "nuisance_columns", "ols"]
+__all__ = [
+    "THETA_GRID",
+    "compose",
+    "fit_ar",
+    "fit_drift",
+    "loglik",
+    "nuisance_columns",
+    "ols",
+    "onset_drift_columns",
+]
 
 FloatArray = NDArray[np.float64]
 Filter = Callable[[FloatArray], FloatArray]
@@ -119,3 +128,29 @@ def compose(outer: Filter, inner: Filter) -> Filter:
         return outer(inner(x))
 
     return whiten
+
+
+ONSET_GRID = tuple(float(f) for f in np.arange(0.02, 0.95, 0.005))
+"""Onset times tried for a drift that starts inside the window (fractions of it)."""
+
+
+def onset_drift_columns(e: FloatArray) -> tuple[FloatArray, float]:
+    """A level and a ramp that starts inside the window, its onset fitted to ``e``.
+
+    A disturbance that begins to drift mid-window (a ramp from some time on) is
+    neither a level nor a straight line over the whole window. Its onset (a fraction
+    of the window, from :data:`ONSET_GRID`) is the least-squares one for ``e`` alone,
+    all onsets at once after projecting out the level: an onset fitted together with
+    the elements' columns would suit the models with elements and handicap the model
+    without them, which then lost to chance element shifts under a late ramp.
+    Returns the two columns and the onset.
+    """
+    n = len(e)
+    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+    onsets = np.asarray(ONSET_GRID)
+    H = np.maximum(t[:, None] - onsets[None, :], 0.0)
+    Hp = H - H.mean(axis=0)
+    ep = e - e.mean()
+    gain = (Hp.T @ ep) ** 2 / np.maximum(np.sum(Hp**2, axis=0), 1e-300)
+    onset = float(onsets[int(np.argmax(gain))])
+    return np.column_stack([np.ones(n), np.maximum(t - onset, 0.0)]), onset

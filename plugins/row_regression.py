@@ -21,7 +21,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from plugins.row_noise import compose, fit_ar, fit_drift, loglik, nuisance_columns, ols
+from plugins.row_noise import (
+    compose,
+    fit_ar,
+    fit_drift,
+    loglik,
+    nuisance_columns,
+    ols,
+    onset_drift_columns,
+)
 
 __all__ = ["Block", "BlockStats", "RowSelection", "select_row"]
 
@@ -36,6 +44,9 @@ DRIFT_PENALTY = 2
 """BIC parameters charged for the drift column: as many as the largest element block,
 so a drift and an element error compete as equals (a slow pole error and a ramp look
 alike over one set-point step)."""
+
+ONSET_PENALTY = 1
+"""Extra BIC parameter charged for a drift whose onset is fitted (the onset time)."""
 
 MAX_SHIFT = 1.5
 """Largest relative parameter shift the relinearised fit may reach (+150%)."""
@@ -98,6 +109,7 @@ class RowSelection:
     drift: bool = False
     ambiguous: dict[str, list[str]] = field(default_factory=dict)
     reference: float = 0.0
+    drift_onset: float | None = None
 
 
 @dataclass(frozen=True)
@@ -207,10 +219,12 @@ def select_row(
 ) -> RowSelection:
     """Which elements of one CV row explain its residual (best admissible subset).
 
-    Noise model: a level and optionally a drift (:func:`nuisance_columns`), the
-    random-walk filter and an AR part; two candidates for the filters (fitted on the
-    full row fit, and on the residual alone) and the drift column are chosen jointly
-    with the subset, by BIC.
+    Noise model: a level and optionally a drift, either a straight line over the
+    window (:func:`nuisance_columns`) or a ramp from an onset inside it
+    (:func:`onset_drift_columns`, charged one BIC parameter more), the random-walk
+    filter and an AR part; two candidates for the filters (fitted on the full row
+    fit, and on the residual alone) and the drift are chosen jointly with the
+    subset, by BIC.
 
     A subset of the row's elements is admissible when each of its elements is material
     (score ``> threshold``), significant (joint Wald test at ``1 - confidence`` divided
@@ -240,14 +254,19 @@ def select_row(
     nuisances = [nuisance_columns(n, False)]
     if use_trend:
         nuisances.append(nuisance_columns(n, True))
+    line, onset = nuisances[-1], None
+    if use_trend and options.get("onset_drift", 1):
+        late, onset = onset_drift_columns(e)
+        nuisances.append(late)
+    penalties = [0, DRIFT_PENALTY, DRIFT_PENALTY + ONSET_PENALTY][: len(nuisances)]
     # Candidate noise models: one from the full row fit (with the drift column),
     # relinearised so that a large shift's first-order misfit is not mistaken for a
     # drifting disturbance; one from the residual alone, so that a drift is not
     # mistaken for shifts of the elements. The data choose (joint BIC below).
-    full = _gauss_newton(e, blocks, ident, 5, nuisances[-1])
+    full = _gauss_newton(e, blocks, ident, 5, line)
     references = [
-        (e - sum(full.offsets, np.zeros(n)), np.hstack([nuisances[-1], *full.columns])),
-        (e, nuisances[-1]),
+        (e - sum(full.offsets, np.zeros(n)), np.hstack([line, *full.columns])),
+        (e, line),
     ]
     noise: list[tuple[float, FloatArray, Filter]] = []
     for e_ref, X_ref in references:
@@ -293,7 +312,7 @@ def select_row(
 
     def bic(names: set[str], v: Key) -> float:
         fit, chosen = fit_of(names, v)
-        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY * v[0]
+        n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
     # The drift column and the noise model are candidates too: every subset is tried
@@ -328,4 +347,7 @@ def select_row(
                 ambiguous.setdefault(x, []).append(y)
     selected = [nm for nm in order if nm in chosen_set]
     theta, ar, _ = noise[chosen_v[1]]
-    return RowSelection(selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference)
+    late_drift = onset if chosen_v[0] == 2 else None
+    return RowSelection(
+        selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference, late_drift
+    )

@@ -33,7 +33,8 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 1`` (estimate delays where the model has one), ``warmup_samples = 0`` (the study's
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
-``movement_fraction = 0.1``.
+``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
+= 0.1``.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ DEFAULTS: dict[str, float] = {
     "n_time_constants": 24,
     "drift_term": 1,
     "movement_fraction": 0.1,
+    "onset_drift": 1,
 }
 
 
@@ -239,6 +241,7 @@ def _row_figures(row: RowSelection | None, blocks: list[Block]) -> dict[str, Any
         "ar_coefficients": [float(v) for v in row.ar],
         "alpha_per_element": row.alpha,
         "drift_term": row.drift,
+        "drift_onset_fraction": row.drift_onset,
         "score_reference": row.reference,
         "ambiguous": {k: list(v) for k, v in row.ambiguous.items()},
     }

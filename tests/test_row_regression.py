@@ -2,10 +2,12 @@
 
 Synthetic residuals (independent of the plant, so nothing should be flagged) are
 regressed on the real sensitivities of a closed-loop window: white measurement noise,
-a random-walk disturbance seen through it, a step disturbance, a ramp (drift) and a
-random walk with drift. A test at 99% (Bonferroni over the row) should flag a row in
-about 1% of draws; Newey-West covariances on these smooth regressors flagged 7-27%,
-and without a drift term a PSE ramp of 0.005/h flagged g11 every time. The draws
+a random-walk disturbance seen through it, a step disturbance, a ramp (drift), a
+ramp that starts inside the window and a random walk with drift. A test at 99%
+(Bonferroni over the row) should flag a row in about 1% of draws; Newey-West
+covariances on these smooth regressors flagged 7-27%, without a drift term a PSE
+ramp of 0.005/h flagged g11 every time, and an onset fitted jointly with the
+elements flagged 9-17% of PSE rows under a late ramp. The draws
 come from a seed that changes per run and is printed (``MPM_TEST_SEED``).
 """
 
@@ -53,6 +55,13 @@ def _ramp(rng: np.random.Generator, n: int) -> np.ndarray:
     return rate * np.arange(n) * SAMPLE_TIME_H + _white(rng, n)
 
 
+def _late_ramp(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A ramp that starts inside the window (a drift setting in mid-run)."""
+    rate = rng.uniform(-0.005, 0.005)
+    onset = int(rng.uniform(0.2, 0.8) * n)
+    return rate * np.maximum(np.arange(n) - onset, 0) * SAMPLE_TIME_H + _white(rng, n)
+
+
 def _walk_and_ramp(rng: np.random.Generator, n: int) -> np.ndarray:
     return _random_walk(rng, n) + _ramp(rng, n) - _white(rng, n)
 
@@ -74,8 +83,8 @@ def window(config: Config) -> Window:
 @pytest.mark.parametrize("row", [0, 1], ids=["PSE", "LOAD"])
 @pytest.mark.parametrize(
     "noise",
-    [_white, _random_walk, _step, _ramp, _walk_and_ramp],
-    ids=["white", "walk", "step", "ramp", "walk+ramp"],
+    [_white, _random_walk, _step, _ramp, _late_ramp, _walk_and_ramp],
+    ids=["white", "walk", "step", "ramp", "late-ramp", "walk+ramp"],
 )
 def test_false_alarm_rate_is_near_nominal(
     window: Window,
@@ -102,10 +111,10 @@ def test_false_alarm_rate_is_near_nominal(
 
 def test_pooled_false_alarm_rate_is_at_most_nominal() -> None:
     """All cells together: a rise to a few percent in any of them fails here."""
-    if len(ALARMS) < 10:
-        pytest.skip("needs the ten size cells above in the same run")
+    if len(ALARMS) < 12:
+        pytest.skip("needs the twelve size cells above in the same run")
     draws = DRAWS * len(ALARMS)
-    limit = int(stats.binom.isf(1e-3, draws, 0.018)) + 1  # 1% in eight cells, 5% in two
+    limit = int(stats.binom.isf(1e-3, draws, 0.018)) + 1  # 1% in ten cells, 5% in two
     assert sum(ALARMS.values()) < limit, ALARMS
 
 
