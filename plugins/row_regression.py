@@ -48,6 +48,10 @@ alike over one set-point step)."""
 ONSET_PENALTY = 1
 """Extra BIC parameter charged for a drift whose onset is fitted (the onset time)."""
 
+CONVERGED = 1e-3
+"""Gauss-Newton stops once no relative shift moves by more than this in a step (far
+below any shift's standard error)."""
+
 MAX_SHIFT = 1.5
 """Largest relative parameter shift the relinearised fit may reach (+150%)."""
 
@@ -133,7 +137,8 @@ def _gauss_newton(
     Each step regresses ``e`` minus the blocks' exact output changes on their columns
     at the current shifts (whitened by ``whiten``) and moves the shifts; between steps
     the shifts are clipped to the allowed range and the blocks rebuilt there. Without
-    rebuildable blocks one step is the linear fit.
+    rebuildable blocks one step is the linear fit; with them, the steps stop early once
+    the shifts have settled (:data:`CONVERGED`).
     """
     shifts = [np.zeros(b.X.shape[1]) for b in blocks]
     columns = [b.X for b in blocks]
@@ -152,7 +157,7 @@ def _gauss_newton(
             width = b.X.shape[1]
             shifts[n] = shifts[n] + coef[start : start + width]
             start += width
-        if step == steps - 1:
+        if step == steps - 1 or float(np.max(np.abs(coef[m:]), initial=0.0)) < CONVERGED:
             break
         for n, b in enumerate(blocks):
             if b.rebuild is not None:
