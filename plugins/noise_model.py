@@ -1,17 +1,13 @@
-"""The residual's noise model and the HAC covariance of the element updaters.
+"""The residual's noise model of the element updaters.
 
 Split out of :mod:`plugins.element_fit` (which uses it and re-exports
-:func:`select_noise_model`, :func:`hac_covariance` and :func:`sandwich`) for both element
-updaters, :mod:`plugins.sqp` and :mod:`plugins.closed_loop_id`:
-
-* :func:`select_noise_model`: the residual's noise model; its inverse prefilters
-  residual and Jacobian (a prediction-error criterion, :func:`apply_prefilter`), see
-  below. It fits by :func:`gauss_newton` on the prefiltered sum of squares.
-* :func:`hac_covariance`: HAC long-run covariance of the estimating-equation scores
-  (Bartlett kernel, statsmodels' ``S_hac_simple``, inside VAR(1) prewhitening after
-  Andrews & Monahan 1992 and Andrews' 1991 AR(1) plug-in bandwidth, which statsmodels
-  does not offer): standard errors honest under autocorrelated residuals;
-  :func:`sandwich` wraps it in an estimator's bread.
+:func:`select_noise_model`) for both element updaters, :mod:`plugins.sqp` and
+:mod:`plugins.closed_loop_id`. :func:`select_noise_model` chooses the residual's noise
+model; its inverse prefilters residual and Jacobian (a prediction-error criterion,
+:func:`apply_prefilter`), and its deterministic columns are projected out after the
+prefilter (:meth:`plugins.row_fit.RowFit.whiten`). It fits by :func:`gauss_newton` on
+the prefiltered sum of squares. The HAC covariance of the scores, re-exported here,
+is in :mod:`plugins.hac`.
 
 Noise model (``noise_model = "auto"``). The residual at the true parameters is
 whatever the model leaves out: white measurement noise, but on a real plant also
@@ -55,7 +51,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import signal
-from statsmodels.stats.sandwich_covariance import S_hac_simple
+
+from plugins.hac import hac_covariance, sandwich
+from plugins.least_squares import lsq
 
 if TYPE_CHECKING:
     from plugins.row_fit import FloatArray, RowFit
@@ -90,26 +88,6 @@ def apply_prefilter(
     if len(a) > 1:
         out = signal.lfilter([1.0], a, out)
     return np.asarray(out.T, dtype=np.float64)
-
-
-def lsq(X: FloatArray, Y: FloatArray) -> FloatArray:
-    """Least squares ``min |X b - Y|`` by the column-scaled normal equations.
-
-    For the small, well-posed problems here (a few to a dozen columns). LAPACK's
-    SVD-based ``lstsq`` is avoided: with a threaded BLAS on a busy 2-core machine it
-    runs about a hundred times slower than this.
-    """
-    d = np.sqrt(np.einsum("ij,ij->j", X, X))
-    d[d == 0] = 1.0
-    Xs = X / d
-    G = Xs.T @ Xs
-    rhs = Xs.T @ Y
-    try:
-        b = np.linalg.solve(G + 1e-13 * np.eye(len(d)), rhs)
-    except np.linalg.LinAlgError:
-        b = np.linalg.pinv(G) @ rhs
-    out: FloatArray = b / (d if b.ndim == 1 else d[:, None])
-    return out
 
 
 def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30, rtol: float = 0.0) -> FloatArray:
@@ -336,61 +314,3 @@ def select_noise_model(
         info["bic_at_model"] = bics_model
     info.update(dict(zip(terms, fit.nuisance_coef(x).tolist(), strict=True)))
     return x, info
-
-
-def _andrews_lags(eta: FloatArray) -> int:
-    """Andrews (1991) AR(1) plug-in bandwidth of the Bartlett kernel, samples."""
-    num = den = 0.0
-    for col in eta.T:
-        x0, x1 = col[:-1], col[1:]
-        rho = float(np.clip(x0 @ x1 / max(float(x0 @ x0), 1e-300), -0.97, 0.97))
-        s2 = float(np.mean((x1 - rho * x0) ** 2))
-        num += 4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
-        den += s2**2 / (1 - rho) ** 4
-    alpha = num / den if den > 0 else 0.0
-    return int(min(1.1447 * (alpha * len(eta)) ** (1 / 3), len(eta) // 4))
-
-
-def hac_covariance(
-    scores: FloatArray, lags: int | str = "auto", prewhiten: bool = True
-) -> tuple[FloatArray, int]:
-    """Long-run covariance ``sum_t sum_s g_t g_s^T`` of the scores ``g`` (N, p).
-
-    Bartlett (Newey-West) kernel on VAR(1)-prewhitened scores, recoloured (Andrews &
-    Monahan 1992); ``lags="auto"`` is Andrews' AR(1) plug-in bandwidth. ``lags=0,
-    prewhiten=False`` gives White's heteroskedasticity-only estimate.
-
-    Returns
-    -------
-    S : (p, p) covariance (a sum, not a mean, over samples).
-    lags : the bandwidth used, samples.
-    """
-    g = scores - scores.mean(axis=0)
-    p = g.shape[1]
-    A = np.zeros((p, p))
-    eta = g
-    if prewhiten and len(g) > 2 * p + 2:
-        A = lsq(g[:-1], g[1:])  # g_t = g_{t-1} A + eta_t
-        radius = float(max(abs(np.linalg.eigvals(A))))
-        if radius > 0.97:  # keep the recolouring finite
-            A *= 0.97 / radius
-        eta = g[1:] - g[:-1] @ A
-    L = _andrews_lags(eta) if lags == "auto" else int(lags)
-    # The Bartlett-kernel sum is statsmodels'; the prewhitening and the plug-in
-    # bandwidth around it are not offered there.
-    S = np.asarray(S_hac_simple(eta, nlags=L), dtype=np.float64)
-    S *= len(g) / max(len(eta) - p, 1)
-    B = np.linalg.inv(np.eye(p) - A.T)
-    return B @ S @ B.T, L
-
-
-def sandwich(
-    bread: FloatArray, scores: FloatArray, opts: Mapping[str, Any]
-) -> tuple[FloatArray, int]:
-    """``bread^-1 S bread^-T`` with ``S`` the HAC covariance of ``scores``; inf if singular."""
-    S, lags = hac_covariance(scores, opts["hac_lags"], opts["prewhiten"])
-    try:
-        Bi = np.linalg.inv(bread)
-    except np.linalg.LinAlgError:
-        return np.full_like(bread, np.inf), lags
-    return Bi @ S @ Bi.T, lags
