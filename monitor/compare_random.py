@@ -48,6 +48,7 @@ class RandomRecord:
     errors: dict[str, str] = field(default_factory=dict)
     detection_s: dict[str, float] = field(default_factory=dict)
     verdicts: dict[str, dict[str, str]] = field(default_factory=dict)  # of the true elements
+    reasons: dict[str, dict[str, str]] = field(default_factory=dict)  # why, where said
 
     @property
     def nominal(self) -> bool:
@@ -120,13 +121,14 @@ def _run_one(task: tuple[int, str]) -> RandomRecord:
     excitation = _WORKER["check"].check(window)
     mvs = model.mv_names
     excited = {e: excitation.mv_ok(mvs[element_index(e)[1]]) for e in truth}
-    flagged, insufficient, errors, seconds, verdicts = {}, {}, {}, {}, {}
+    flagged, insufficient, errors, seconds, verdicts, reasons = {}, {}, {}, {}, {}, {}
     for name, det in _WORKER["detectors"].items():
         t0 = time.perf_counter()
         try:
             result = det.detect(window, excitation)
             flagged[name] = tuple(result.flagged)
             verdicts[name] = {e: result.elements[e].verdict for e in truth}
+            reasons[name] = {e: _reason(result.elements[e]) for e in truth}
             insufficient[name] = any(
                 v.verdict == "insufficient_excitation" for v in result.elements.values()
             )
@@ -135,8 +137,47 @@ def _run_one(task: tuple[int, str]) -> RandomRecord:
         seconds[name] = time.perf_counter() - t0
     material = _true_materiality(window, plant, truth)
     return RandomRecord(
-        index, path, truth, material, excited, flagged, insufficient, errors, seconds, verdicts
-    )
+        index, path, truth, material, excited, flagged, insufficient, errors, seconds, verdicts,
+        reasons,
+    )  # fmt: skip
+
+
+def _reason(verdict: Any) -> str:
+    """Why a true element got its verdict: the detector's reason, else its bound."""
+    reason = str(verdict.details.get("reason", ""))
+    b, t = verdict.bound, verdict.threshold
+    if not reason and verdict.verdict == "inconclusive" and b is not None and t is not None:
+        reason = f"bound {b:.3g} above threshold {t:.3g}" if b > t else ""
+    return reason
+
+
+MISS_CAUSES = {
+    "extra": "flags an element that is not mismatched",
+    "ok": "calls a mismatched element ok",
+    "rival": "another element of the row fits the data as well",
+    "bound": "the window could not show a material error (bound above threshold)",
+    "other": "another reason (see the verdicts)",
+}
+"""Why a material, excited draw was missed, in the order they are checked."""
+
+
+def miss_cause(record: RandomRecord, detector: str) -> str:
+    """The key in :data:`MISS_CAUSES` of a miss of ``detector`` on ``record``."""
+    if set(record.flagged[detector]) - set(record.truth):
+        return "extra"
+    missed = [e for e in record.truth if e not in record.flagged[detector]]
+    verdicts = record.verdicts.get(detector, {})
+    reasons = record.reasons.get(detector, {})
+    if any(verdicts.get(e) == "ok" for e in missed):
+        return "ok"
+    if any(reasons.get(e, "").startswith("fits about as well") for e in missed):
+        return "rival"
+    if any(
+        reasons.get(e, "").startswith(("a material error could not be seen", "bound "))
+        for e in missed
+    ):
+        return "bound"
+    return "other"
 
 
 def _rate(num: int, den: int) -> str:
@@ -163,10 +204,13 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
                 "truth": list(r.truth),
                 "flagged": list(r.flagged[d]),
                 "verdicts": r.verdicts.get(d, {}),
+                "reasons": r.reasons.get(d, {}),
+                "cause": miss_cause(r, d),
             }
             for r in target
             if not r.exact(d)
         ]
+        causes = {k: sum(m["cause"] == k for m in misses) for k in MISS_CAUSES}
         times = [r.detection_s[d] for r in records if d in r.detection_s]
         per_element = {
             e: {
@@ -197,6 +241,7 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             "errors": sum(d in r.errors for r in records),
             "detection_s_median": float(np.median(times)) if times else None,
             "misses": misses,
+            "miss_causes": causes,
         }
     return out
 
@@ -245,11 +290,16 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     for d in dets:
         misses = summary[d]["misses"]
         if misses:
-            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}):"]
+            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}): "
+                      + "; ".join(f"{MISS_CAUSES[k]} {n}"
+                                  for k, n in summary[d]["miss_causes"].items() if n)]  # fmt: skip
             lines += [
                 f"- `{Path(m['file']).name}`: truth {', '.join(m['truth'])}; flagged "
                 f"{', '.join(m['flagged']) or 'nothing'}; "
-                + ", ".join(f"{e} {v}" for e, v in m["verdicts"].items())
+                + ", ".join(
+                    f"{e} {v}" + (f" ({m['reasons'][e]})" if m["reasons"].get(e) else "")
+                    for e, v in m["verdicts"].items()
+                )
                 for m in misses[:20]
             ]
             if len(misses) > 20:

@@ -66,6 +66,12 @@ def test_rates_agree_with_the_records(benchmark) -> None:
         tp, pos = s["recall"]
         assert pos == sum(len(r.truth) for r in records) and 0 <= tp <= pos
         assert len(s["misses"]) == meta["target"] - s["exact_material_excited"][0]
+        assert sum(s["miss_causes"].values()) == len(s["misses"])
+        for m in s["misses"]:
+            extra = set(m["flagged"]) - set(m["truth"])
+            assert (m["cause"] == "extra") == bool(extra)
+            if m["cause"] == "ok":
+                assert "ok" in m["verdicts"].values()
         per = s["per_element"].values()
         assert sum(p["recall"][0] for p in per) == tp and sum(p["recall"][1] for p in per) == pos
         assert [sum(p["false_positive"][i] for p in per) for i in (0, 1)] == list(
