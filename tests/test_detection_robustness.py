@@ -1,7 +1,8 @@
 """The default detector on cases nobody tuned it for: drifts, and windows that end early.
 
-* Perfect model (plant = model) with a ramp disturbance, alone and with a LOAD step:
-  over seeds 101-105 nothing may be flagged and nothing proposed; on 20 more windows
+* Perfect model (plant = model) with a ramp disturbance, alone and with a LOAD step,
+  and with a ramp that starts mid-run: over seeds 101-105 nothing may be flagged and
+  nothing proposed; on 20 more windows
   whose ramp rates and seeds are drawn from a seed that changes per run (printed, so a
   failure reproduces: ``MPM_TEST_SEED=<seed> pytest ...``), alarms stay within what
   the tests' 1% level allows.
@@ -44,9 +45,11 @@ def analysis(config: Config) -> Analysis:
     return build_analysis(config.analysis)
 
 
-def _drift_scenario(kind: str, rate: float, seed: int) -> Scenario:
-    cv = {"pse": "PSE", "slev": "SLEV"}[kind.split("+")[0]]
-    disturbances: list[dict[str, object]] = [{"cv": cv, "kind": "ramp", "at_h": 0.0, "size": rate}]
+def _drift_scenario(kind: str, rate: float, seed: int, onset_h: float = 0.0) -> Scenario:
+    cv = {"pse": "PSE", "slev": "SLEV", "load": "LOAD"}[kind.split("+")[0]]
+    disturbances: list[dict[str, object]] = [
+        {"cv": cv, "kind": "ramp", "at_h": onset_h, "size": rate}
+    ]
     if kind.endswith("+load"):
         disturbances.append({"cv": "LOAD", "kind": "step", "at_h": 2.0, "size": 0.005})
     data = {
@@ -75,11 +78,11 @@ def _drift_rate(kind: str, slev_rate: float, sign: float) -> float:
 
 
 def _drift_detection(
-    config: Config, analysis: Analysis, kind: str, rate: float, seed: int
+    config: Config, analysis: Analysis, kind: str, rate: float, seed: int, onset_h: float = 0.0
 ) -> list[str]:
     """Flagged elements of a perfect model under the drift; asserts no proposal."""
     model = paper_model()
-    scenario = _drift_scenario(kind, rate, seed)
+    scenario = _drift_scenario(kind, rate, seed, onset_h)
     traj = simulate_run(scenario, model, model, config, run_streams(seed)[1])
     window = Window.from_trajectory(traj, model, OP)
     detection = analysis.detect(window)
@@ -97,6 +100,24 @@ def test_a_perfect_model_under_drift_flags_and_proposes_nothing(
         rate = _drift_rate(kind, slev_rate, 1.0 if seed % 2 else -1.0)
         flagged = _drift_detection(config, analysis, kind, rate, seed)
         assert flagged == [], (kind, rate, seed, flagged)
+
+
+LATE_RATES = {"pse": 0.005, "load": 0.003, "slev": 0.3}  # CV units per hour
+
+
+@pytest.mark.parametrize("kind", sorted(LATE_RATES))
+def test_a_perfect_model_under_a_late_ramp_flags_and_proposes_nothing(
+    config: Config, analysis: Analysis, kind: str
+) -> None:
+    """Ramps that start 0.5-2.5 h after the set-point move (a drift setting in mid-run).
+
+    Without the late-ramp drift candidate a PSE ramp from 1.5 h flagged g12.
+    """
+    for seed in SEEDS:
+        onset_h = 1.5 + 0.5 * (seed - SEEDS[0])
+        rate = LATE_RATES[kind] * (1.0 if seed % 2 else -1.0)
+        flagged = _drift_detection(config, analysis, kind, rate, seed, onset_h)
+        assert flagged == [], (kind, rate, onset_h, seed, flagged)
 
 
 def test_random_drifts_raise_no_more_alarms_than_the_tests_level(
