@@ -5,8 +5,9 @@ residual of CV ``j`` is, to first order, ``e_j = sum_i sum_p S_jip dp_ji + v_j``
 ``S_jip`` is the sensitivity of element ``g_ji``'s output to parameter ``p`` (relative
 gain ``dk/k``, relative pole ``da/a``, delay ``dth`` relative to ``th``), ``v_j`` the
 noise and disturbances. Each CV row is one regression (:mod:`plugins.row_regression`):
-a random-walk-plus-noise disturbance model fitted with it (GLS), then forward and
-backward selection of the elements whose shift is both material and significant.
+a random-walk-plus-noise disturbance model with an optional drift fitted with it
+(GLS), and the best (BIC) subset of the row's elements whose shifts are all material
+and significant.
 
 Why measured MVs drive the sensitivities: the regressors at time t depend on MVs up
 to ``t - 1 - d`` only, so once the residual is whitened to innovations they are
