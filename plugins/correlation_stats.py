@@ -40,7 +40,8 @@ from monitor.types import Curve, ElementVerdict
 __all__ = [
     "Z99", "autocorrelation", "bartlett_bound", "choice", "correlation_verdict",
     "insufficient_verdict", "is_negligible", "lag_range", "lagged_correlation", "lowpass",
-    "number", "partial_out", "read_options", "ridge_solve", "whitening_filter",
+    "number", "orthonormal_basis", "partial_out", "random_phases", "read_options",
+    "ridge_solve", "surrogate_bound", "whitening_filter",
 ]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
@@ -192,16 +193,24 @@ def correlation_verdict(
     *,
     bartlett_max_lag: int | None = None,
     details: Mapping[str, Any] | None = None,
+    null_bound: float | None = None,
+    level: float = 0.99,
 ) -> ElementVerdict:
     """Score, bound and verdict of one element from its residual side ``x`` and MV side ``y``.
 
-    ``score`` is the largest ``|rho_xy(k)|`` over ``lags``, ``bound`` the 99 % bound at
-    that lag; "mismatch" when the score exceeds both ``threshold`` and ``bound``, "ok"
-    when not and the bound is below the threshold (the window could have shown a
-    material correlation), else "inconclusive".
+    ``score`` is the largest ``|rho_xy(k)|`` over ``lags``, ``bound`` the Bartlett bound
+    at ``level`` (two-sided) at that lag, or ``null_bound`` (one value for all lags, a
+    bound on the largest correlation, e.g. :func:`surrogate_bound`); "mismatch" when the
+    score exceeds both ``threshold`` and ``bound``, "ok" when not and the bound is below
+    the threshold (the window could have shown a material correlation), else
+    "inconclusive".
     """
     values = lagged_correlation(x, y, lags)
-    bound = bartlett_bound(x, y, lags, max_lag=bartlett_max_lag)
+    if null_bound is None:
+        z = float(stats.norm.isf((1.0 - level) / 2.0))
+        bound = bartlett_bound(x, y, lags, max_lag=bartlett_max_lag, z=z)
+    else:
+        bound = np.full(len(values), min(null_bound, 1.0))
     at = int(np.argmax(np.abs(values)))
     score, b = float(abs(values[at])), float(bound[at])
     flagged = score > threshold and score > b
@@ -235,3 +244,85 @@ def ridge_solve(phi: FloatArray, y: FloatArray, ridge: float = 1e-10) -> FloatAr
     gram[np.diag_indices_from(gram)] += ridge * max(float(np.trace(gram)), 1e-300)
     out: FloatArray = np.asarray(np.linalg.solve(gram, phi.T @ y), dtype=np.float64)
     return out
+
+
+def orthonormal_basis(columns: FloatArray | None, n: int) -> FloatArray:
+    """(n, q) orthonormal basis of a constant and ``columns`` (rank-revealing QR)."""
+    z = np.ones((n, 1)) if columns is None else np.column_stack([np.ones(n), columns])
+    norm = np.linalg.norm(z, axis=0)
+    z = z[:, norm > 0.0] / norm[norm > 0.0]
+    q, r = np.linalg.qr(z)
+    d = np.abs(np.diag(r))
+    out: FloatArray = q[:, d > 1e-8 * max(float(d.max()), 1e-300)]
+    return out
+
+
+def random_phases(n: int, draws: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+    """``cos`` and ``sin`` of (draws, n // 2 + 1) uniform random phases, for
+    :func:`surrogate_bound` (the Nyquist term of an even ``n`` is real)."""
+    phases = rng.uniform(0.0, 2.0 * np.pi, size=(draws, n // 2 + 1))
+    if n % 2 == 0:
+        phases[:, -1] = np.round(phases[:, -1] / np.pi) * np.pi
+    return np.cos(phases), np.sin(phases)
+
+
+def surrogate_bound(
+    noise: FloatArray,
+    y: FloatArray,
+    lags: Sequence[int],
+    basis: FloatArray,
+    phases: tuple[FloatArray, FloatArray],
+    *,
+    level: float = 0.999,
+) -> float:
+    """``level`` quantile of ``max_k |rho|`` between ``y`` and phase-randomised copies of ``noise``.
+
+    Parameters
+    ----------
+    noise : (N,) the series whose periodogram the copies keep (residual side).
+    y : (N,) the MV side, already partialled.
+    lags : lags ``k`` in samples (as :func:`lagged_correlation`).
+    basis : (N, q) orthonormal columns projected off every copy, as the residual side
+        was (:func:`orthonormal_basis`; include the constant).
+    phases : ``cos`` and ``sin`` of (draws, N // 2 + 1) independent uniform phases, one
+        row per copy (:func:`random_phases`; shareable between calls).
+    level : the quantile returned.
+
+    Each copy ``s`` has ``noise``'s periodogram and independent uniform phases (the
+    surrogate test of Ebisuzaki 1997 for correlations of serially correlated series).
+    Nothing is simulated in the time domain: ``s`` enters only through inner products
+    with fixed vectors, which Parseval's relation evaluates on the random phases, and
+    ``|s|`` is the same for every copy; frequencies where the fixed vectors have no
+    energy (the tail above the last bin holding ``1e-9`` of a column's) are skipped.
+    """
+    n = len(noise)
+    yc = _centred(y)
+    k = np.asarray(lags, dtype=int)
+    shifted = np.zeros((n, len(k)))
+    for c, lag in enumerate(k):  # y(t - k) over the overlap, zero outside
+        if lag >= 0:
+            shifted[lag:, c] = yc[: n - lag]
+        else:
+            shifted[:lag, c] = yc[-lag:]
+    projected = shifted - basis @ (basis.T @ shifted)  # numerator: s' P y_k
+    u, sv, vt = np.linalg.svd(projected, full_matrices=False)
+    keep = sv > 1e-4 * max(float(sv[0]), 1e-300) if sv.size else sv > 0
+    fixed = np.column_stack([u[:, keep], basis])
+    spec = np.fft.rfft(_centred(noise))
+    amp = np.abs(spec)
+    amp[0] = 0.0
+    weight = np.full(len(amp), 2.0)
+    weight[0] = 1.0
+    if n % 2 == 0:
+        weight[-1] = 1.0
+    m = np.fft.rfft(fixed, axis=0) * (weight * amp / n)[:, None]
+    power = np.abs(m) ** 2
+    big = np.flatnonzero(np.any(power > 1e-9 * power.sum(axis=0).clip(1e-300), axis=1))
+    cut = int(big[-1]) + 1 if big.size else 1
+    cos, sin = phases
+    inner = cos[:, :cut] @ m.real[:cut] + sin[:, :cut] @ m.imag[:cut]  # s' fixed, per copy
+    r = int(np.count_nonzero(keep))
+    num = inner[:, :r] @ (sv[keep, None] * vt[keep])
+    norm2 = float(weight @ amp**2) / n - np.einsum("ij,ij->i", inner[:, r:], inner[:, r:])
+    peak = np.max(np.abs(num), axis=1) / np.sqrt(np.maximum(norm2, 1e-300) * float(yc @ yc))
+    return float(np.quantile(peak, level))

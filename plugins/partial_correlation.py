@@ -1,79 +1,54 @@
-"""Detector ``partial_correlation``: the paper's partial correlation test and its variants.
+"""Detector ``partial_correlation``: the paper's partial correlation test and a variant.
 
 For CV ``j`` and MV ``i`` (element ``gji``) it correlates what is left of the residual
 ``e_j = y_j - yhat_j`` with what is left of MV ``i``'s set-point-driven component once
-both are purged of the other MVs' set-point-driven components. Two ways to purge them
-(option ``partialling``):
+both are purged of the other MVs' set-point-driven components; score
+``max_k |rho(eps_e(t), eps_u(t-k))|`` over causal lags, flagged above ``threshold``
+(0.4) and above the significance bound. Two ways to purge (option ``partialling``):
 
-``"oe"`` -- the paper's method, literally (Olivier and Craig 2013, section 4 and
-    appendix A; Badwe et al. 2009): ``eps_u_i = u_i^r - G_ui(q) u~^r`` and
-    ``eps_e_j = e_j - G_ej(q) u~^r``, ``u~^r`` the ``u^r`` of the MVs other than ``i``,
-    ``G`` output-error models with ``nb = nf = 3`` (``B = b1 + b2 q^-1 + b3 q^-2``,
-    ``F = 1 + f1 q^-1 + f2 q^-2 + f3 q^-3``) and ``nk = 1``, one ``B/F`` per input
-    (separate denominators, as the paper's Table A.1), fitted as in
-    as in :mod:`plugins.oe_fit`. Score: ``max_k |rho(eps_e_j(t), eps_u_i(t-k))|``.
-    **Ill-posed on one set-point step**: all ``u^r`` are then
-    filtered copies of that step, and a two-input OE of order 3 reproduces ``e_j``'s
-    set-point-driven part from the other MVs down to the noise (``e_LOAD`` fits to its
-    noise level on ``tau-g21-g23``), so nothing is left to correlate and no bundled
-    mismatch is found. The figures say so (``ur_condition_number``, per element
-    ``unique_fraction`` = ``var(eps_u_i) / var(u_i^r)``, the OE fits' ``fit_percent``).
-``"model"`` (default) -- a variant, not the paper's method. The MV side is MV ``i``'s
-    set-point-driven component seen through the controller's own element, ``x_ji = ghat_ji u_i^r``:
-    the direction in which a gain error of ``gji`` moves ``e_j``. The partialling
-    models are the row's other elements with free coefficients on their gain, pole
-    and delay sensitivities (``ghat_jl u_l^r``, ``a d/da`` and ``d/dth`` of it, by
-    central differences of the exact discretisation): an OE model whose dynamics are
-    the controller model's, 1 to 3 free parameters per other MV instead of 6, which
-    cannot re-create MV ``i``'s contribution from the others' the way a free order-3
-    OE does. ``eps_x_ji`` and ``eps_e_ji`` are ``x_ji`` and ``e_j`` minus their
-    least-squares fit on those regressors (and a constant). Pole sensitivities are
-    left out for near-integrators (``a`` times the window below 0.1: the pole is not
-    identifiable from hours of data), delay ones where ``th = 0``.
-    Score: ``max_k |rho(eps_e_ji(t), eps_x_ji(t-k))|``; ``details.gain_error_rel`` is
-    the lag-0 partial regression coefficient, an estimate of ``k_true / k - 1``.
+``"oe"`` -- the paper's construction (Olivier and Craig 2013, eq. 24-27; Badwe et al.
+    2009): ``eps_u_i = u_i^r - G_ui(q) u~^r`` and ``eps_e_j = e_j - G_ej(q) u~^r``,
+    ``u~^r`` the ``u^r`` of the other MVs, ``G`` output-error models ``nb = nf = 3``,
+    ``nk = 1``, one ``B/F`` per input (:mod:`plugins.oe_fit`). On one set-point step
+    every ``u^r`` is a filtered copy of that step and the OE models reproduce the
+    residual's set-point-driven part from the other MVs, so little is left to
+    correlate (``ur_condition_number``, ``unique_fraction``, ``oe_fit_percent`` show it).
+``"model"`` (default) -- a variant, not the paper's method. The MV side is
+    ``x_ji = ghat_ji u_i^r`` (MV ``i``'s set-point-driven component through the
+    controller's own element: the direction a gain error of ``gji`` moves ``e_j``);
+    both sides are purged by least squares of the row's other elements' gain, pole and
+    delay sensitivities (1-3 free coefficients per other MV; pole ones left out for
+    near-integrators, delay ones where ``th = 0``) and of a **drift**: a level, a
+    straight line (``drift_degree = 1``) and hinges ``max(t - t_k, 0)`` at every
+    ``drift_knots_h = 1`` h (a drift whose slope may change every hour: ramps that
+    start mid-window, the slow part of random walks), after a 0.05 h low-pass of both
+    sides (``prefilter_h``). ``details.gain_error_rel`` is the lag-0 partial regression
+    coefficient, an estimate of ``k_true / k - 1``.
 
-Pinned defaults:
+**Bound** (``bound = "surrogate"``, both variants): the ``null_level = 0.999`` quantile
+of the score under ``H0`` (residual side independent of the MV side), from
+``null_draws = 2000`` phase-randomised copies of the purged residual side (same
+periodogram, random phases: coloured noise, steps and drifts keep their spectrum),
+each purged like the residual side and correlated with the MV side over the same lags
+(:func:`plugins.correlation_stats.surrogate_bound`); the phases are drawn from a
+generator seeded by the window's data, so a window always gets the same verdict. It
+is the bound on the largest correlation over all lags (not lag by lag), at most 1.
+``bound = "bartlett"`` is the earlier lag-by-lag 99 % bound for stationary series.
 
-* analysis window: the whole window (``warmup_samples = 0``: a window carries the
-  model's state at its first sample, so its residual needs no warm-up). A warm-up,
-  if set, is dropped after ``u^r``, the residual and the OE/model outputs have been
-  computed on the whole window, so a set-point change inside it still counts;
-* ``u^r``: :func:`plugins.setpoint_driven.project_on_setpoints` with its defaults;
-* lags: ``lags = [1, 60]`` samples (10 s to 10 min); lag 0 is never used, since the
-  MPC computes ``u[k]`` from ``y[k]``; 60 covers the largest model
-  delay (23 samples, g12) with room;
-* ``prefilter_h``: residual and MV side both pass the same first-order low-pass
-  ``(1 - p) / (1 - p q^-1)``, ``p = exp(-T / tau)``; default ``tau = 0.05 h``
-  (18 samples) for ``"model"`` and none (the paper's) for ``"oe"``. It passes the
-  set-point-driven content (the LOAD step settles over about an hour) and cuts the
-  white measurement noise's variance about 36-fold, so that a correlation coefficient
-  measures the mismatch against in-band noise, which is what a fixed 0.4 threshold
-  presumes; the bound accounts for the autocorrelation it adds. Without it the
-  bundled noise (0.05 % on LOAD) holds every partial correlation under 0.4;
-* bound: Bartlett's formula, ``M = N // 2`` (:mod:`plugins.correlation_stats`);
-* ``threshold = 0.4``; flagged when the score exceeds both threshold and bound;
-* ``sensitivities = ["gain", "pole", "delay"]`` (``"model"``); ``oe_nb = 3``,
-  ``oe_nf = 3``, ``oe_nk = 1`` (MATLAB's default ``nk``; the paper does not state
-  it), ``oe_max_nfev = 40`` (``"oe"``).
-
-An element whose MV failed the excitation check, or whose MV side is zero or wholly
-explained by the other MVs, is "insufficient_excitation". A residual that is zero to
-rounding (plant = model, no noise) scores 0.
-
-Figures: ``ur_condition_number`` (of the column-normalised, mean-removed ``u^r``),
-``ur_explained``, per element ``unique_fraction`` (the share of the MV side's variance
-the partialling leaves: ``var(eps_x_ji) / var(x_ji)``, or ``var(eps_u_i) /
-var(u_i^r)`` for ``"oe"``) and ``collinear_elements`` (unique fraction under 1 %).
-Limitation they expose: with one LOAD step the LOAD-row contributions of CFF and SFW
-correlate at -0.9998 (unique fraction about 3e-4), so only a large error separates
-g21 from g23 (``gain-g21``, +50 %: flagged on seeds 101-105); the -23 % of
-``tau-g21-g23`` is below what these windows can localise within the row.
+Other pinned defaults: the whole window (``warmup_samples = 0``); ``u^r`` from
+:func:`plugins.setpoint_driven.project_on_setpoints`; ``lags = [1, 60]`` samples (lag 0
+carries the MPC's feedback; 60 covers the largest delay, 23 samples); ``oe_max_nfev =
+40``. An element whose MV failed the excitation check, or whose MV side is zero or
+wholly explained by the others, is "insufficient_excitation"; a residual that is zero
+to rounding scores 0. Figures: ``ur_condition_number``, ``ur_explained``, per element
+``unique_fraction`` (``var(eps_u) / var(MV side)``) and ``collinear_elements`` (under
+1 %).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import hashlib
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -90,8 +65,11 @@ from plugins.correlation_stats import (
     lag_range,
     lowpass,
     number,
+    orthonormal_basis,
     partial_out,
+    random_phases,
     read_options,
+    surrogate_bound,
 )
 from plugins.oe_fit import fit_oe
 from plugins.setpoint_driven import project_on_setpoints
@@ -104,6 +82,8 @@ FloatArray = NDArray[np.float64]
 
 SENSITIVITIES = ("gain", "pole", "delay")
 MODEL_PREFILTER_H = 0.05
+MODEL_DRIFT = (1, 1.0)
+"""The ``"model"`` variant's drift: degree of the polynomial and hinge spacing, h."""
 COLLINEAR = 0.01
 """Unique fraction under which an element is listed in ``figures.collinear_elements``."""
 
@@ -124,6 +104,11 @@ CHECKS: dict[str, tuple[Any, Any]] = {
     "sensitivities": (SENSITIVITIES, _sensitivity_list),
     "bartlett_max_lag": (None, number(1, integer=True, optional=True)),
     "warmup_samples": (0, number(0, integer=True)),
+    "drift_degree": (None, number(0, 6, integer=True, optional=True)),
+    "drift_knots_h": (None, number(0.0, 24.0, optional=True)),
+    "bound": ("bartlett", choice("bartlett", "surrogate")),
+    "bound_level": (0.999, number(0.5, 0.9999)),
+    "null_draws": (2000, number(100, 100_000, integer=True)),
     "oe_nb": (3, number(1, 10, integer=True)),
     "oe_nf": (3, number(1, 10, integer=True)),
     "oe_nk": (1, number(0, 100, integer=True)),
@@ -195,11 +180,16 @@ class PartialCorrelation:
         if tau is None:
             tau = MODEL_PREFILTER_H if self.options["partialling"] == "model" else 0.0
         self.prefilter_h: float = tau
+        model = self.options["partialling"] == "model"
+        degree, knots = self.options["drift_degree"], self.options["drift_knots_h"]
+        self.drift_degree: int = (MODEL_DRIFT[0] if model else 0) if degree is None else degree
+        self.drift_knots_h: float = (MODEL_DRIFT[1] if model else 0.0) if knots is None else knots
 
     def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
         opt = self.options
         first, last = opt["lags"]
         lags = list(range(first, last + 1))
+        self._lags = lags
         threshold = opt["threshold"]
         warmup = opt["warmup_samples"]
         model = window.model
@@ -210,6 +200,10 @@ class PartialCorrelation:
             "prefilter_h": self.prefilter_h,
             "warmup_samples": warmup,
             "bartlett_max_lag": opt["bartlett_max_lag"],
+            "drift_degree": self.drift_degree,
+            "drift_knots_h": self.drift_knots_h,
+            "bound": opt["bound"],
+            "bound_level": opt["bound_level"],
         }
         names = {(j, i): f"g{j + 1}{i + 1}" for j in range(len(cvs)) for i in range(len(mvs))}
         figures["n_samples"] = window.n_samples - warmup
@@ -265,6 +259,37 @@ class PartialCorrelation:
             figures=figures,
         )
 
+    def _drift(self, window: Window) -> FloatArray:
+        """(N, c) drift columns (no constant): Legendre polynomials of degree 1 to
+        ``drift_degree`` over the window and hinges ``max(t - t_k, 0)``, ``t_k`` every
+        ``drift_knots_h`` h after the start."""
+        t = window.t_h - window.t_h[0]
+        span = max(float(t[-1]), 1e-300)
+        cols = np.polynomial.legendre.legvander(2.0 * t / span - 1.0, self.drift_degree)[:, 1:]
+        if self.drift_knots_h > 0.0:
+            knots = np.arange(self.drift_knots_h, span, self.drift_knots_h)
+            cols = np.column_stack([cols, np.maximum(t[:, None] - knots[None, :], 0.0)])
+        out: FloatArray = cols
+        return out
+
+    def _null(
+        self, window: Window, n: int
+    ) -> Callable[[FloatArray, FloatArray, FloatArray], float] | None:
+        """``bound(residual_side, mv_side, purged_columns)`` of the surrogate test, or
+        None for Bartlett's. One set of random phases per window, seeded by its data."""
+        if self.options["bound"] != "surrogate":
+            return None
+        data = np.ascontiguousarray(np.column_stack([window.y, window.u]))
+        seed = np.frombuffer(hashlib.sha256(data.tobytes()).digest(), dtype=np.uint32)
+        phases = random_phases(n, self.options["null_draws"], np.random.default_rng(seed))
+        level = self.options["bound_level"]
+
+        def bound(noise: FloatArray, side: FloatArray, purged: FloatArray) -> float:
+            basis = orthonormal_basis(purged, n)
+            return surrogate_bound(noise, side, self._lags, basis, phases, level=level)
+
+        return bound
+
     def _model(
         self,
         window: Window,
@@ -283,6 +308,8 @@ class PartialCorrelation:
         regs = {key: lowpass(val, self.prefilter_h, T)[w0:] for key, val in regs.items()}
         ef = lowpass(e, self.prefilter_h, T)[w0:]
         n_mv = window.model.shape[1]
+        drift = self._drift(window)[w0:]
+        null = self._null(window, len(ef))
         out: dict[str, ElementVerdict] = {}
         for (j, i), name in names.items():
             if not ok[i]:
@@ -290,7 +317,7 @@ class PartialCorrelation:
                 continue
             x = regs[(j, i)][:, 0]
             others = [regs[(j, m)] for m in range(n_mv) if m != i]
-            z = np.column_stack(others) if others else None
+            z = np.column_stack([drift, *others])
             eps_x = partial_out(x, z)
             unique = _unique(eps_x, x)
             if not np.any(x) or unique < 1e-12:
@@ -299,13 +326,16 @@ class PartialCorrelation:
                 continue
             eps_e = np.zeros(len(x)) if zero_e[j] else partial_out(ef[:, j], z)
             gain_error = float(eps_e @ eps_x / (eps_x @ eps_x))
+            bound = None if null is None or zero_e[j] else null(eps_e, eps_x, z)
             out[name] = correlation_verdict(
                 eps_e,
                 eps_x,
                 lags,
                 threshold,
                 bartlett_max_lag=opt["bartlett_max_lag"],
+                level=opt["bound_level"],
                 details={"unique_fraction": unique, "gain_error_rel": gain_error},
+                null_bound=bound,
             )
         figures["sensitivities"] = list(opt["sensitivities"])
         return out
@@ -327,6 +357,8 @@ class PartialCorrelation:
         w0 = opt["warmup_samples"]
         n_mv = ur.shape[1]
         moving = [bool(np.any(ur[:, i])) for i in range(n_mv)]
+        drift = self._drift(window)[w0:]
+        null = self._null(window, len(drift))
         fits: dict[str, float] = {}
         nfev = 0
         eps_u: dict[int, FloatArray] = {}
@@ -356,13 +388,18 @@ class PartialCorrelation:
                 eps_e = e[:, j] - fit.yhat
                 fits[f"e:{name}"] = fit.fit_percent
                 nfev += fit.nfev
+            side_e = partial_out(lowpass(eps_e, self.prefilter_h, T)[w0:], drift)
+            side_u = partial_out(lowpass(eps_u[i], self.prefilter_h, T)[w0:], drift)
+            bound = None if null is None or zero_e[j] else null(side_e, side_u, drift)
             out[name] = correlation_verdict(
-                lowpass(eps_e, self.prefilter_h, T)[w0:],
-                lowpass(eps_u[i], self.prefilter_h, T)[w0:],
+                side_e,
+                side_u,
                 lags,
                 threshold,
                 bartlett_max_lag=opt["bartlett_max_lag"],
+                level=opt["bound_level"],
                 details={"unique_fraction": unique},
+                null_bound=bound,
             )
         figures["oe_fit_percent"] = fits
         figures["oe_nfev_total"] = nfev
