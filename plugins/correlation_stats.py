@@ -8,8 +8,8 @@ Conventions (pinned; both correlation detectors use them):
   over the overlap, ``s`` the (1/N) standard deviations: the biased, mean-removed
   estimator of MATLAB's ``crosscorr``. A positive lag ``k`` means ``y`` leads ``x`` by
   ``k`` samples; the detectors put the MV side in ``y`` and the residual in ``x``.
-* **99 % bound** (Bartlett's formula for two independent stationary series, Box and
-  Jenkins): under ``H0`` (``x`` independent of ``y``)
+* **Bound** (99 % by default; ``partial_correlation`` uses 99.9 %; Bartlett's formula
+  for two independent stationary series, Box and Jenkins): under ``H0`` (``x`` independent of ``y``)
   ``Var rho(k) = (N - |k|) / N^2 * sum_{|m| <= M} w_m r_x(m) r_y(m)``, ``r`` the sample
   autocorrelations, ``w_m = 1 - |m| / (M + 1)`` the Bartlett taper and ``M = N // 2``
   by default. ``1 / Var`` is an effective number of independent pairs ``n_eff``, and

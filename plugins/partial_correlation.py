@@ -25,15 +25,17 @@ both are purged of the other MVs' set-point-driven components; score
     sides (``prefilter_h``). ``details.gain_error_rel`` is the lag-0 partial regression
     coefficient, an estimate of ``k_true / k - 1``.
 
-**Bound** (``bound = "surrogate"``, both variants): the ``null_level = 0.999`` quantile
-of the score under ``H0`` (residual side independent of the MV side), from
-``null_draws = 2000`` phase-randomised copies of the purged residual side (same
-periodogram, random phases: coloured noise, steps and drifts keep their spectrum),
-each purged like the residual side and correlated with the MV side over the same lags
-(:func:`plugins.correlation_stats.surrogate_bound`); the phases are drawn from a
-generator seeded by the window's data, so a window always gets the same verdict. It
-is the bound on the largest correlation over all lags (not lag by lag), at most 1.
-``bound = "bartlett"`` is the earlier lag-by-lag 99 % bound for stationary series.
+**Bound** (both variants): ``bound = "bartlett"`` (default), Bartlett's lag-by-lag
+bound for two autocorrelated series (:mod:`plugins.correlation_stats`) at
+``bound_level = 0.999`` (nine elements are tested per window; at 99 % each, about 9 %
+of nominal windows would flag one). ``bound = "surrogate"``: the ``bound_level``
+quantile of the largest correlation over all lags under ``H0``, from ``null_draws =
+2000`` phase-randomised copies of the purged residual side (same periodogram),
+each purged like the residual side (:func:`plugins.correlation_stats.surrogate_bound`);
+the phases are seeded by the window's data, so a window always gets the same verdict.
+On the randomized benchmark both give the same verdicts within a draw or two; the
+surrogate costs about 20 times more and passes its bound too often on random walks.
+Every bound is at most 1.
 
 Other pinned defaults: the whole window (``warmup_samples = 0``); ``u^r`` from
 :func:`plugins.setpoint_driven.project_on_setpoints`; ``lags = [1, 60]`` samples (lag 0
