@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -86,6 +87,8 @@ SENSITIVITIES = ("gain", "pole", "delay")
 MODEL_PREFILTER_H = 0.05
 MODEL_DRIFT = (1, 1.0)
 """The ``"model"`` variant's drift: degree of the polynomial and hinge spacing, h."""
+MATERIALITY, MOVEMENT_FRACTION = 0.1, 0.1
+"""A material error: 10 % of the element's contribution or of a tenth of the CV's movement."""
 COLLINEAR = 0.01
 """Unique fraction under which an element is listed in ``figures.collinear_elements``."""
 
@@ -169,6 +172,37 @@ def _condition_number(ur: FloatArray) -> float | None:
 def _unique(resid: FloatArray, full: FloatArray) -> float:
     total = float(np.var(full))
     return float(np.var(resid) / total) if total > 0 else 0.0
+
+
+def _with_power(
+    verdict: ElementVerdict,
+    x: FloatArray,
+    eps_x: FloatArray,
+    eps_e: FloatArray,
+    movement: float,
+) -> ElementVerdict:
+    """An "ok" that a material gain error could not have turned into a flag is
+    "inconclusive" (``details.material_correlation``).
+
+    Material: a gain error ``g`` that changes the element's contribution ``x`` by
+    ``MATERIALITY`` times the larger of its rms and a tenth of the CV's predicted
+    movement (``sensitivity``'s materiality). Added to the residual side it would
+    correlate at about ``g |eps_x| / sqrt(g^2 |eps_x|^2 + |w|^2)``, ``w`` the residual
+    side without its ``eps_x`` part; below the threshold, the window cannot show it.
+    """
+    if verdict.verdict != "ok" or verdict.threshold is None:
+        return verdict
+    rms_x = float(np.sqrt(np.mean(x**2)))
+    g = MATERIALITY * max(rms_x, MOVEMENT_FRACTION * movement) / max(rms_x, 1e-300)
+    sx = float(eps_x @ eps_x)
+    w = eps_e - (float(eps_e @ eps_x) / sx) * eps_x
+    seen = g * np.sqrt(sx)
+    rho = float(seen / np.sqrt(seen**2 + float(w @ w))) if seen > 0 else 0.0
+    details = {**dict(verdict.details), "material_correlation": rho}
+    if rho > verdict.threshold:
+        return replace(verdict, details=details)
+    reason = f"a material gain error would correlate at {rho:.2f}, under {verdict.threshold}"
+    return replace(verdict, verdict="inconclusive", details={**details, "reason": reason})
 
 
 class PartialCorrelation:
@@ -312,6 +346,8 @@ class PartialCorrelation:
         n_mv = window.model.shape[1]
         drift = self._drift(window)[w0:]
         null = self._null(window, len(ef))
+        predicted = window.yhat[w0:] - window.yhat[0]
+        movement = np.sqrt(np.mean(predicted**2, axis=0))
         out: dict[str, ElementVerdict] = {}
         for (j, i), name in names.items():
             if not ok[i]:
@@ -329,7 +365,7 @@ class PartialCorrelation:
             eps_e = np.zeros(len(x)) if zero_e[j] else partial_out(ef[:, j], z)
             gain_error = float(eps_e @ eps_x / (eps_x @ eps_x))
             bound = None if null is None or zero_e[j] else null(eps_e, eps_x, z)
-            out[name] = correlation_verdict(
+            verdict = correlation_verdict(
                 eps_e,
                 eps_x,
                 lags,
@@ -339,6 +375,7 @@ class PartialCorrelation:
                 details={"unique_fraction": unique, "gain_error_rel": gain_error},
                 null_bound=bound,
             )
+            out[name] = _with_power(verdict, x, eps_x, eps_e, movement[j])
         figures["sensitivities"] = list(opt["sensitivities"])
         return out
 

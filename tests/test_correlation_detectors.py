@@ -20,7 +20,7 @@ from scipy import signal
 from monitor.config import Config
 from monitor.errors import ConfigError
 from monitor.study import simulate_run
-from monitor.types import DetectionResult, Detector, ExcitationResult, MVExcitation
+from monitor.types import DetectionResult, Detector, ElementVerdict, ExcitationResult, MVExcitation
 from monitor.window import Window
 from plugins import correlation_stats as cs
 from plugins import cross_correlation, oe_fit, partial_correlation
@@ -296,7 +296,12 @@ def test_every_element_is_reported_consistently(
         assert v.bound == pytest.approx(bound[at])
         flagged = v.score > v.threshold and v.score > v.bound
         powered = v.bound < v.threshold  # a material correlation would have been significant
+        # partial_correlation ("model"): and a material gain error would reach the threshold
+        seen = v.details.get("material_correlation", 1.0)
+        powered = powered and seen > v.threshold
         assert v.verdict == ("mismatch" if flagged else "ok" if powered else "inconclusive")
+        if name == "partial_correlation" and not options and v.verdict in ("ok", "inconclusive"):
+            assert powered or "reason" in v.details or v.bound >= v.threshold
     json.dumps(result.as_dict())  # figures and details are JSON-ready
 
 
@@ -459,3 +464,22 @@ def test_partial_correlation_bound_is_reproducible_and_at_most_one(
         assert v.curve is not None and len(set(v.curve.bound)) == 1
     assert first.figures["bound"] == "surrogate" and first.figures["drift_knots_h"] == 1.0
     assert first.flagged == again.flagged
+
+
+@pytest.mark.parametrize(("noise", "expected"), [(0.01, "ok"), (10.0, "inconclusive")])
+def test_ok_only_when_a_material_gain_error_would_reach_the_threshold(
+    noise: float, expected: str
+) -> None:
+    """A significant-looking "ok" stays "ok" only where a 10 % gain error of the
+    element's contribution would correlate above 0.4 with it; under more noise it is
+    "inconclusive" with the reason."""
+    rng = np.random.default_rng(4)
+    n = 1800
+    x = _step_response(n, 400, 100.0)
+    eps_x = x - x.mean()
+    eps_e = noise * 0.1 * rng.normal(size=n)
+    ok = ElementVerdict("ok", 0.05, 0.1, 0.4)
+    out = partial_correlation._with_power(ok, x, eps_x, eps_e, movement=float(np.std(x)))
+    assert out.verdict == expected
+    assert (out.details["material_correlation"] > 0.4) == (expected == "ok")
+    assert ("reason" in out.details) == (expected == "inconclusive")
