@@ -106,7 +106,10 @@ class SimPublisher:
         self.zenoh_settings = zenoh_settings
         self.keys: Keys = keys(zenoh_settings.prefix, options.plant)
         self.out = out
-        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: on CPython 3.11 a SimpleQueue.get(timeout=...) that a
+        # signal handler interrupts past its deadline waits forever (the SIGTERM handler runs
+        # in this thread, so the process would never stop).
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.stop_reason: str | None = None
         self.signalled_at: float | None = None  # monotonic s of the first signal
         self.published = 0

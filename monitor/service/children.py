@@ -154,8 +154,9 @@ class Child:
         return self.proc.returncode
 
 
-def stop_all(children: Sequence[Child | None]) -> None:
-    """Stop ``children`` in reverse start order (each at most once)."""
+def stop_all(children: Sequence[Child | None], timeout: float = 10.0) -> None:
+    """Stop ``children`` in reverse start order (each at most once), each given
+    ``timeout`` s after SIGTERM (:meth:`Child.stop`)."""
     for child in reversed(children):
         if child is not None:
-            child.stop()
+            child.stop(timeout)

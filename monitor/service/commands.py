@@ -316,7 +316,8 @@ def _cmd_approve(args: argparse.Namespace) -> int:
             # Refused before touching the bus; gate.approve records the attempt.
             gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
         with open_session(settings) as session:
-            answers: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+            # A Queue: a timed SimpleQueue.get interrupted by a signal can hang (CPython 3.11).
+            answers: queue.Queue[bytes] = queue.Queue()
             listener = None
             if args.confirm:  # the controller's applied/refused event for this proposal
                 listener = session.declare_subscriber(

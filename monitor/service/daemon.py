@@ -92,7 +92,10 @@ class Daemon(Ingest, Discovery, Results):
         self.id = uuid.uuid4().hex[:8]
         self.plants: dict[str, LivePlant] = {}
         self.plants_lock = threading.Lock()
-        self.events: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: on CPython 3.11 a SimpleQueue.get(timeout=...) that a
+        # signal handler interrupts past its deadline waits forever (the SIGTERM handler runs
+        # in this thread, so the process would never stop).
+        self.events: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self.worker = Pool(1, "mpm-analysis")
         self.discovery = Pool(2, "mpm-discovery")
         self.running: list[tuple[Task, Future[Any]]] = []

@@ -44,6 +44,10 @@ TAIL_H = 1.5
 """Plant time run after the second move (h)."""
 READY_S, STORY_S, END_S = 30.0, 90.0, 60.0
 """Bounds of the waits: a child's readiness line, detection to redesign, the end (s)."""
+STOP_S = 30.0
+"""How long a child may take to exit after SIGTERM (s). The monitor first finishes the
+before/after step tests of its recording (two closed-loop runs, over 10 s on a loaded
+2-core machine), then writes the recording's footer; a SIGKILL would truncate it."""
 
 
 @dataclass
@@ -330,7 +334,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         verdicts = mon.matching(lambda i: i.get("event") == "verdict")
         models = mon.matching(lambda i: i.get("event") == "model")
     finally:
-        stop_all(children)
+        stop_all(children, timeout=STOP_S)
         figures.shutdown(wait=False, cancel_futures=True)
     study = study_fut.result()
     after = after_fut.result()

@@ -39,7 +39,7 @@ class Ingest:
         settings: MonitorSettings
         plants: dict[str, LivePlant]
         plants_lock: threading.Lock
-        events: queue.SimpleQueue[tuple[Any, ...]]
+        events: queue.Queue[tuple[Any, ...]]
         unknown_plant_drops: int
         timestamp_every: int
         faults: int
