@@ -259,14 +259,12 @@ def test_compare_recording_has_every_detector_grid_on_the_same_window(tmp_path, 
         t, v = scalars(store, f"{root}/{run}/cv/LOAD")
         assert len(t) == 1800 and np.allclose(v[t >= 1.0 - 1e-9, 1], 50.0)
     curve = bar_values(store, f"{root}/mismatch/partial_correlation/quality/g21/statistic")
-    bound = bar_values(
-        store, f"{root}/mismatch/partial_correlation/quality/g21/band/bound_99/upper"
-    )
+    bound = bar_values(store, f"{root}/mismatch/partial_correlation/quality/g21/band/bound/upper")
     assert len(curve) == len(bound) == 60  # causal lags 1-60
     assert np.max(np.abs(curve)) > 0.4 and np.any(np.abs(curve) > bound)
     nominal = bar_values(store, f"{root}/nominal/partial_correlation/quality/g21/statistic")
     nominal_bound = bar_values(
-        store, f"{root}/nominal/partial_correlation/quality/g21/band/bound_99/upper"
+        store, f"{root}/nominal/partial_correlation/quality/g21/band/bound/upper"
     )
     assert not np.any((np.abs(nominal) > 0.4) & (np.abs(nominal) > nominal_bound))
     score = bar_values(store, f"{root}/mismatch/sensitivity/quality/g21/statistic")

@@ -118,7 +118,7 @@ def quality_grid(root: str, title: str = "") -> rrb.Container:
             for el in ELEMENT_NAMES
         ],
         grid_columns=3,
-        name=f"{prefix}model quality (bars: statistic; grey: 99% bound; amber: threshold)",
+        name=f"{prefix}model quality (bars: statistic; grey: significance bound; amber: threshold)",
     )
 
 

@@ -8,7 +8,7 @@ Everything a plant contributes lives under one root (``plants/<id>`` in the daem
 ``<root>/mv/<MV>``                 MV, lower and upper bound
 ``<root>/residual``                ``y - yhat`` of the three CVs (PSE, LOAD in %)
 ``<root>/setpoint_driven``         ``u^r`` of the three MVs (deviation, MV units)
-``<root>/quality/<gij>/...``       statistic (bars), 99% bound and threshold (bands)
+``<root>/quality/<gij>/...``       statistic (bars), significance bound and threshold (bands)
 ``<root>/quality_trend/<gij>``     score, bound, threshold at each analysis
 ``<root>/excitation/<MV>``         set-point-driven rms and the minimum the check asks
 ``<root>/analysis``                the latest analysis as a markdown table

@@ -5,7 +5,7 @@ Per element ``gij`` (under ``<root>/quality/gij``):
 * ``statistic``: the detector's statistic as bars: the correlation at each lag for the
   correlation detectors (Figs. 5-7 of the paper), or the single score of the
   sensitivity detector; red when the element is flagged;
-* ``band/bound_99/{upper,lower}``: the 99% bound as a grey band (``±bound`` for a
+* ``band/bound/{upper,lower}``: the detector's significance bound as a grey band (``±bound`` for a
   correlation, drawn under the bars);
 * ``band/threshold/{upper,lower}``: the threshold (±0.4 for correlations) as an amber
   band.
@@ -85,10 +85,10 @@ def log_detection(rec: rr.RecordingStream, root: str, outcome: DetectionOutcome,
             bars = rr.BarChart(stat, abscissa=x, color=color, widths=widths)
             rec.log(f"{base}/statistic", bars, static=static)
             if bound is not None:
-                rec.log(f"{base}/band/bound_99/upper", _band(bound, x, BOUND_COLOR), static=static)
+                rec.log(f"{base}/band/bound/upper", _band(bound, x, BOUND_COLOR), static=static)
                 if signed:
                     lower = _band(-bound, x, BOUND_COLOR)
-                    rec.log(f"{base}/band/bound_99/lower", lower, static=static)
+                    rec.log(f"{base}/band/bound/lower", lower, static=static)
             if threshold is not None:
                 th = np.full(len(x), float(threshold))
                 upper = _band(th, x, THRESHOLD_COLOR)
