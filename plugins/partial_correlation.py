@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Mapping
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -74,21 +73,17 @@ from plugins.correlation_stats import (
     read_options,
     surrogate_bound,
 )
+from plugins.model_partialling import SENSITIVITIES, model_regressors, with_power
 from plugins.oe_fit import fit_oe
 from plugins.setpoint_driven import project_on_setpoints
-from sim.lti import simulate_elements
-from sim.model import Element, ModelMatrix, element_index
 
-__all__ = ["PartialCorrelation", "model_regressors"]
+__all__ = ["PartialCorrelation"]
 
 FloatArray = NDArray[np.float64]
 
-SENSITIVITIES = ("gain", "pole", "delay")
 MODEL_PREFILTER_H = 0.05
 MODEL_DRIFT = (1, 1.0)
 """The ``"model"`` variant's drift: degree of the polynomial and hinge spacing, h."""
-MATERIALITY, MOVEMENT_FRACTION = 0.1, 0.1
-"""A material error: 10 % of the element's contribution or of a tenth of the CV's movement."""
 COLLINEAR = 0.01
 """Unique fraction under which an element is listed in ``figures.collinear_elements``."""
 
@@ -121,44 +116,6 @@ CHECKS: dict[str, tuple[Any, Any]] = {
 }
 
 
-def model_regressors(
-    model: ModelMatrix, ur: FloatArray, sensitivities: tuple[str, ...] = SENSITIVITIES
-) -> dict[tuple[int, int], FloatArray]:
-    """Per element ``(j, i)``: ``(N, c)`` columns ``[ghat_ji u_i^r, sensitivities...]``.
-
-    Column 0 is the element's contribution (CV units); the pole column is
-    ``a d/da`` and the delay column ``d/dth`` (per h) of it, by central differences.
-    """
-    T, n = model.sample_time_h, len(ur)
-    base = simulate_elements(model, ur)
-    cols: dict[tuple[int, int], list[FloatArray]] = {
-        (j, i): [base[:, j, i]] for j in range(model.shape[0]) for i in range(model.shape[1])
-    }
-    steps: dict[str, dict[str, float]] = {"pole": {}, "delay": {}}
-    for name, el in model.items():
-        if "pole" in sensitivities and el.a * n * T >= 0.1:
-            steps["pole"][name] = 1e-3 * el.a
-        if "delay" in sensitivities and el.th > 0.0:
-            steps["delay"][name] = min(0.05 * T, 0.5 * el.th)
-    for kind, step in steps.items():
-        if not step:
-            continue
-        sims = []
-        for sign in (1.0, -1.0):
-            upd = {
-                nm: Element(model[nm].k, model[nm].a + sign * h, model[nm].th)
-                if kind == "pole"
-                else Element(model[nm].k, model[nm].a, model[nm].th + sign * h)
-                for nm, h in step.items()
-            }
-            sims.append(simulate_elements(model.with_elements(upd), ur))
-        for nm, h in step.items():
-            j, i = element_index(nm)
-            scale = model[nm].a if kind == "pole" else 1.0
-            cols[(j, i)].append(scale * (sims[0][:, j, i] - sims[1][:, j, i]) / (2.0 * h))
-    return {key: np.column_stack(c) for key, c in cols.items()}
-
-
 def _condition_number(ur: FloatArray) -> float | None:
     x = ur - ur.mean(axis=0)
     norm = np.linalg.norm(x, axis=0)
@@ -172,37 +129,6 @@ def _condition_number(ur: FloatArray) -> float | None:
 def _unique(resid: FloatArray, full: FloatArray) -> float:
     total = float(np.var(full))
     return float(np.var(resid) / total) if total > 0 else 0.0
-
-
-def _with_power(
-    verdict: ElementVerdict,
-    x: FloatArray,
-    eps_x: FloatArray,
-    eps_e: FloatArray,
-    movement: float,
-) -> ElementVerdict:
-    """An "ok" that a material gain error could not have turned into a flag is
-    "inconclusive" (``details.material_correlation``).
-
-    Material: a gain error ``g`` that changes the element's contribution ``x`` by
-    ``MATERIALITY`` times the larger of its rms and a tenth of the CV's predicted
-    movement (``sensitivity``'s materiality). Added to the residual side it would
-    correlate at about ``g |eps_x| / sqrt(g^2 |eps_x|^2 + |w|^2)``, ``w`` the residual
-    side without its ``eps_x`` part; below the threshold, the window cannot show it.
-    """
-    if verdict.verdict != "ok" or verdict.threshold is None:
-        return verdict
-    rms_x = float(np.sqrt(np.mean(x**2)))
-    g = MATERIALITY * max(rms_x, MOVEMENT_FRACTION * movement) / max(rms_x, 1e-300)
-    sx = float(eps_x @ eps_x)
-    w = eps_e - (float(eps_e @ eps_x) / sx) * eps_x
-    seen = g * np.sqrt(sx)
-    rho = float(seen / np.sqrt(seen**2 + float(w @ w))) if seen > 0 else 0.0
-    details = {**dict(verdict.details), "material_correlation": rho}
-    if rho > verdict.threshold:
-        return replace(verdict, details=details)
-    reason = f"a material gain error would correlate at {rho:.2f}, under {verdict.threshold}"
-    return replace(verdict, verdict="inconclusive", details={**details, "reason": reason})
 
 
 class PartialCorrelation:
@@ -375,7 +301,7 @@ class PartialCorrelation:
                 details={"unique_fraction": unique, "gain_error_rel": gain_error},
                 null_bound=bound,
             )
-            out[name] = _with_power(verdict, x, eps_x, eps_e, movement[j])
+            out[name] = with_power(verdict, x, eps_x, eps_e, movement[j])
         figures["sensitivities"] = list(opt["sensitivities"])
         return out
 

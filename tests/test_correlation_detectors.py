@@ -23,7 +23,7 @@ from monitor.study import simulate_run
 from monitor.types import DetectionResult, Detector, ElementVerdict, ExcitationResult, MVExcitation
 from monitor.window import Window
 from plugins import correlation_stats as cs
-from plugins import cross_correlation, oe_fit, partial_correlation
+from plugins import cross_correlation, model_partialling, oe_fit, partial_correlation
 from plugins.setpoint_driven import project_on_setpoints
 from sim.model import ELEMENT_NAMES, MV_NAMES, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
@@ -479,7 +479,7 @@ def test_ok_only_when_a_material_gain_error_would_reach_the_threshold(
     eps_x = x - x.mean()
     eps_e = noise * 0.1 * rng.normal(size=n)
     ok = ElementVerdict("ok", 0.05, 0.1, 0.4)
-    out = partial_correlation._with_power(ok, x, eps_x, eps_e, movement=float(np.std(x)))
+    out = model_partialling.with_power(ok, x, eps_x, eps_e, movement=float(np.std(x)))
     assert out.verdict == expected
     assert (out.details["material_correlation"] > 0.4) == (expected == "ok")
     assert ("reason" in out.details) == (expected == "inconclusive")
