@@ -155,10 +155,12 @@ MISS_CAUSES = {
     "extra": "flags an element that is not mismatched",
     "ok": "calls a mismatched element ok",
     "rival": "another element of the row fits the data as well",
-    "bound": "the window could not show a material error (bound above threshold)",
+    "bound": "the window could not show a material error",
     "other": "another reason (see the verdicts)",
 }
 """Why a material, excited draw was missed, in the order they are checked."""
+UNSEEN = ("a material error could not be seen", "a material gain error would", "bound ")
+"""How the built-in detectors' reasons begin when the window could not show the error."""
 
 
 def miss_cause(record: RandomRecord, detector: str) -> str:
@@ -172,10 +174,7 @@ def miss_cause(record: RandomRecord, detector: str) -> str:
         return "ok"
     if any(reasons.get(e, "").startswith("fits about as well") for e in missed):
         return "rival"
-    if any(
-        reasons.get(e, "").startswith(("a material error could not be seen", "bound "))
-        for e in missed
-    ):
+    if any(reasons.get(e, "").startswith(UNSEEN) for e in missed):
         return "bound"
     return "other"
 

@@ -39,6 +39,7 @@ from scipy import signal
 from monitor import hookimpl
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
+from plugins.correlation_power import material_error, powered
 from plugins.correlation_stats import (
     choice,
     correlation_verdict,
@@ -105,14 +106,22 @@ class CrossCorrelation:
                 elements[name] = insufficient_verdict(threshold, "MV does not move")
                 continue
             x = np.zeros(len(u)) if is_negligible(e[:, j], float(level[j])) else e[:, j]
+            x_err = x + material_error(window, j, i)[warmup:]
             if opt["prewhiten"] == "ar":
                 if i not in filters:
                     filters[i] = whitening_filter(u, opt["ar_order"])
                 u = signal.lfilter(filters[i], [1.0], u)
                 x = signal.lfilter(filters[i], [1.0], x)
-            elements[name] = correlation_verdict(
+                x_err = signal.lfilter(filters[i], [1.0], x_err)
+            verdict = correlation_verdict(
                 x, u, lags, threshold, bartlett_max_lag=opt["bartlett_max_lag"]
             )
+            if verdict.verdict == "ok":  # only with power: would a material error show?
+                with_error = correlation_verdict(
+                    x_err, u, lags, threshold, bartlett_max_lag=opt["bartlett_max_lag"]
+                )
+                verdict = powered(verdict, with_error)
+            elements[name] = verdict
         return self._result(excitation, elements, figures)
 
     def _result(

@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 from monitor import hookimpl
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
+from plugins.correlation_power import material_error, powered
 from plugins.correlation_stats import (
     choice,
     correlation_verdict,
@@ -345,31 +346,65 @@ class PartialCorrelation:
             if unique < 1e-12:
                 out[name] = insufficient_verdict(threshold, "MV's u^r is explained by the others")
                 continue
-            if zero_e[j]:
-                eps_e = np.zeros(len(e))
-            else:
-                inputs = [ur[:, m] for m in range(n_mv) if m != i and moving[m]]
-                fit = fit_oe(e[:, j], inputs, max_nfev=opt["oe_max_nfev"], **orders)
-                eps_e = e[:, j] - fit.yhat
-                fits[f"e:{name}"] = fit.fit_percent
-                nfev += fit.nfev
-            side_e = partial_out(lowpass(eps_e, self.prefilter_h, T)[w0:], drift)
+            inputs = [ur[:, m] for m in range(n_mv) if m != i and moving[m]]
             side_u = partial_out(lowpass(eps_u[i], self.prefilter_h, T)[w0:], drift)
-            bound = None if null is None or zero_e[j] else null(side_e, side_u, drift)
-            out[name] = correlation_verdict(
-                side_e,
-                side_u,
-                lags,
-                threshold,
-                bartlett_max_lag=opt["bartlett_max_lag"],
-                level=opt["bound_level"],
-                details={"unique_fraction": unique},
-                null_bound=bound,
-            )
+            test = _OETest(self, inputs, side_u, drift, null, lags, T)
+            verdict = test.verdict(None if zero_e[j] else e[:, j], unique_fraction=unique)
+            if "oe_fit_percent" in verdict.details:
+                fits[f"e:{name}"] = verdict.details["oe_fit_percent"]
+            if verdict.verdict == "ok":  # only with power: would a material error show?
+                base = np.zeros(len(e)) if zero_e[j] else e[:, j]
+                verdict = powered(verdict, test.verdict(base + material_error(window, j, i)))
+            nfev += test.nfev
+            out[name] = verdict
         figures["oe_fit_percent"] = fits
         figures["oe_nfev_total"] = nfev
         figures["oe_orders"] = orders
         return out
+
+
+class _OETest:
+    """The ``"oe"`` test of one element, on a given residual: OE-partial it on the other
+    MVs' ``u^r``, then correlate with the element's partialled ``eps_u``."""
+
+    def __init__(
+        self,
+        detector: PartialCorrelation,
+        inputs: list[FloatArray],
+        side_u: FloatArray,
+        drift: FloatArray,
+        null: Callable[[FloatArray, FloatArray, FloatArray], float] | None,
+        lags: list[int],
+        sample_time_h: float,
+    ) -> None:
+        self.d, self.inputs, self.side_u, self.drift = detector, inputs, side_u, drift
+        self.null, self.lags, self.T, self.nfev = null, lags, sample_time_h, 0
+
+    def verdict(self, residual: FloatArray | None, **details: Any) -> ElementVerdict:
+        """``residual`` None: a numerically zero residual (nothing to correlate)."""
+        opt = self.d.options
+        orders = {"nb": opt["oe_nb"], "nf": opt["oe_nf"], "nk": opt["oe_nk"]}
+        w0 = opt["warmup_samples"]
+        if residual is None:
+            eps_e = np.zeros(len(self.side_u) + w0)
+        else:
+            fit = fit_oe(residual, self.inputs, max_nfev=opt["oe_max_nfev"], **orders)
+            eps_e = residual - fit.yhat
+            self.nfev += fit.nfev
+            details["oe_fit_percent"] = fit.fit_percent
+        side_e = partial_out(lowpass(eps_e, self.d.prefilter_h, self.T)[w0:], self.drift)
+        null = None if residual is None else self.null
+        bound = None if null is None else null(side_e, self.side_u, self.drift)
+        return correlation_verdict(
+            side_e,
+            self.side_u,
+            self.lags,
+            opt["threshold"],
+            bartlett_max_lag=opt["bartlett_max_lag"],
+            level=opt["bound_level"],
+            details=details,
+            null_bound=bound,
+        )
 
 
 @hookimpl

@@ -299,10 +299,35 @@ def test_every_element_is_reported_consistently(
         # partial_correlation ("model"): and a material gain error would reach the threshold
         seen = v.details.get("material_correlation", 1.0)
         powered = powered and seen > v.threshold
-        assert v.verdict == ("mismatch" if flagged else "ok" if powered else "inconclusive")
+        # cross_correlation and "oe": their own test, rerun with a material gain error
+        # added to the residual, must flag the element (``material_score``)
+        refit = name == "cross_correlation" or options.get("partialling") == "oe"
+        unseen = "would not have been flagged" in str(v.details.get("reason", ""))
+        assert unseen <= (refit and powered and not flagged)
+        expected = "mismatch" if flagged else "ok" if powered and not unseen else "inconclusive"
+        assert v.verdict == expected, (element, v.details)
+        if refit and v.verdict == "ok":
+            assert v.details["material_score"] > v.threshold
         if name == "partial_correlation" and not options and v.verdict in ("ok", "inconclusive"):
             assert powered or "reason" in v.details or v.bound >= v.threshold
     json.dumps(result.as_dict())  # figures and details are JSON-ready
+
+
+@pytest.mark.parametrize(
+    ("name", "options"), [("cross_correlation", {}), ("partial_correlation", {"partialling": "oe"})]
+)
+def test_a_material_mismatch_the_test_cannot_see_is_not_called_ok(
+    detected: Callable[..., DetectionResult], name: str, options: dict[str, Any]
+) -> None:
+    """These two tests miss the bundled mismatches; they must say they could not see
+    them ("inconclusive"), not that the elements are fine (before: "ok" on all three)."""
+    for scenario in ("gain-g21", "tau-g21-g23", "g11-multi"):
+        result = detected(name, scenario, 101, **options)
+        for element in load_scenario(scenario).mismatched_elements:
+            v = result.elements[element]
+            assert v.verdict != "ok", (scenario, element, v.details)
+            if v.verdict == "inconclusive" and v.bound is not None and v.bound < v.threshold:
+                assert "material gain error" in v.details["reason"]
 
 
 def test_partial_correlation_reports_its_conditioning(
