@@ -52,10 +52,11 @@ noise_model : "auto" | "white", default "auto"
     times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
 drift_model : "auto" | "none", default "auto"
     "auto" lets the data choose (BIC, one parameter per column) whether the residual
-    model also has a level, or a level and a drift (a straight line over the window:
-    a ramp, or after the integrated model's differencing a random walk with drift),
-    estimated jointly with the elements and reported under ``noise_model``
-    (``deterministic``, ``level``, ``drift``); "none" never adds them.
+    model also has a level, a level and a drift (a straight line over the window: a
+    ramp, or after the integrated model's differencing a random walk with drift), or a
+    drift that starts inside the window (with a step there), estimated jointly with
+    the elements and reported under ``noise_model`` (``deterministic``, ``level``,
+    ``drift``, ``drift_start_h``); "none" never adds them.
 max_ar_order : int, default 10
     Largest order of the AR part of the noise model.
 hac_lags : "auto" | int, default "auto"
