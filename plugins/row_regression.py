@@ -5,10 +5,10 @@ Used by the ``sensitivity`` detector. Each element contributes a *block* of colu
 measurement noise plus a random-walk disturbance, with an AR(2) correction on top,
 a level and an optional drift) is fitted jointly with the regression (feasible
 GLS); on the whitened data ordinary least squares with the classical covariance is
-valid. A
-Monte Carlo check (tests) shows the resulting tests keep their size under white
-noise, a random walk and a step disturbance, where Newey-West covariances on these
-smooth regressors did not (false-alarm rates of 7-27% at a nominal 1%).
+valid. A Monte Carlo check (tests) shows the resulting tests keep their size under
+white noise, a random walk, a step, ramps (from the start or later) and a random
+walk with drift, where Newey-West covariances on these smooth regressors did not
+(false-alarm rates of 7-27% at a nominal 1%).
 """
 
 from __future__ import annotations
