@@ -9,20 +9,20 @@ test controls exactly when each sample goes out (late joins, restarts, gaps).
 from __future__ import annotations
 
 import functools
-import json
 import os
 import subprocess
 import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import zenoh
 
 from monitor.config import load_config
 from monitor.service import payload as pl
+from monitor.service.json_lines import JsonLines
 from monitor.service.streams import signal_names
 from monitor.service.transport import ZenohSettings, keys
 from monitor.study import run_streams, simulate_run
@@ -141,37 +141,6 @@ class RecordedPlant:
             d.undeclare()
 
 
-class Lines:
-    """JSON lines of a subprocess's stdout, read on a thread; wait for one by predicate."""
-
-    def __init__(self, stream: IO[str]) -> None:
-        self.items: list[dict[str, Any]] = []
-        self.cond = threading.Condition()
-        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self.thread.start()
-
-    def _read(self, stream: IO[str]) -> None:
-        for line in stream:
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                continue
-            with self.cond:
-                self.items.append(obj)
-                self.cond.notify_all()
-
-    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = 30.0) -> dict:
-        with self.cond:
-            ok = self.cond.wait_for(lambda: any(pred(i) for i in self.items), timeout)
-            if not ok:
-                raise TimeoutError(f"no matching line in {timeout} s; got {self.items[-5:]}")
-            return next(i for i in self.items if pred(i))
-
-    def count(self, pred: Callable[[dict[str, Any]], bool]) -> int:
-        with self.cond:
-            return sum(1 for i in self.items if pred(i))
-
-
 def reap(proc: subprocess.Popen[str]) -> None:
     """Kill ``proc`` if it still runs, wait for it and close its pipe."""
     if proc.poll() is None:
@@ -181,7 +150,7 @@ def reap(proc: subprocess.Popen[str]) -> None:
         proc.stdout.close()
 
 
-def start_monitor(state_dir: Path, connect: str, *extra: str) -> tuple[subprocess.Popen, Lines]:
+def start_monitor(state_dir: Path, connect: str, *extra: str) -> tuple[subprocess.Popen, JsonLines]:
     """``mpm monitor`` as a real process; returns it once its readiness line is out."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     from tests.zenoh_helpers import free_endpoint
@@ -196,6 +165,6 @@ def start_monitor(state_dir: Path, connect: str, *extra: str) -> tuple[subproces
         env=env,
     )
     assert proc.stdout is not None
-    lines = Lines(proc.stdout)
+    lines = JsonLines(proc.stdout)
     lines.wait(lambda i: i.get("event") == "ready", timeout=30)
     return proc, lines

@@ -8,7 +8,6 @@ and client sessions on 127.0.0.1. Waits are bounded and event-driven.
 from __future__ import annotations
 
 import json
-import queue
 import socket
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from typing import Any
 
 import zenoh
 
+from monitor.service.json_lines import JsonLines
 from monitor.service.router import load_router_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -210,28 +210,6 @@ def fence_queryable(receiver: zenoh.Session, inbox: Inbox, key: str) -> zenoh.Qu
     return receiver.declare_queryable(key, answer)
 
 
-class Lines:
-    """A subprocess's stdout JSON lines, read by a thread, waited on with a bound."""
-
-    def __init__(self, stream: Any) -> None:
-        self.q: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.seen: list[dict[str, Any]] = []
-        self._t = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._t.start()
-
-    def _read(self, stream: Any) -> None:
-        for line in stream:
-            if line.startswith("{"):
-                self.q.put(json.loads(line))
-
-    def wait(self, event: str, timeout: float = 30.0) -> dict[str, Any]:
-        while True:
-            item = self.q.get(timeout=timeout)
-            self.seen.append(item)
-            if item["event"] == event:
-                return item
-
-
 class MpmProcess:
     """``mpm ARGS`` as a real process whose JSON stdout lines are read into ``lines``;
     stopped (SIGTERM, then SIGKILL after 10 s) when ``stack`` closes."""
@@ -245,7 +223,7 @@ class MpmProcess:
             bufsize=1,
         )
         stack.callback(self.stop)
-        self.lines = Lines(self.p.stdout)
+        self.lines = JsonLines(self.p.stdout)
 
     def stop(self) -> None:
         if self.p.poll() is None:

@@ -20,6 +20,7 @@ import pytest
 import zenoh
 
 from monitor.service.certs import make_test_certs
+from monitor.service.json_lines import JsonLines
 from monitor.service.payload import (
     SCHEMA_VERSION,
     ApprovedModel,
@@ -32,7 +33,6 @@ from tests.secure_zenoh import (
     NAMES,
     PASSWORD,
     ZENOH_DIR,
-    Lines,
     client_config,
     free_port,
     router,
@@ -46,7 +46,7 @@ APPROVED_KEY = "mpm/mill/model/approved"
 
 
 @pytest.fixture()
-def secured_sim(tmp_path: Path) -> Iterator[tuple[str, Path, Lines]]:
+def secured_sim(tmp_path: Path) -> Iterator[tuple[str, Path, JsonLines]]:
     certs = tmp_path / "certs"
     make_test_certs(certs, names=NAMES)
     creds = write_credentials(tmp_path / "credentials.txt")
@@ -80,7 +80,7 @@ def secured_sim(tmp_path: Path) -> Iterator[tuple[str, Path, Lines]]:
             cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1
         )
         try:
-            lines = Lines(proc.stdout)
+            lines = JsonLines(proc.stdout)
             assert lines.wait("ready")["model_version"] == 1
             yield endpoint, certs, lines
         finally:
@@ -121,7 +121,7 @@ def _approval(base: ModelMessage, proposal_id: str, **over: Any) -> bytes:
 
 
 def test_forged_approvals_never_change_the_model(
-    secured_sim: tuple[str, Path, Lines],
+    secured_sim: tuple[str, Path, JsonLines],
 ) -> None:
     endpoint, certs, sim = secured_sim
 
@@ -144,25 +144,24 @@ def test_forged_approvals_never_change_the_model(
         # The approver identity, but a model computed against another version, or another
         # plant's approval: refused and reported.
         approver.put(APPROVED_KEY, _approval(base, "stale-1", base_version=base.version + 1))
-        refused = sim.wait("refused")
+        refused = sim.next("refused")
         assert refused["proposal_id"] == "stale-1" and refused["reason"].startswith("stale")
         approver.put(APPROVED_KEY, _approval(base, "other-plant", plant="ball"))
-        refused = sim.wait("refused")
+        refused = sim.next("refused")
         assert refused["proposal_id"] == "other-plant"
         assert refused["reason"].startswith("wrong_plant")
         assert _model(viewer).version == 1
         # The genuine approval is applied once; replaying it afterwards is stale.
         approver.put(APPROVED_KEY, _approval(base, "real-1"))
-        applied = sim.wait("applied")
+        applied = sim.next("applied")
         assert applied["proposal_id"] == "real-1" and applied["version"] == 2
         approver.put(APPROVED_KEY, _approval(base, "real-1"))
-        refused = sim.wait("refused")
+        refused = sim.next("refused")
         assert refused["proposal_id"] == "real-1" and refused["reason"].startswith("stale")
         final = _model(viewer)
         assert final.version == 2 and final.proposal_id == "real-1"
         assert final.elements["g21"].k == pytest.approx(base.elements["g21"].k * 1.2)
-    while not sim.q.empty():  # whatever the controller said after the last wait
-        sim.seen.append(sim.q.get_nowait())
-    decisions = [e for e in sim.seen if e["event"] in ("applied", "refused")]
+    seen = sim.matching()  # everything the controller said, also after the last wait
+    decisions = [e for e in seen if e["event"] in ("applied", "refused")]
     assert [e["proposal_id"] for e in decisions] == ["stale-1", "other-plant", "real-1", "real-1"]
-    assert not any(str(e.get("proposal_id", "")).startswith("forged") for e in sim.seen)
+    assert not any(str(e.get("proposal_id", "")).startswith("forged") for e in seen)

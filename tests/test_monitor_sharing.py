@@ -43,9 +43,7 @@ class Monitor(MpmProcess):
         super().__init__(stack, *argv)
 
     def drain(self) -> list[dict[str, Any]]:
-        while not self.lines.q.empty():
-            self.lines.seen.append(self.lines.q.get_nowait())
-        return self.lines.seen
+        return self.lines.matching()
 
     def seen_events(self) -> list[dict[str, Any]]:
         return self.drain()

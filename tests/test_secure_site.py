@@ -114,7 +114,7 @@ def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, An
     assert seen["proposal_id"] == pid
     # had the forged approval arrived, it would have been applied first (approver
     # "monitor-1", the forger's Zenoh user) and the genuine one refused as stale
-    assert [e["event"] for e in sim.lines.seen if e["event"] in ("applied", "refused")] == [
+    assert [e["event"] for e in sim.lines.matching() if e["event"] in ("applied", "refused")] == [
         "applied"
     ]
     creds = dict(x.split(":", 1) for x in (COMPOSE / "credentials.txt").read_text().split())

@@ -7,8 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from monitor.service.json_lines import JsonLines
 from monitor.service.store import Store
-from tests.live_helpers import Lines, reap, start_monitor
+from tests.live_helpers import reap, start_monitor
 from tests.test_service_daemon import check_verdict
 from tests.zenoh_helpers import free_endpoint
 
@@ -28,7 +29,7 @@ def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Pa
     mon = None
     try:
         assert sim.stdout is not None
-        sim_lines = Lines(sim.stdout)
+        sim_lines = JsonLines(sim.stdout)
         sim_lines.wait(lambda i: i.get("event") == "ready")
         mon, lines = start_monitor(tmp_path, endpoint, "--auto-approve")
         lines.wait(lambda i: i.get("event") == "approved", timeout=120)
@@ -67,11 +68,11 @@ def test_publisher_killed_and_resumed_monitor_keeps_its_window(tmp_path: Path) -
     sims: list[subprocess.Popen[str]] = []
     mon = None
 
-    def start_sim() -> Lines:
+    def start_sim() -> JsonLines:
         sims.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env))
         out = sims[-1].stdout
         assert out is not None
-        lines = Lines(out)
+        lines = JsonLines(out)
         lines.wait(lambda i: i.get("event") == "ready")
         return lines
 

@@ -11,9 +11,10 @@ from typing import Any
 
 import pytest
 
+from monitor.service.json_lines import JsonLines
 from monitor.service.store import Store
 from monitor.service.transport import open_session
-from tests.live_helpers import Lines, RecordedPlant, hub, reap, start_monitor, trajectory_rows
+from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
 from tests.test_service_daemon import check_verdict
 from tests.zenoh_helpers import free_endpoint
 
@@ -56,7 +57,7 @@ with open_session(peer(connect=endpoint)) as s:
 EXIT_BOUND_S = 15.0  # process exit after SIGTERM, generous: a loaded machine's scheduling
 
 
-def stop(proc: subprocess.Popen[str], lines: Lines) -> float:
+def stop(proc: subprocess.Popen[str], lines: JsonLines) -> float:
     """SIGTERM; the daemon's own shutdown time (signal -> state flushed, session closed).
 
     That is what the 2 s requirement is about; the process exit around it (interpreter,

@@ -1,27 +1,26 @@
 """Child processes of ``mpm demo`` and the live benchmarks: real ``mpm`` commands.
 
 :class:`Child` runs ``python -m monitor.cli ARGS`` with BLAS capped at one thread,
-reads its stdout JSON lines on a thread (each line is kept and handed to an optional
-callback) and keeps its stderr in a file for error messages. Every wait is bounded
-and fails with a message naming the command and its last stderr lines;
-:meth:`Child.stop` ends it (SIGTERM, then SIGKILL) and is safe to call twice.
+reads its stdout JSON lines on a thread (:class:`~monitor.service.json_lines.JsonLines`:
+each line is kept and handed to an optional callback) and keeps its stderr in a file
+for error messages. Every wait is bounded and fails with a message naming the command
+and its last stderr lines; :meth:`Child.stop` ends it (SIGTERM, then SIGKILL) and is
+safe to call twice.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
-import threading
-import time
 from collections.abc import Callable, Sequence
-from typing import IO, Any
+from typing import Any
 
 from monitor.errors import MpmError
+from monitor.service.json_lines import JsonLines
 
 __all__ = ["Child", "ChildError", "free_endpoint", "stop_all"]
 
@@ -38,7 +37,7 @@ def free_endpoint() -> str:
 
 
 class Child:
-    """``mpm ARGS`` as a subprocess; its JSON lines arrive in :attr:`items`.
+    """``mpm ARGS`` as a subprocess; its JSON lines arrive in :attr:`lines`.
 
     Parameters
     ----------
@@ -58,9 +57,6 @@ class Child:
     ) -> None:
         self.name = name
         self.args = list(args)
-        self.items: list[dict[str, Any]] = []
-        self.cond = threading.Condition()
-        self.on_line = on_line
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
         env["MKL_NUM_THREADS"] = "1"
         self._stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115 (closed in stop)
@@ -73,26 +69,7 @@ class Child:
             env=env,
         )
         assert self.proc.stdout is not None
-        self.thread = threading.Thread(
-            target=self._read, args=(self.proc.stdout,), name=f"mpm-demo-{name}", daemon=True
-        )
-        self.thread.start()
-
-    def _read(self, stream: IO[str]) -> None:
-        for line in stream:
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                continue
-            if not isinstance(obj, dict):
-                continue
-            if self.on_line is not None:
-                self.on_line(obj)
-            with self.cond:
-                self.items.append(obj)
-                self.cond.notify_all()
-        with self.cond:
-            self.cond.notify_all()
+        self.lines = JsonLines(self.proc.stdout, on_line, name=f"mpm-demo-{name}")
 
     def stderr_tail(self, n: int = 15) -> str:
         """The last ``n`` lines the child wrote on stderr."""
@@ -108,17 +85,10 @@ class Child:
     ) -> dict[str, Any]:
         """The first line matching ``pred``; :class:`ChildError` after ``timeout`` s or
         when the child exits without printing one."""
-        deadline = time.monotonic() + timeout
-        with self.cond:
-            while True:
-                for item in self.items:
-                    if pred(item):
-                        return item
-                left = deadline - time.monotonic()
-                exited = self.proc.poll() is not None and not self.thread.is_alive()
-                if left <= 0 or exited:
-                    break
-                self.cond.wait(min(left, 0.5))
+        try:
+            return self.lines.wait(pred, timeout)
+        except TimeoutError:
+            pass
         state = (
             f"exited with code {self.proc.returncode}"
             if self.proc.poll() is not None
@@ -132,8 +102,7 @@ class Child:
 
     def matching(self, pred: Callable[[dict[str, Any]], bool]) -> list[dict[str, Any]]:
         """Every line so far matching ``pred``."""
-        with self.cond:
-            return [i for i in self.items if pred(i)]
+        return self.lines.matching(pred)
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGTERM, wait up to ``timeout`` s, then SIGKILL; returns the exit code.
@@ -147,7 +116,7 @@ class Child:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        self.thread.join(2)
+        self.lines.thread.join(2)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
         self._stderr.close()
