@@ -39,30 +39,10 @@ in the window there are no instruments and the result has no elements
 
 Options (``[analysis.updaters.closed_loop_id]``)
 ------------------------------------------------
-holdout_fraction : float, default 0.3
-    Tail of the window held out for validation (0 disables it), in [0, 0.5].
-hold_pole_below : float, default 1e-3 (1/h)
-    Model poles below this are held at the model value (near-integrators).
-fit_delay : "auto" | "always" | "never", default "auto"
-    Estimate ``th``; "auto" only for elements whose model delay is > 0.
-max_delay_h : float, default 0.25 (h)
-    Upper bound of the estimated delay.
-noise_model : "auto" | "white", default "auto"
-    "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
-    times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
-drift_model : "auto" | "none", default "auto"
-    "auto" lets the data choose (BIC, one parameter per column) whether the residual
-    model also has a level, a level and a drift (a straight line over the window: a
-    ramp, or after the integrated model's differencing a random walk with drift), or a
-    drift that starts inside the window (with a step there), estimated jointly with
-    the elements and reported under ``noise_model`` (``deterministic``, ``level``,
-    ``drift``, ``drift_start_h``); "none" never adds them.
-max_ar_order : int, default 10
-    Largest order of the AR part of the noise model.
-hac_lags : "auto" | int, default "auto"
-    Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
-prewhiten : bool, default true
-    VAR(1) prewhitening of the scores before the HAC sum.
+The options both updaters accept (:mod:`plugins.element_fit`: ``holdout_fraction``,
+``hold_pole_below``, ``fit_delay``, ``max_delay_h``, ``noise_model``, ``drift_model``,
+``max_ar_order``, ``hac_lags``, ``prewhiten``), and:
+
 max_iter : int, default 60
     Gauss-Newton steps on the IV equations.
 n_time_constants : int, default 24

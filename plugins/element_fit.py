@@ -15,9 +15,36 @@ independent), and differ only in the estimator. Shared here:
 Constraints (the paper's section 6): the gain keeps its sign (``k* k > 0``, as the
 bound ``|k*| in [1e-3, 1e3] |k|``); the pole stays stable (``a in [1e-3, 1/T]``
 1/h); ``th in [0, max_delay_h]``. A model pole below ``hold_pole_below`` (the
-near-integrators of rows 2 and 3, ``a = 1e-6``) is held: hours of data do not
-identify it (near-integrators, a = 1e-6 /h). The objective is continuous in ``th`` with slope
-jumps where ``th`` crosses a whole sample; it is smooth inside ``[dT, (d+1)T]``.
+near-integrators of rows 2 and 3, ``a = 1e-6`` 1/h) is held: hours of data do not
+identify it. The objective is continuous in ``th`` with slope jumps where ``th``
+crosses a whole sample; it is smooth inside ``[dT, (d+1)T]``.
+
+Options both updaters accept (:data:`COMMON_DEFAULTS`)
+------------------------------------------------------
+holdout_fraction : float, default 0.3
+    Tail of the window held out for validation (0 disables it), in [0, 0.5].
+hold_pole_below : float, default 1e-3 (1/h)
+    Model poles below this are held at the model value (near-integrators).
+fit_delay : "auto" | "always" | "never", default "auto"
+    Estimate ``th``; "auto" only for elements whose model delay is > 0.
+max_delay_h : float, default 0.25 (h)
+    Upper bound of the estimated delay.
+noise_model : "auto" | "white", default "auto"
+    "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
+    times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
+drift_model : "auto" | "none", default "auto"
+    "auto" lets the data choose (BIC, one parameter per column) whether the residual
+    model also has a level, a level and a drift (a straight line over the window: a
+    ramp, or after the integrated model's differencing a random walk with drift), or a
+    drift that starts inside the window (with a step there), estimated jointly with
+    the elements and reported under ``noise_model`` (``deterministic``, ``level``,
+    ``drift``, ``drift_start_h``); "none" never adds them.
+max_ar_order : int, default 10
+    Largest order of the AR part of the noise model.
+hac_lags : "auto" | int, default "auto"
+    Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
+prewhiten : bool, default true
+    VAR(1) prewhitening of the scores before the HAC sum.
 """
 
 from __future__ import annotations
@@ -69,7 +96,7 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     "hac_lags": "auto",
     "prewhiten": True,
 }
-"""Options both updaters accept, with their defaults (see the updaters' docstrings)."""
+"""Options both updaters accept, with their defaults (documented in the module docstring)."""
 
 
 OPTION_CHECKS: Mapping[str, Check] = {
