@@ -27,11 +27,9 @@ from typing import Any
 import numpy as np
 
 from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
+from plugins.materiality import MATERIALITY, materiality_scale, rms
 
 __all__ = ["RandomRecord", "run_random", "summarise", "to_markdown"]
-
-MATERIALITY = 0.1
-MOVEMENT_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -93,13 +91,8 @@ def _true_materiality(window: Any, plant: Any, truth: Sequence[str]) -> dict[str
     for name in truth:
         j, i = element_index(name)
         change = plant_out[:, j, i] - model_out[:, j, i]
-        predicted = window.yhat[:, j] - window.yhat[0, j]
-        scale = max(
-            float(np.sqrt(np.mean(model_out[:, j, i] ** 2))),
-            MOVEMENT_FRACTION * float(np.sqrt(np.mean(predicted**2))),
-            1e-300,
-        )
-        out[name] = float(np.sqrt(np.mean(change**2)) / scale)
+        movement = rms(window.yhat[:, j] - window.yhat[0, j])
+        out[name] = rms(change) / materiality_scale(rms(model_out[:, j, i]), movement)
     return out
 
 

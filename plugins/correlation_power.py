@@ -8,9 +8,7 @@ residual (CV units), :func:`powered` keeps the "ok" only if the test then flags 
 element, and otherwise makes it "inconclusive" with the reason. The ``"model"``
 partialling has a closed form for the same question (:func:`plugins.model_partialling.with_power`).
 
-Material, as in ``sensitivity`` and the randomized benchmark: a gain error that changes
-the element's contribution by ``MATERIALITY`` (10%) of the larger of the contribution's
-rms and a tenth of the CV's predicted movement.
+Material: :mod:`plugins.materiality`, as in ``sensitivity`` and the randomized benchmark.
 """
 
 from __future__ import annotations
@@ -22,7 +20,7 @@ from numpy.typing import NDArray
 
 from monitor.types import ElementVerdict
 from monitor.window import Window
-from plugins.model_partialling import MATERIALITY, MOVEMENT_FRACTION
+from plugins.materiality import material_gain_error, rms
 
 __all__ = ["material_error", "powered"]
 
@@ -39,11 +37,7 @@ def material_error(window: Window, j: int, i: int) -> FloatArray:
     j, i : CV and MV index of the element.
     """
     x = window.element_outputs[:, j, i]
-    predicted = window.yhat[:, j] - window.yhat[0, j]
-    rms_x = float(np.sqrt(np.mean(x**2)))
-    scale = max(rms_x, MOVEMENT_FRACTION * float(np.sqrt(np.mean(predicted**2))))
-    gain = MATERIALITY * scale / max(rms_x, 1e-300)
-    out: FloatArray = gain * x
+    out: FloatArray = material_gain_error(rms(x), rms(window.yhat[:, j] - window.yhat[0, j])) * x
     return out
 
 

@@ -14,16 +14,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from monitor.types import ElementVerdict
+from plugins.materiality import material_gain_error, rms
 from sim.lti import simulate_elements
 from sim.model import Element, ModelMatrix, element_index
 
-__all__ = ["MATERIALITY", "MOVEMENT_FRACTION", "SENSITIVITIES", "model_regressors", "with_power"]
+__all__ = ["SENSITIVITIES", "model_regressors", "with_power"]
 
 FloatArray = NDArray[np.float64]
 
 SENSITIVITIES = ("gain", "pole", "delay")
-MATERIALITY, MOVEMENT_FRACTION = 0.1, 0.1
-"""A material error: 10 % of the element's contribution or of a tenth of the CV's movement."""
 
 
 def model_regressors(
@@ -82,8 +81,7 @@ def with_power(
     """
     if verdict.verdict != "ok" or verdict.threshold is None:
         return verdict
-    rms_x = float(np.sqrt(np.mean(x**2)))
-    g = MATERIALITY * max(rms_x, MOVEMENT_FRACTION * movement) / max(rms_x, 1e-300)
+    g = material_gain_error(rms(x), movement)
     sx = float(eps_x @ eps_x)
     w = eps_e - (float(eps_e @ eps_x) / sx) * eps_x
     seen = g * np.sqrt(sx)

@@ -1,0 +1,46 @@
+"""When an element's error is material: its effect on the prediction the controller uses.
+
+One definition for every place that needs it: the ``partial_correlation`` and
+``cross_correlation`` power rules ("ok" only if a material error would have shown)
+and the randomized benchmark's truth (``mpm compare --random``). It is the
+``sensitivity`` detector's default (``threshold = 0.1``, ``movement_fraction = 0.1``):
+an error is material when it changes the element's contribution to its CV's
+open-loop prediction by more than ``MATERIALITY`` times the larger of that
+contribution's rms and ``MOVEMENT_FRACTION`` times the rms of the CV's predicted
+movement, so an element whose MV barely moves is not material on a large relative
+error of a negligible contribution.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["MATERIALITY", "MOVEMENT_FRACTION", "material_gain_error", "materiality_scale", "rms"]
+
+FloatArray = NDArray[np.float64]
+
+MATERIALITY = 0.1
+MOVEMENT_FRACTION = 0.1
+
+
+def rms(x: FloatArray) -> float:
+    """Root mean square of ``x`` (its units)."""
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def materiality_scale(contribution_rms: float, movement_rms: float) -> float:
+    """What an element's output change is measured against (CV units).
+
+    Parameters
+    ----------
+    contribution_rms : rms of the element's contribution to its CV's prediction (CV units).
+    movement_rms : rms of the CV's predicted movement over the window (CV units).
+    """
+    return max(contribution_rms, MOVEMENT_FRACTION * movement_rms, 1e-300)
+
+
+def material_gain_error(contribution_rms: float, movement_rms: float) -> float:
+    """The relative gain error (``k_true / k - 1``) that is just material."""
+    scale = materiality_scale(contribution_rms, movement_rms)
+    return MATERIALITY * scale / max(contribution_rms, 1e-300)
