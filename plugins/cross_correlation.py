@@ -106,17 +106,19 @@ class CrossCorrelation:
                 elements[name] = insufficient_verdict(threshold, "MV does not move")
                 continue
             x = np.zeros(len(u)) if is_negligible(e[:, j], float(level[j])) else e[:, j]
-            x_err = x + material_error(window, j, i)[warmup:]
+            x_err = x  # the residual with a material error added, if "ok" needs checking
             if opt["prewhiten"] == "ar":
                 if i not in filters:
                     filters[i] = whitening_filter(u, opt["ar_order"])
                 u = signal.lfilter(filters[i], [1.0], u)
                 x = signal.lfilter(filters[i], [1.0], x)
-                x_err = signal.lfilter(filters[i], [1.0], x_err)
             verdict = correlation_verdict(
                 x, u, lags, threshold, bartlett_max_lag=opt["bartlett_max_lag"]
             )
             if verdict.verdict == "ok":  # only with power: would a material error show?
+                x_err = x_err + material_error(window, j, i)[warmup:]
+                if opt["prewhiten"] == "ar":
+                    x_err = signal.lfilter(filters[i], [1.0], x_err)
                 with_error = correlation_verdict(
                     x_err, u, lags, threshold, bartlett_max_lag=opt["bartlett_max_lag"]
                 )

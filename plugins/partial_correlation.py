@@ -222,6 +222,12 @@ class PartialCorrelation:
             figures=figures,
         )
 
+    @property
+    def oe_orders(self) -> dict[str, int]:
+        """``nb``, ``nf``, ``nk`` of the ``"oe"`` partialling's models."""
+        opt = self.options
+        return {"nb": opt["oe_nb"], "nf": opt["oe_nf"], "nk": opt["oe_nk"]}
+
     def _drift(self, window: Window) -> FloatArray:
         """(N, c) drift columns (no constant): Legendre polynomials of degree 1 to
         ``drift_degree`` over the window and hinges ``max(t - t_k, 0)``, ``t_k`` every
@@ -319,7 +325,7 @@ class PartialCorrelation:
     ) -> dict[str, ElementVerdict]:
         opt, T = self.options, window.sample_time_h
         threshold = opt["threshold"]
-        orders = {"nb": opt["oe_nb"], "nf": opt["oe_nf"], "nk": opt["oe_nk"]}
+        orders = self.oe_orders
         w0 = opt["warmup_samples"]
         n_mv = ur.shape[1]
         moving = [bool(np.any(ur[:, i])) for i in range(n_mv)]
@@ -383,7 +389,7 @@ class _OETest:
     def verdict(self, residual: FloatArray | None, **details: Any) -> ElementVerdict:
         """``residual`` None: a numerically zero residual (nothing to correlate)."""
         opt = self.d.options
-        orders = {"nb": opt["oe_nb"], "nf": opt["oe_nf"], "nk": opt["oe_nk"]}
+        orders = self.d.oe_orders
         w0 = opt["warmup_samples"]
         if residual is None:
             eps_e = np.zeros(len(self.side_u) + w0)
