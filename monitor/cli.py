@@ -17,8 +17,9 @@ from monitor.deploy_cli import add_certs_command, add_router_command, add_router
 from monitor.errors import MpmError
 from monitor.plugins_cli import add_plugins_command
 from monitor.review.options import add_review_arguments, review_sinks, review_study
-from monitor.service.commands import add_gate_command, add_monitor_command
+from monitor.service.commands import add_monitor_command
 from monitor.service.demo_cli import add_demo_command
+from monitor.service.gate_commands import add_gate_command
 from monitor.sim_cli import add_sim_command
 from monitor.threads import limit_threads
 from sim import limits
