@@ -6,8 +6,9 @@ both then talk as clients); by default they are peers on loopback (multicast sco
 off, free ports). The simulator holds at a plant time after the scenario's last
 set-point move until the monitor's first proposal is approved and applied
 (``mpm sim --hold-at-h``), so at full speed the second LOAD move still comes after the
-redesign. Progress goes to stderr as the children report it (their JSON lines);
-every wait is bounded; the children are stopped on the way out, also on Ctrl-C.
+redesign. Progress goes to stderr as the children report it (their JSON lines, read
+by :mod:`monitor.service.demo_progress`); every wait is bounded; the children are
+stopped on the way out, also on Ctrl-C.
 
 With ``--secure`` the same story runs through a secured router: a trial site with TEST
 certificates (:mod:`monitor.service.trial_site`), mutual TLS, user/password and the
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from monitor.service.children import Child, ChildError, free_endpoint, stop_all
+from monitor.service.demo_progress import Progress, say
 
 __all__ = ["DemoOptions", "run_demo", "settling_text"]
 
@@ -73,70 +75,6 @@ class _Seen:
     sp_wall: dict[int, float] = field(default_factory=dict)
 
 
-def _say(text: str) -> None:
-    sys.stderr.write(f"demo: {text}\n")
-    sys.stderr.flush()
-
-
-def _fmt_params(elements: dict[str, Any]) -> str:
-    out = []
-    for n, e in elements.items():
-        se = e.get("se") or {}
-        before = e.get("before") or {}
-        out.append(
-            ", ".join(
-                f"{n}.{p} {before.get(p, float('nan')):.4g} -> {e[p]:.4g}"
-                + (f" (se {se[p]:.2g})" if se.get(p) is not None else "")
-                for p in ("k", "a", "th")
-            )
-        )
-    return "; ".join(out)
-
-
-class _Progress:
-    """Turns the children's JSON lines into readable progress lines on stderr."""
-
-    def __init__(self, T: float) -> None:
-        self.T = T
-        self.last_skip: str | None = None
-
-    def sim(self, item: dict[str, Any]) -> None:
-        ev = item.get("event")
-        if ev == "ready":
-            _say(f"sim: plant {item['plant']} ({item['scenario']}) ready, model v1")
-        elif ev == "holding":
-            _say(f"sim: holding at {item['t_h']:.2f} h until a redesign is applied")
-        elif ev == "applied":
-            _say(f"sim: controller redesigned, model v{item['version']} ({item['reason']})")
-        elif ev == "refused":
-            _say(f"sim: approved model refused: {item['reason']}")
-        elif ev == "resumed":
-            _say("sim: running again on the redesigned controller")
-        elif ev == "done":
-            _say(f"sim: done after {item['samples']} samples")
-
-    def monitor(self, item: dict[str, Any]) -> None:
-        ev = item.get("event")
-        if ev == "skip" and item["reason"] != self.last_skip:
-            self.last_skip = item["reason"]
-            _say(f"monitor: excitation check at {item['to_seq'] * self.T:.2f} h: {item['reason']}")
-        elif ev == "verdict":
-            w = item["window"]
-            exc = "excited" if item.get("excitation_ok") else "not excited enough"
-            flagged = ", ".join(item["flagged"]) or "nothing"
-            _say(
-                f"monitor: analysis of {w['from_t_h']:.2f}-{w['to_t_h']:.2f} h on model "
-                f"v{item['model_version']}: {exc}; {item['detector']} flags {flagged}"
-            )
-        elif ev == "proposal" and item.get("created"):
-            _say(f"monitor: proposal {item['id']}: {_fmt_params(item['elements'])}")
-        elif ev == "approved":
-            _say(f"monitor: proposal {item['proposal_id']} approved (--auto-approve)")
-        elif ev == "model" and item["version"] > 1:
-            t = item["active_from_seq"] * self.T
-            _say(f"monitor: following model v{item['version']} from {t:.2f} h")
-
-
 def _zenoh_toml(path: Path, router: str) -> Path:
     path.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{router}"]\n')
     return path
@@ -164,7 +102,7 @@ def _start_secure_router(directory: Path, plant: str) -> tuple[Any, Child]:
 
     port = int(free_endpoint().rsplit(":", 1)[1])
     site = make_trial_site(directory, port, plant=plant)
-    _say(f"trial site with TEST certificates in {directory}")
+    say(f"trial site with TEST certificates in {directory}")
     router = Child("router", ["router", "--config", str(site.router_config)])
     router.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
     return site, router
@@ -189,7 +127,7 @@ def _approve_as(site: Any, proposal_id: str, state_dir: Path) -> dict[str, Any]:
         raise ChildError(f"mpm approve {proposal_id}: no answer in {STORY_S:g} s") from err
     if run.returncode != 0:
         raise ChildError(f"mpm approve {proposal_id} failed: {run.stderr.strip()[-500:]}")
-    _say(f"approver: {run.stdout.strip()}")
+    say(f"approver: {run.stdout.strip()}")
     return {"event": "approved", "proposal_id": proposal_id, "by": "approver"}
 
 
@@ -220,14 +158,14 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     run_dir = state / time.strftime("run-%Y%m%dT%H%M%S")
     run_dir.mkdir()
     rrd = Path(opts.rrd) if opts.rrd else run_dir / "demo.rrd"
-    progress = _Progress(T)
+    progress = Progress(T)
     figures = ThreadPoolExecutor(1, thread_name_prefix="mpm-demo-figures")
     study_fut = figures.submit(study_settling, scenario, config)
 
     children: list[Child | None] = []
     seen = _Seen()
     k = keys(config.zenoh.prefix, opts.plant)
-    _say(
+    say(
         f"{scenario.name}: sim and monitor as separate processes over Zenoh "
         f"({_transport(opts)}); state in {run_dir}"
     )
@@ -401,12 +339,12 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "wall_s": time.monotonic() - t0,
     }
     h = settling_text
-    _say(
+    say(
         f"LOAD settling: before {h(study['mismatch'])} (study mismatch "
         f"{h(study['mismatch'])}), after {h(after)} (study nominal {h(study['nominal'])}); "
         f"in the stream after the second move {h(observed)}"
     )
-    _say(f"recording: {', '.join(files) or 'none'}; done in {report['wall_s']:.1f} s")
+    say(f"recording: {', '.join(files) or 'none'}; done in {report['wall_s']:.1f} s")
     return report
 
 
