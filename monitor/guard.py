@@ -29,7 +29,7 @@ from monitor.types import DetectionResult, ExcitationResult, UpdateResult
 from monitor.window import Window
 
 if TYPE_CHECKING:
-    from monitor.plugin_manager import Kind, PluginSource
+    from monitor.plugin_records import Kind, PluginSource
 
 __all__ = ["GuardedDetector", "GuardedExcitationCheck", "GuardedUpdater", "PluginRunError"]
 

@@ -6,7 +6,8 @@ own with ``load_entrypoints=False`` and hand it plugin objects.
 
 Loading is per plugin and never lets one plugin stop the others (as conda does, and
 unlike ``pm.load_setuptools_entrypoints`` or a bare ``pm.hook.x()``, which stop at the
-first exception). Each problem becomes a :class:`PluginFailure` with a stage:
+first exception). Each problem becomes a :class:`PluginFailure` (the records are in
+:mod:`monitor.plugin_records`, re-exported here) with a stage:
 
 ``import``    the entry point's module could not be imported;
 ``validate``  pluggy rejected the plugin (bad hook arguments, a misspelt hook name,
@@ -31,16 +32,15 @@ one :class:`PluginRunError`, which the caller catches as a :class:`PluginError`.
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import importlib.metadata
 import logging
 import sys
 import types
 from collections import Counter, deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import pluggy
 
@@ -54,6 +54,15 @@ from monitor.guard import (
     _Guard,
 )
 from monitor.hookspecs import PROJECT, MpmSpecs
+from monitor.plugin_records import (
+    KINDS,
+    Kind,
+    PluginFailure,
+    PluginInfo,
+    PluginSource,
+    Spec,
+    Stage,
+)
 from monitor.types import (
     Detector,
     DetectorSpec,
@@ -80,71 +89,12 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-Stage = Literal["import", "register", "validate", "build", "run"]
-Kind = Literal["excitation_check", "detector", "updater"]
-Spec = ExcitationCheckSpec | DetectorSpec | UpdaterSpec
 S = TypeVar("S", ExcitationCheckSpec, DetectorSpec, UpdaterSpec)
 G = TypeVar("G", bound=_Guard)
 
 HOST_DISTRIBUTION = "mpm-monitor"
 MAX_RUN_FAILURES = 200
 """Run-time failures kept in :attr:`PluginHost.failures` (oldest dropped; all counted)."""
-
-KINDS: dict[Kind, tuple[str, type[Spec]]] = {
-    "excitation_check": ("mpm_register_excitation_checks", ExcitationCheckSpec),
-    "detector": ("mpm_register_detectors", DetectorSpec),
-    "updater": ("mpm_register_updaters", UpdaterSpec),
-}
-"""Each contribution kind: its registration hook and the spec type it takes."""
-
-
-@dataclass(frozen=True)
-class PluginFailure:
-    """One problem with one plugin, at one stage (see the module docstring)."""
-
-    plugin: str
-    stage: Stage
-    error: str
-    distribution: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-
-@dataclass(frozen=True)
-class PluginSource:
-    """Where a plugin comes from: distribution (``None`` when passed in directly) and module."""
-
-    plugin: str
-    distribution: str | None
-    version: str | None
-    module: str | None
-    path: str | None = None
-
-    def describe(self) -> str:
-        dist = f"{self.distribution} {self.version}" if self.distribution else "direct"
-        return f"plugin {self.plugin!r} ({dist}, module {self.module})"
-
-
-@dataclass(frozen=True)
-class PluginInfo:
-    """One row of ``mpm plugins``: a plugin, whether it loaded, and what it registered."""
-
-    source: PluginSource
-    loaded: bool
-    contributions: Mapping[Kind, Sequence[str]] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        s = self.source
-        return {
-            "name": s.plugin,
-            "distribution": s.distribution,
-            "version": s.version,
-            "module": s.module,
-            "path": s.path,
-            "loaded": self.loaded,
-            **{f"{kind}s": list(self.contributions.get(kind, ())) for kind in KINDS},
-        }
 
 
 @dataclass
