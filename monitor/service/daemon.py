@@ -20,7 +20,8 @@ daemon backfills its window from the history and replays the checks over it, so 
 monitor that joins late or restarts makes the decisions one that watched from the
 start made (analyses a restarted daemon already recorded are not run again;
 :mod:`.discovery`). Finished analyses become verdicts and proposals (:mod:`.results`);
-the worker threads are in :mod:`.workers`.
+following the model version and scheduling analyses is :mod:`.sealing`; the worker
+threads are in :mod:`.workers`.
 """
 
 from __future__ import annotations
@@ -43,23 +44,20 @@ from monitor.service import gate
 from monitor.service.discovery import Discovery
 from monitor.service.ingest import Ingest
 from monitor.service.membership import Membership
-from monitor.service.payload import ModelMessage
-from monitor.service.plant import LivePlant, in_force
+from monitor.service.plant import LivePlant
 from monitor.service.results import Results, approved_message, put_approved
-from monitor.service.scheduler import Decision
+from monitor.service.sealing import Sealing
 from monitor.service.sinks import Sink
 from monitor.service.store import Store, StoreError
-from monitor.service.streams import RingOverrun
 from monitor.service.transport import keys
-from monitor.service.workers import Pool, Ring, Task, analyse
-from monitor.window import Window
+from monitor.service.workers import Pool, Task
 
 __all__ = ["Daemon", "approved_message", "put_approved"]
 
 FIFO_DEPTH = 1024  # samples; a full FIFO blocks Zenoh (reliable, blocking: no loss)
 
 
-class Daemon(Ingest, Discovery, Results):
+class Daemon(Ingest, Discovery, Results, Sealing):
     """The monitor of every plant matching ``plants`` (a key-expression chunk)."""
 
     def __init__(
@@ -305,81 +303,6 @@ class Daemon(Ingest, Discovery, Results):
             taken = self._plant(plant_id)
             if taken is not None and not taken.ready and not taken.discovering:
                 self._discover(taken, refresh=False)
-
-    # -- sealing, models, decisions ----------------------------------------------------------
-
-    def _record_model(self, plant: LivePlant, m: ModelMessage) -> None:
-        matrix = m.to_matrix()
-        if self.store.record_model(
-            plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id
-        ):
-            self._emit(
-                plant.id,
-                {
-                    "event": "model",
-                    "version": m.version,
-                    "active_from_seq": m.active_from_seq,
-                    "proposal_id": m.proposal_id,
-                },
-                keys(self.prefix, plant.id).monitor_event,
-            )
-
-    def _advance(self, plant: LivePlant) -> None:
-        assert plant.streams is not None and plant.schedule is not None
-        with plant.lock:
-            s0, s1 = plant.streams.seal()
-            models = sorted(plant.incoming_models, key=lambda m: m.version)
-            plant.incoming_models.clear()
-        current = plant.model.version if plant.model else 0
-        queue_ = [m for m in models if m.version > current]
-        ring = Ring(plant)
-        try:
-            while True:
-                if queue_ and queue_[0].active_from_seq <= s0:
-                    m = queue_.pop(0)
-                    plant.schedule.set_model(in_force(m))
-                    plant.model = m
-                    self._record_model(plant, m)
-                    continue
-                if s0 >= s1:
-                    break
-                stop = min(s1, queue_[0].active_from_seq) if queue_ else s1
-                try:
-                    rows = ring.rows(s0, stop)
-                    for sink in self.sinks:
-                        sink.samples(plant.id, s0, rows, plant.streams.signals)
-                    for decision, window in plant.schedule.feed(s0, rows, ring):
-                        self._decided(plant, decision, window)
-                except RingOverrun:  # the loop fell behind the callbacks: skip ahead
-                    first = plant.skip_ahead(s0, s1)
-                    self._emit(plant.id, {"event": "overrun", "from_seq": s0, "to_seq": first})
-                    s0 = first
-                    continue
-                s0 = stop
-        finally:
-            if queue_:
-                with plant.lock:
-                    plant.incoming_models[:0] = queue_
-
-    def _decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
-        if decision.analyse and window is not None:
-            if decision.to_seq <= plant.resume_analysed:
-                return
-            assert plant.model is not None
-            task = Task(plant.id, decision, window, plant.model)
-            self.running.append((task, self.worker.submit(analyse, self.analysis, task)))
-            return
-        if decision.reason != plant.last_skip:
-            plant.last_skip = decision.reason
-            self._emit(
-                plant.id,
-                {
-                    "event": "skip",
-                    "reason": decision.reason,
-                    "to_seq": decision.to_seq,
-                    "from_seq": decision.from_seq,
-                },
-            )
 
     def _collect(self) -> None:
         still = []
