@@ -41,7 +41,7 @@ __all__ = [
     "Z99", "autocorrelation", "bartlett_bound", "choice", "correlation_verdict",
     "insufficient_verdict", "is_negligible", "lag_range", "lagged_correlation", "lowpass",
     "number", "orthonormal_basis", "partial_out", "random_phases", "read_options",
-    "ridge_solve", "surrogate_bound", "whitening_filter",
+    "ridge_solve", "surrogate_bound", "unique_fraction", "whitening_filter",
 ]  # fmt: skip
 
 FloatArray = NDArray[np.float64]
@@ -177,6 +177,13 @@ def partial_out(y: FloatArray, regressors: FloatArray | None) -> FloatArray:
     z = z[:, keep] / norm[keep]
     out: FloatArray = y - z @ ridge_solve(z, y)
     return out
+
+
+def unique_fraction(resid: FloatArray, full: FloatArray) -> float:
+    """``var(resid) / var(full)``: the share of a side left after partialling (0 if
+    ``full`` is constant)."""
+    total = float(np.var(full))
+    return float(np.var(resid) / total) if total > 0 else 0.0
 
 
 def is_negligible(e: FloatArray, level: float) -> bool:

@@ -9,7 +9,7 @@ both are purged of the other MVs' set-point-driven components; score
 ``"oe"`` -- the paper's construction (Olivier and Craig 2013, eq. 24-27; Badwe et al.
     2009): ``eps_u_i = u_i^r - G_ui(q) u~^r`` and ``eps_e_j = e_j - G_ej(q) u~^r``,
     ``u~^r`` the ``u^r`` of the other MVs, ``G`` output-error models ``nb = nf = 3``,
-    ``nk = 1``, one ``B/F`` per input (:mod:`plugins.oe_fit`). On one set-point step
+    ``nk = 1``, one ``B/F`` per input (:mod:`plugins.oe_partialling`). On one set-point step
     every ``u^r`` is a filtered copy of that step and the OE models reproduce the
     residual's set-point-driven part from the other MVs, so little is left to
     correlate (``ur_condition_number``, ``unique_fraction``, ``oe_fit_percent`` show it).
@@ -59,7 +59,6 @@ from numpy.typing import NDArray
 from monitor import hookimpl
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
-from plugins.correlation_power import material_error, powered
 from plugins.correlation_stats import (
     choice,
     correlation_verdict,
@@ -73,9 +72,10 @@ from plugins.correlation_stats import (
     random_phases,
     read_options,
     surrogate_bound,
+    unique_fraction,
 )
 from plugins.model_partialling import SENSITIVITIES, model_regressors, with_power
-from plugins.oe_fit import fit_oe
+from plugins.oe_partialling import oe_elements
 from plugins.setpoint_driven import project_on_setpoints
 
 __all__ = ["PartialCorrelation"]
@@ -125,11 +125,6 @@ def _condition_number(ur: FloatArray) -> float | None:
         return None
     eig = np.linalg.eigvalsh(x.T @ x)
     return float(np.sqrt(eig[-1] / max(eig[0], 1e-300)))
-
-
-def _unique(resid: FloatArray, full: FloatArray) -> float:
-    total = float(np.var(full))
-    return float(np.var(resid) / total) if total > 0 else 0.0
 
 
 class PartialCorrelation:
@@ -186,7 +181,7 @@ class PartialCorrelation:
         if opt["partialling"] == "model":
             elements = self._model(window, ur, e, zero_e, ok, names, lags, figures)
         else:
-            elements = self._oe(window, ur, e, zero_e, ok, names, lags, figures)
+            elements = oe_elements(self, window, ur, e, zero_e, ok, names, lags, figures)
         unique = {n: v.details.get("unique_fraction") for n, v in elements.items()}
         figures["unique_fraction"] = unique
         figures["collinear_elements"] = [
@@ -228,7 +223,7 @@ class PartialCorrelation:
         opt = self.options
         return {"nb": opt["oe_nb"], "nf": opt["oe_nf"], "nk": opt["oe_nk"]}
 
-    def _drift(self, window: Window) -> FloatArray:
+    def drift_columns(self, window: Window) -> FloatArray:
         """(N, c) drift columns (no constant): Legendre polynomials of degree 1 to
         ``drift_degree`` over the window and hinges ``max(t - t_k, 0)``, ``t_k`` every
         ``drift_knots_h`` h after the start."""
@@ -241,7 +236,7 @@ class PartialCorrelation:
         out: FloatArray = cols
         return out
 
-    def _null(
+    def null_bound(
         self, window: Window, n: int
     ) -> Callable[[FloatArray, FloatArray, FloatArray], float] | None:
         """``bound(residual_side, mv_side, purged_columns)`` of the surrogate test, or
@@ -277,8 +272,8 @@ class PartialCorrelation:
         regs = {key: lowpass(val, self.prefilter_h, T)[w0:] for key, val in regs.items()}
         ef = lowpass(e, self.prefilter_h, T)[w0:]
         n_mv = window.model.shape[1]
-        drift = self._drift(window)[w0:]
-        null = self._null(window, len(ef))
+        drift = self.drift_columns(window)[w0:]
+        null = self.null_bound(window, len(ef))
         predicted = window.yhat[w0:] - window.yhat[0]
         movement = np.sqrt(np.mean(predicted**2, axis=0))
         out: dict[str, ElementVerdict] = {}
@@ -290,7 +285,7 @@ class PartialCorrelation:
             others = [regs[(j, m)] for m in range(n_mv) if m != i]
             z = np.column_stack([drift, *others])
             eps_x = partial_out(x, z)
-            unique = _unique(eps_x, x)
+            unique = unique_fraction(eps_x, x)
             if not np.any(x) or unique < 1e-12:
                 reason = "MV's set-point-driven contribution is zero or explained by the others"
                 out[name] = insufficient_verdict(threshold, reason)
@@ -311,106 +306,6 @@ class PartialCorrelation:
             out[name] = with_power(verdict, x, eps_x, eps_e, movement[j])
         figures["sensitivities"] = list(opt["sensitivities"])
         return out
-
-    def _oe(
-        self,
-        window: Window,
-        ur: FloatArray,
-        e: FloatArray,
-        zero_e: list[bool],
-        ok: list[bool],
-        names: dict[tuple[int, int], str],
-        lags: list[int],
-        figures: dict[str, Any],
-    ) -> dict[str, ElementVerdict]:
-        opt, T = self.options, window.sample_time_h
-        threshold = opt["threshold"]
-        orders = self.oe_orders
-        w0 = opt["warmup_samples"]
-        n_mv = ur.shape[1]
-        moving = [bool(np.any(ur[:, i])) for i in range(n_mv)]
-        drift = self._drift(window)[w0:]
-        null = self._null(window, len(drift))
-        fits: dict[str, float] = {}
-        nfev = 0
-        eps_u: dict[int, FloatArray] = {}
-        for i in range(n_mv):
-            if not (ok[i] and moving[i]):
-                continue
-            inputs = [ur[:, m] for m in range(n_mv) if m != i and moving[m]]
-            fit = fit_oe(ur[:, i], inputs, max_nfev=opt["oe_max_nfev"], **orders)
-            eps_u[i] = ur[:, i] - fit.yhat
-            fits[f"u:{window.model.mv_names[i]}"] = fit.fit_percent
-            nfev += fit.nfev
-        out: dict[str, ElementVerdict] = {}
-        for (j, i), name in names.items():
-            if i not in eps_u:
-                reason = "MV failed the excitation check" if not ok[i] else "MV's u^r is zero"
-                out[name] = insufficient_verdict(threshold, reason)
-                continue
-            unique = _unique(eps_u[i][w0:], ur[w0:, i])
-            if unique < 1e-12:
-                out[name] = insufficient_verdict(threshold, "MV's u^r is explained by the others")
-                continue
-            inputs = [ur[:, m] for m in range(n_mv) if m != i and moving[m]]
-            side_u = partial_out(lowpass(eps_u[i], self.prefilter_h, T)[w0:], drift)
-            test = _OETest(self, inputs, side_u, drift, null, lags, T)
-            verdict = test.verdict(None if zero_e[j] else e[:, j], unique_fraction=unique)
-            if "oe_fit_percent" in verdict.details:
-                fits[f"e:{name}"] = verdict.details["oe_fit_percent"]
-            if verdict.verdict == "ok":  # only with power: would a material error show?
-                base = np.zeros(len(e)) if zero_e[j] else e[:, j]
-                verdict = powered(verdict, test.verdict(base + material_error(window, j, i)))
-            nfev += test.nfev
-            out[name] = verdict
-        figures["oe_fit_percent"] = fits
-        figures["oe_nfev_total"] = nfev
-        figures["oe_orders"] = orders
-        return out
-
-
-class _OETest:
-    """The ``"oe"`` test of one element, on a given residual: OE-partial it on the other
-    MVs' ``u^r``, then correlate with the element's partialled ``eps_u``."""
-
-    def __init__(
-        self,
-        detector: PartialCorrelation,
-        inputs: list[FloatArray],
-        side_u: FloatArray,
-        drift: FloatArray,
-        null: Callable[[FloatArray, FloatArray, FloatArray], float] | None,
-        lags: list[int],
-        sample_time_h: float,
-    ) -> None:
-        self.d, self.inputs, self.side_u, self.drift = detector, inputs, side_u, drift
-        self.null, self.lags, self.T, self.nfev = null, lags, sample_time_h, 0
-
-    def verdict(self, residual: FloatArray | None, **details: Any) -> ElementVerdict:
-        """``residual`` None: a numerically zero residual (nothing to correlate)."""
-        opt = self.d.options
-        orders = self.d.oe_orders
-        w0 = opt["warmup_samples"]
-        if residual is None:
-            eps_e = np.zeros(len(self.side_u) + w0)
-        else:
-            fit = fit_oe(residual, self.inputs, max_nfev=opt["oe_max_nfev"], **orders)
-            eps_e = residual - fit.yhat
-            self.nfev += fit.nfev
-            details["oe_fit_percent"] = fit.fit_percent
-        side_e = partial_out(lowpass(eps_e, self.d.prefilter_h, self.T)[w0:], self.drift)
-        null = None if residual is None else self.null
-        bound = None if null is None else null(side_e, self.side_u, self.drift)
-        return correlation_verdict(
-            side_e,
-            self.side_u,
-            self.lags,
-            opt["threshold"],
-            bartlett_max_lag=opt["bartlett_max_lag"],
-            level=opt["bound_level"],
-            details=details,
-            null_bound=bound,
-        )
 
 
 @hookimpl
