@@ -33,7 +33,9 @@ the inverse noise model (as in refined IV); the equations are solved by steps
 continuously across sample boundaries (the exact simulation is continuous in ``th``;
 the local Jacobian is exact inside each interval). Standard errors:
 ``cov = A^-1 S A^-T``, ``A = Z^T J``, ``S`` the HAC long-run covariance of
-``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`). Without a set-point change
+``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`); a free delay's from the
+least-squares profile likelihood under the same noise model where that is wider
+(:mod:`plugins.delay_profile`). Without a set-point change
 in the window there are no instruments and the result has no elements
 (``details["status"] = "insufficient_excitation"``).
 
@@ -191,7 +193,7 @@ class ClosedLoopIdUpdater:
             {
                 "objective": "IV equations; reported objective = sum of squared residuals",
                 "instruments": "flagged elements' sensitivities on u^r (set-point driven MVs)",
-                "covariance": "IV sandwich, HAC (Bartlett, prewhitened)",
+                "covariance": "IV sandwich, HAC (Bartlett, prewhitened); delays: profile",
             },
         )
 

@@ -59,6 +59,7 @@ import numpy as np
 from monitor.plugin_options import Check, choice, either, flag, number, read_options
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
+from plugins.delay_profile import delay_standard_errors
 from plugins.noise_model import (
     apply_prefilter,
     gauss_newton,
@@ -210,6 +211,9 @@ def run_update(
     whole window) and compares the RMS one-step prediction errors of the model and of
     that refit on the held-out tail (:func:`_holdout`), simulated over the whole
     window so the tail starts from each candidate's own state.
+
+    Free delays get profile-likelihood standard errors (:mod:`plugins.delay_profile`;
+    the regions under ``details.rows.<CV>.delay_profile``).
     """
     rows = flagged_rows(flagged)
     starts, used_hints = _starts(window, [n for v in rows.values() for n in v], hints)
@@ -232,10 +236,12 @@ def run_update(
         e_before = window.residuals[:, row]
         x_start, noise = select_noise_model(fit, fit.x0, opts)
         outcome = estimator(fit, x_start, opts)
+        local = np.sqrt(np.abs(np.diag(outcome.cov)))
+        se_x, profiled = delay_standard_errors(fit, outcome.x, local)
         coef = fit.nuisance_coef(outcome.x).tolist()
         noise.update(zip(noise["deterministic"], coef, strict=True))
         e_after, _ = fit.residual(outcome.x)
-        se = np.sqrt(np.abs(np.diag(outcome.cov))) * np.abs([p.scale for p in fit.params])
+        se = se_x * np.abs([p.scale for p in fit.params])
         vals = fit.values(outcome.x)
         for name in names:
             ses: dict[str, float | None] = dict.fromkeys(PARAMS)
@@ -257,6 +263,7 @@ def run_update(
             "hints_used": {n: [h for h in used_hints[n] if h not in fit.held[n]] for n in names},
             "noise_model": noise,
             **outcome.details,
+            **({"delay_profile": profiled} if profiled else {}),
         }
         if N - n_est >= 2 and n_est >= 10 * (fit.drop + 1):
             rb, ra, x_val, part = _holdout(fit, estimator, opts, n_est)

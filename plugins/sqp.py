@@ -36,7 +36,10 @@ moves while the objective falls (a descent over the integer part).
 
 Standard errors: ``cov = H^-1 S H^-1`` with ``H = J^T J`` (``J`` the prefiltered
 Jacobian) and ``S`` the HAC long-run covariance of the scores ``J_n (L e)_n``
-(:func:`plugins.element_fit.hac_covariance`), honest under autocorrelated residuals.
+(:func:`plugins.element_fit.hac_covariance`), honest under autocorrelated residuals;
+a free delay's from its profile likelihood instead where that is wider
+(:mod:`plugins.delay_profile`: the local curvature of a nearly flat, rugged profile
+understates it).
 
 Options (``[analysis.updaters.sqp]``)
 -------------------------------------
@@ -167,7 +170,7 @@ class SqpUpdater:
             {
                 "objective": "sum of squared prefiltered residuals (L = 1: white), measured MVs",
                 "optimizer": "scipy SLSQP per delay interval",
-                "covariance": "sandwich, HAC (Bartlett, prewhitened)",
+                "covariance": "sandwich, HAC (Bartlett, prewhitened); delays: profile",
             },
         )
 

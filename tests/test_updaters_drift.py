@@ -2,7 +2,9 @@
 
 Windows are real closed-loop runs (``monitor.study.simulate_run``, the study's own
 randomness) of a perfect model (plant = model) with a ramp disturbance, alone and with
-a LOAD step, and of a ``gain-g21`` mismatch with a LOAD random walk with drift. Each
+a LOAD step, of a ``gain-g21`` mismatch with a LOAD random walk with drift, and of a
+g11 gain mismatch under a PSE random walk plus ramp (g11 barely identified: the
+delay's standard error must come from its profile, not the local curvature). Each
 updater is forced onto the element a detector without a drift model flagged (g11 for
 a PSE ramp, g32 for a SLEV ramp). Without a drift term in the residual model the fit
 lets the element absorb the ramp: g11's pole 3-5 standard errors off and a hold-out
@@ -39,12 +41,15 @@ UPDATERS: dict[str, Callable[..., Updater]] = {
 }
 RAMP_SEEDS = 5
 COVERAGE_WINDOWS = 6
+WALK_RAMP_WINDOWS = 8
+"""Windows of the random-walk-plus-ramp coverage case (its z of th is heavy-tailed
+on the local standard error: more windows make the check sharper)."""
 MATERIAL_IMPROVEMENT = 0.03
 """A hold-out improvement above this is a claim (on a perfect model under a ramp the
 figure spreads over about -0.15 to +0.025 from the noise alone)."""
 # Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
-# x (3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
-ALPHA = 0.01 / 14
+# x (3 + 3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
+ALPHA = 0.01 / 20
 
 
 def run_seed() -> int:
@@ -81,13 +86,15 @@ def drift_window(
 def z_scores(
     updater: Updater, window: Window, plant: ModelMatrix, element: str
 ) -> tuple[dict[str, float], dict[str, Any], float]:
-    """(estimate - truth) / se per free parameter, the row's noise model, the improvement."""
+    """(estimate - truth) / se per free parameter, the row's details (with the element's
+    ``estimate`` added), the improvement."""
     result = updater.update(window, [element])
     est = result.elements[element]
     cv = window.model.cv_names[int(element[1]) - 1]
     z = {p: (getattr(est, p) - getattr(plant[element], p)) / est.se[p] for p in ("k", "a", "th")
          if est.se[p] is not None}  # fmt: skip
-    return z, result.details["rows"][cv]["noise_model"], result.validation["improvement"][cv]
+    row = {**result.details["rows"][cv], "estimate": {p: getattr(est, p) for p in ("k", "a", "th")}}
+    return z, row, result.validation["improvement"][cv]
 
 
 RAMPS = {
@@ -133,7 +140,8 @@ def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater
     up = UPDATERS[updater]({})
     inside: dict[str, int] = {}
     for window, plant, rate in ramp_windows(kind):
-        z, noise, improvement = z_scores(up, window, plant, element)
+        z, row, improvement = z_scores(up, window, plant, element)
+        noise = row["noise_model"]
         print(kind, updater, {p: round(v, 2) for p, v in z.items()}, round(improvement, 4))
         for p, v in z.items():
             inside[p] = inside.get(p, 0) + int(abs(v) <= 3)
@@ -144,7 +152,7 @@ def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater
     assert all(v >= RAMP_SEEDS - 1 for v in inside.values()), inside
 
 
-COVERAGE_CASES = ("pse-ramp", "pse-ramp-late", "load-walk-with-drift")
+COVERAGE_CASES = ("pse-ramp", "pse-ramp-late", "load-walk-with-drift", "pse-walk-plus-ramp")
 
 
 @pytest.fixture(scope="module")
@@ -156,9 +164,19 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
     def get(case: str) -> list[tuple[Window, ModelMatrix]]:
         if case not in cache:
             out = []
-            for _ in range(COVERAGE_WINDOWS):
+            for _ in range(WALK_RAMP_WINDOWS if case == "pse-walk-plus-ramp" else COVERAGE_WINDOWS):
                 seed, sign = int(rng.integers(1, 2**31)), float(rng.choice([-1.0, 1.0]))
-                if case.startswith("pse-ramp"):  # perfect model; late: starts at 0.5-3 h
+                if case == "pse-walk-plus-ramp":  # g11 gain +50%, PSE random walk and ramp
+                    rate, mismatch = (
+                        sign * float(rng.uniform(0.002, 0.01)),
+                        [{"element": "g11", "gain": 1.5}],
+                    )
+                    walk = float(rng.uniform(0.002, 0.005))
+                    dist = [
+                        {"cv": "PSE", "kind": "ramp", "at_h": 0.0, "size": rate},
+                        {"cv": "PSE", "kind": "random_walk", "at_h": 0.0, "size": walk},
+                    ]
+                elif case.startswith("pse-ramp"):  # perfect model; late: starts at 0.5-3 h
                     rate, mismatch = sign * float(rng.uniform(0.002, 0.01)), None
                     at = float(rng.uniform(0.5, 3.0)) if case.endswith("late") else 0.0
                     dist = [{"cv": "PSE", "kind": "ramp", "at_h": at, "size": rate}]
@@ -171,7 +189,9 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
                         {"cv": "LOAD", "kind": "ramp", "at_h": 0.0, "size": rate},
                         {"cv": "LOAD", "kind": "random_walk", "at_h": 0.0, "size": 0.005},
                     ]
-                print(f"{case}: seed {seed}, drift {rate:+.4f}/h from {dist[0]['at_h']:.2f} h")
+                walk = dist[1]["size"] if len(dist) > 1 else 0.0
+                at = dist[0]["at_h"]
+                print(f"{case}: seed {seed}, drift {rate:+.4f}/h from {at:.2f} h, walk {walk:.4f}")
                 out.append(drift_window(config, dist, seed, mismatch))
             cache[case] = out
         return cache[case]
@@ -184,24 +204,40 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
     """Over windows with drawn seeds and drift rates, sum z^2 of every parameter stays
     below the chi-square(n) quantile at ALPHA: an se too small by a factor of about 2
     (a z-variance 3.9 times too large) fails. Without the drift term (the previous
-    residual model, ``drift_model = "none"``) the PSE ramp fails it."""
-    element = "g11" if case.startswith("pse-ramp") else "g21"
-    n = COVERAGE_WINDOWS
+    residual model, ``drift_model = "none"``) the PSE ramp fails it. Under the PSE
+    random walk plus ramp the delay's local (sandwich) standard error, reported beside
+    the profile's, is printed for comparison: its rms z is about 3 on most draws."""
+    element = "g21" if case == "load-walk-with-drift" else "g11"
+    windows = coverage_windows(case)
+    n = len(windows)
     limit = float(stats.chi2.ppf(1 - ALPHA, n))
     zs: dict[tuple[str, str], list[float]] = {}
     z_old: dict[str, list[float]] = {}
+    z_local: dict[str, list[float]] = {}
     old = sqp.SqpUpdater({"drift_model": "none"})
-    for window, plant in coverage_windows(case):
+    for window, plant in windows:
         for name, factory in UPDATERS.items():
-            z, _, _ = z_scores(factory({}), window, plant, element)
+            z, row, _ = z_scores(factory({}), window, plant, element)
             for p, v in z.items():
                 zs.setdefault((name, p), []).append(v)
+            profile = row.get("delay_profile", {}).get(f"{element}.th")
+            if profile is not None:  # the same estimate over the local se
+                error = row["estimate"]["th"] - plant[element].th
+                z_local.setdefault(name, []).append(error / profile["local_se_h"])
         if case == "pse-ramp":
             for p, v in z_scores(old, window, plant, element)[0].items():
                 z_old.setdefault(p, []).append(v)
     for key, values in zs.items():
         print(case, key, "rms z", round(math.sqrt(float(np.mean(np.square(values)))), 2))
         assert float(np.sum(np.square(values))) <= limit, (key, values, limit)
+    for name, values in z_local.items():
+        print(
+            case, name, "th on the local se: rms z", round(math.sqrt(np.mean(np.square(values))), 2)
+        )
+    # every free delay got its profile (g11's delay is free; g21 has none)
+    assert {k: len(v) for k, v in z_local.items()} == (
+        {} if element == "g21" else dict.fromkeys(UPDATERS, n)
+    )
     if z_old:  # the test would catch the residual model without its drift term
         worst = max(float(np.sum(np.square(v))) for v in z_old.values())
         assert worst > limit, z_old
