@@ -282,6 +282,22 @@ def test_truth_within_three_standard_errors_in_four_of_five_seeds(
     assert drifting <= 1
 
 
+@pytest.mark.parametrize("updater", UPDATERS)
+def test_a_well_identified_delay_keeps_about_its_local_standard_error(update, updater):
+    """On g11-multi (bundled noise) the delay's profile is sharp and nearly quadratic:
+    its regions stay within a few samples, the element is clearly significant, and
+    the reported se stays near the local (sandwich) one (the profile only widens it
+    where the data leave the delay open: ``tests/test_updaters_drift.py``)."""
+    for seed in SEEDS:
+        result, _ = update(updater, "g11-multi", seed, 1.0)
+        profile = result.details["rows"]["PSE"]["delay_profile"]["g11.th"]
+        se = result.elements["g11"].se["th"]
+        assert se is not None and profile["local_se_h"] <= se <= 1.6 * profile["local_se_h"]
+        lo, hi = profile["regions_h"]["3"]
+        assert hi - lo < 10 * se, profile
+        assert profile["element_deviance"] > 100, profile
+
+
 # Each (updater, element, parameter) is one check; 12 in all (2 x (1 + 2 + 3)).
 N_SPREAD_CHECKS = 12
 ALPHA = 0.01 / N_SPREAD_CHECKS  # Bonferroni: 1 % family-wise false-failure rate
