@@ -6,8 +6,8 @@ the element (a weak response under a random walk plus a ramp) it is flat and rug
 over much of ``[0, max_delay_h]``, with local minima. The sandwich standard error
 comes from the local curvature inside one sample interval and then says nothing
 about how far the delay could be: a PSE random walk (0.002-0.005/sqrt(h)) plus ramp
-with a g11 mismatch gave th an rms z-score of about 3 (single windows 5-9) while k
-and a were right.
+with a g11 mismatch (or none) gave th an rms z-score of 3.1 over 48 windows (single
+ones up to 10.6) while k and a were right.
 
 What: for each free delay, the profile deviance under the fitted noise model,
 
@@ -23,16 +23,26 @@ regions (a profile with a long flat shoulder gets the se its far region needs, s
 that 2 and 3 standard errors read right too), or the local sandwich figure where
 that is larger: a region inside the neighbouring whole samples is below the grid's
 resolution, where the local curvature is the better figure. With a quadratic
-profile all of these agree. The hulls are reported (``delay_profile`` in the row's
-details).
+profile all of these agree.
 
-Cost: the other parameters are re-fitted at each point by two Gauss-Newton steps
+A delay means nothing without a response: where the element itself is not
+significant at ``m`` standard errors (its deviance with the gain at zero, the other
+parameters at the estimate, below the chi-square quantile with one degree of
+freedom per free parameter of the element, since under a zero gain its pole and
+delay are unidentified and the statistic is a maximum over them), its region of
+``m`` standard errors is the delay's whole range. Without this a fast-pole element
+fitting one feature at one delay (a gain 2 se from zero) got a sharp profile 60
+samples from the truth (z 20). The regions are reported (``delay_profile`` in the
+row's details).
+
+Cost: the other parameters are re-fitted at each point by one Gauss-Newton step
 warm-started from the neighbouring point (the scan walks outwards from the estimate
-in both directions), about three residual evaluations a point; a direction ends at
-the range's bound or once the deviance passes :data:`STOP_DEVIANCE`. Not done: the
-estimate is not moved to a better whole-sample delay the scan may find (such a
-point is a different basin of a nearly unidentified element, often with a far-off
-pole; its standard errors are then large anyway).
+in both directions; more steps changed no standard error in trials), two residual
+evaluations a point; a direction ends at the range's bound or once the deviance
+passes :data:`STOP_DEVIANCE`. Not done: the estimate is not moved to a better
+whole-sample delay the scan may find (such a point is a different basin of a nearly
+unidentified element, often with a far-off pole; its standard errors are then large
+anyway).
 """
 
 from __future__ import annotations
@@ -55,7 +65,7 @@ LEVELS = (1.0, 2.0, 3.0)
 """Standard errors' worth of the profile regions the reported one must cover: the
 region ``D <= m^2`` is the profile-likelihood interval of level 68.3, 95.4, 99.7 %."""
 
-GN_STEPS = 2
+GN_STEPS = 1
 """Gauss-Newton steps of the other parameters at each grid point (warm-started)."""
 
 STOP_DEVIANCE = 100.0
