@@ -134,7 +134,7 @@ ONSET_GRID = tuple(float(f) for f in np.arange(0.02, 0.95, 0.005))
 """Onset times tried for a drift that starts inside the window (fractions of it)."""
 
 
-def onset_drift_columns(e: FloatArray) -> tuple[FloatArray, float]:
+def onset_drift_columns(e: FloatArray, whiten: Filter | None = None) -> tuple[FloatArray, float]:
     """A level and a ramp that starts inside the window, its onset fitted to ``e``.
 
     A disturbance that begins to drift mid-window (a ramp from some time on) is
@@ -142,15 +142,23 @@ def onset_drift_columns(e: FloatArray) -> tuple[FloatArray, float]:
     of the window, from :data:`ONSET_GRID`) is the least-squares one for ``e`` alone,
     all onsets at once after projecting out the level: an onset fitted together with
     the elements' columns would suit the models with elements and handicap the model
-    without them, which then lost to chance element shifts under a late ramp.
-    Returns the two columns and the onset.
+    without them, which then lost to chance element shifts under a late ramp. With
+    ``whiten`` (a noise model's filter) the onset is the generalised least-squares
+    one, the maximum-likelihood onset under that noise model: the model without
+    elements is then judged at its best under the likelihood the choice between
+    models compares (a raw-data onset suits white noise only). Returns the two
+    columns and the onset.
     """
     n = len(e)
     t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
     onsets = np.asarray(ONSET_GRID)
     H = np.maximum(t[:, None] - onsets[None, :], 0.0)
-    Hp = H - H.mean(axis=0)
-    ep = e - e.mean()
+    f = whiten or (lambda x: x)
+    ones, Hw, ew = f(np.ones((n, 1))), f(H), f(e)
+    # project the (whitened) level out of both sides, then one column at a time
+    level = ones[:, 0] / max(float(np.linalg.norm(ones[:, 0])), 1e-300)
+    Hp = Hw - np.outer(level, level @ Hw)
+    ep = ew - level * (level @ ew)
     gain = (Hp.T @ ep) ** 2 / np.maximum(np.sum(Hp**2, axis=0), 1e-300)
     onset = float(onsets[int(np.argmax(gain))])
     return np.column_stack([np.ones(n), np.maximum(t - onset, 0.0)]), onset

@@ -161,9 +161,22 @@ def _gauss_newton(
             break
         for n, b in enumerate(blocks):
             if b.rebuild is not None:
-                shifts[n] = np.clip(shifts[n], -0.9, MAX_SHIFT)  # k keeps its sign, a > 0, th >= 0
+                lo, hi = _shift_range(b.parameters)
+                shifts[n] = np.clip(shifts[n], lo, hi)
                 columns[n], offsets[n] = b.rebuild(shifts[n])
     return _Fit(shifts, columns, offsets, coef, cov, rss, m)
+
+
+MAX_ADDED_DELAY = 20.0
+"""Largest delay the relinearised fit may add to an element without one (samples)."""
+
+
+def _shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
+    """Bounds of the shifts in the relinearised fit: ``k`` keeps its sign, ``a > 0``,
+    ``th >= 0``; a delay added to an element without one (``dth``, samples) is >= 0."""
+    lo = np.array([0.0 if p == "dth" else -0.9 for p in parameters])
+    hi = np.array([MAX_ADDED_DELAY if p == "dth" else MAX_SHIFT for p in parameters])
+    return lo, hi
 
 
 def _stats(
@@ -221,15 +234,16 @@ def select_row(
     blocks: list[Block],
     options: Mapping[str, float],
     reference: float = 0.0,
+    rivals: Mapping[str, Block] | None = None,
 ) -> RowSelection:
     """Which elements of one CV row explain its residual (best admissible subset).
 
     Noise model: a level and optionally a drift, either a straight line over the
     window (:func:`nuisance_columns`) or a ramp from an onset inside it
-    (:func:`onset_drift_columns`, charged one BIC parameter more), the random-walk
-    filter and an AR part; two candidates for the filters (fitted on the full row
-    fit, and on the residual alone) and the drift are chosen jointly with the
-    subset, by BIC.
+    (:func:`onset_drift_columns`, charged one BIC parameter more; its onset the
+    maximum-likelihood one under each noise model), the random-walk filter and an AR
+    part; two candidates for the filters (fitted on the full row fit, and on the
+    residual alone) and the drift are chosen jointly with the subset, by BIC.
 
     A subset of the row's elements is admissible when each of its elements is material
     (score ``> threshold``), significant (joint Wald test at ``1 - confidence`` divided
@@ -250,6 +264,13 @@ def select_row(
     ``reference``, a fraction of the rms of the CV's predicted movement: an error
     matters when it moves the controller's prediction by a fraction of what the CV
     moves, so a weakly excited element with a large relative error is immaterial.
+
+    ``rivals`` holds wider blocks of some elements (a delay added to an element the
+    model has without one) that only ever serve as rival explanations: a chosen
+    element is ambiguous too when the row fits about as well with it replaced by such
+    a block (a delay change of an integrator looks like a gain change of a sibling).
+    They never enter the chosen model, so the tests of the plain blocks keep their
+    power.
     """
     n = len(e)
     alpha = (1.0 - options["confidence"]) / max(len(blocks), 1)
@@ -259,10 +280,10 @@ def select_row(
     nuisances = [nuisance_columns(n, False)]
     if use_trend:
         nuisances.append(nuisance_columns(n, True))
-    line, onset = nuisances[-1], None
-    if use_trend and options.get("onset_drift", 1):
-        late, onset = onset_drift_columns(e)
-        nuisances.append(late)
+    line = nuisances[-1]
+    late_drift = bool(use_trend and options.get("onset_drift", 1))
+    if late_drift:
+        nuisances.append(line)  # a placeholder: the onset is fitted per noise model below
     penalties = [0, DRIFT_PENALTY, DRIFT_PENALTY + ONSET_PENALTY][: len(nuisances)]
     # Candidate noise models: one from the full row fit (with the drift column),
     # relinearised so that a large shift's first-order misfit is not mistaken for a
@@ -285,14 +306,21 @@ def select_row(
     fits: dict[tuple[tuple[str, ...], int, int], tuple[_Fit, list[Block]]] = {}
     Key = tuple[int, int]  # (drift column or not, noise model)
     variants: list[Key] = [(t, k) for k in range(len(noise)) for t in range(len(nuisances))]
+    late = [onset_drift_columns(e, f) for _, _, f in noise] if late_drift else []
+
+    def nuisance_of(v: Key) -> FloatArray:
+        return late[v[1]][0] if v[0] == 2 else nuisances[v[0]]
+
     alpha /= len(variants)  # Bonferroni over the noise models tried as well
 
+    pool = {b.element: b for b in blocks} | {f"{k}+": b for k, b in (rivals or {}).items()}
+
     def fit_of(names: set[str], v: Key) -> tuple[_Fit, list[Block]]:
-        key = (tuple(nm for nm in order if nm in names), *v)
+        key = (tuple(sorted(names, key=lambda nm: (order.index(nm.rstrip("+")), nm))), *v)
         if key not in fits:
-            chosen = [b for b in blocks if b.element in names]
+            chosen = [pool[nm] for nm in key[0]]
             whiten = noise[v[1]][2]
-            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisances[v[0]]), chosen)
+            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisance_of(v)), chosen)
         return fits[key]
 
     def joint_material(names: set[str], v: Key) -> bool:
@@ -350,9 +378,16 @@ def select_row(
             rival = max(bic(swapped, v) for v in variants)
             if best[0] - rival < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append(y)
+        for y in rivals or {}:
+            if y == x or y in ambiguous.get(x, []):
+                continue
+            swapped = (chosen_set - {x, y}) | {f"{y}+"}
+            rival = max(bic(swapped, v) for v in variants)
+            if best[0] - rival < SWAP_MARGIN:
+                ambiguous.setdefault(x, []).append(f"{y} (with a delay)")
     selected = [nm for nm in order if nm in chosen_set]
     theta, ar, _ = noise[chosen_v[1]]
-    late_drift = onset if chosen_v[0] == 2 else None
+    onset = late[chosen_v[1]][1] if chosen_v[0] == 2 else None
     return RowSelection(
-        selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference, late_drift
+        selected, result, theta, ar, alpha, bool(chosen_v[0]), ambiguous, reference, onset
     )

@@ -28,6 +28,13 @@ details); significant but immaterial shifts are marked ``significant_immaterial`
 Elements of an MV without excitation get ``insufficient_excitation``. Estimated
 parameters go to the updaters as hints.
 
+Rival explanations: an element is "inconclusive" ("fits about as well with ...")
+when swapping it for another element of its row fits about as well, and also when a
+delay added to an element the model has without one does (``delay_rivals``): in the
+integrating LOAD and SLEV rows such a delay changes the output by about ``-k dth u``,
+proportional to the MV, which a sibling's gain change can mimic. These wider blocks
+only ever serve as rivals, so the tests of the plain ones keep their power.
+
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
 poles are not estimated: not identifiable from hours of data), ``delay_regressors =
@@ -35,7 +42,7 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
 ``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``.
+= 0.1``, ``delay_rivals = 1``.
 """
 
 from __future__ import annotations
@@ -72,6 +79,7 @@ DEFAULTS: dict[str, float] = {
     "drift_term": 1,
     "movement_fraction": 0.1,
     "onset_drift": 1,
+    "delay_rivals": 1,
 }
 
 
@@ -98,11 +106,14 @@ def element_sensitivities(
     pole: bool,
     delay: bool,
     at: Element | None = None,
+    zero_delay: bool = False,
 ) -> dict[str, FloatArray]:
     """Sensitivities of element ``name``'s output to relative shifts of ``k``, ``a``, ``th``.
 
     Derivatives with respect to ``dk/k0``, ``da/a0`` and ``dth/th0`` (``p0`` the model's
-    parameters), evaluated at ``at`` (default the model's element). Gain: exact, the
+    parameters), evaluated at ``at`` (default the model's element); with ``zero_delay``
+    an element whose model has no delay gets ``dth``, the derivative with respect to
+    a delay added to it, in samples. Gain: exact, the
     output is linear in ``k``. Pole and delay: central differences of the exact
     discretisation (1% of ``a``; 0.05 sample of ``th``, fractional delays included).
     """
@@ -120,6 +131,11 @@ def element_sensitivities(
         up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
         dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
         out["th"] = (up - dn) / (h + min(h, el.th)) * base.th
+    elif delay and zero_delay:
+        h = 0.05 * model.sample_time_h
+        up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
+        dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
+        out["dth"] = (up - dn) / (h + min(h, el.th)) * model.sample_time_h
     return out
 
 
@@ -135,10 +151,16 @@ def _rebuilder(
         el = Element(
             base.k * (1 + rel.get("k", 0.0)),
             base.a * (1 + rel.get("a", 0.0)),
-            base.th * (1 + rel.get("th", 0.0)),
+            base.th * (1 + rel.get("th", 0.0)) + model.sample_time_h * rel.get("dth", 0.0),
         )
         sens = element_sensitivities(
-            model, name, u, pole="a" in params, delay="th" in params, at=el
+            model,
+            name,
+            u,
+            pole="a" in params,
+            delay="th" in params or "dth" in params,
+            at=el,
+            zero_delay="dth" in params,
         )
         X = np.column_stack([sens[p][warm:] for p in params])
         return X, (element_output(model, name, el, u) - y0)[warm:]
@@ -154,8 +176,12 @@ class SensitivityDetector:
     def __init__(self, **options: float) -> None:
         self.options: dict[str, float] = read_options(self.name, options, numeric_checks(DEFAULTS))
 
-    def row_blocks(self, window: Window, row: int, usable_mv: set[int]) -> list[Block]:
-        """The regression blocks of CV ``row``: one per element whose MV is usable."""
+    def row_blocks(
+        self, window: Window, row: int, usable_mv: set[int], *, zero_delay: bool = False
+    ) -> list[Block]:
+        """The regression blocks of CV ``row``: one per element whose MV is usable
+        (with ``zero_delay``, only the elements without a model delay, each with a
+        ``dth`` column: the rival blocks of :func:`plugins.row_regression.select_row`)."""
         o = self.options
         model = window.model
         warm = int(o["warmup_samples"])
@@ -172,8 +198,11 @@ class SensitivityDetector:
                 name,
                 u,
                 pole=el.a >= o["near_integrator_pole"],
-                delay=bool(o["delay_regressors"]),
+                delay=bool(o["delay_regressors"]) or zero_delay,
+                zero_delay=zero_delay,
             )
+            if zero_delay and "dth" not in sens:
+                continue
             sens = {p: c[warm:] for p, c in sens.items() if np.ptp(c[warm:]) > 0}
             if not sens:
                 continue
@@ -203,7 +232,12 @@ class SensitivityDetector:
             predicted = window.yhat[warm:, j] - window.yhat[warm, j]
             movement = float(np.sqrt(np.mean(predicted**2))) if len(predicted) else 0.0
             reference = o["movement_fraction"] * movement
-            row = select_row(e, blocks, o, reference) if blocks else None
+            rivals = (
+                {b.element: b for b in self.row_blocks(window, j, usable, zero_delay=True)}
+                if o["delay_rivals"]
+                else {}
+            )
+            row = select_row(e, blocks, o, reference, rivals) if blocks else None
             rows[cv] = _row_figures(row, blocks)
             for i, mv in enumerate(model.mv_names):
                 name = f"g{j + 1}{i + 1}"

@@ -1,0 +1,109 @@
+"""The default detector against look-alikes: what else could have made the residual.
+
+* A delay added to an element the model has without one (the integrating LOAD and
+  SLEV rows): its output change is about ``-k * dth * u``, proportional to the MV,
+  which a gain change of a sibling element can mimic. The sibling must not be named;
+  before the delay rivals (``delay_rivals``) 6 of 40 such windows named one.
+* The late-onset drift of the noise model: its onset is the maximum-likelihood one
+  under each noise model tried, the likelihood the model choice compares.
+
+Cases are drawn from a seed that changes per run (printed; ``MPM_TEST_SEED``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from monitor.analysis import Analysis, build_analysis
+from monitor.config import Config
+from monitor.study import run_streams, simulate_run
+from monitor.window import Window
+from plugins.row_noise import ONSET_GRID, compose, fit_ar, fit_drift, onset_drift_columns
+from sim.model import paper_model
+from sim.operating_point import PAPER_OPERATING_POINT as OP
+from sim.scenario import parse_scenario
+
+INTEGRATING = ("g21", "g22", "g23", "g31", "g32", "g33")
+DELAY_CASES = 24
+# With the rivals no sibling was named in 160 windows; without them in 15%, which
+# gives 2 or more of 24 with probability 0.89.
+SIBLINGS_ALLOWED = 1
+
+
+def run_seed() -> int:
+    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
+    print(f"MPM_TEST_SEED={seed}")
+    return seed
+
+
+@pytest.fixture(scope="module")
+def analysis(config: Config) -> Analysis:
+    return build_analysis(config.analysis)
+
+
+def _delay_window(config: Config, rng: np.random.Generator) -> tuple[str, Window]:
+    element = str(rng.choice(INTEGRATING))
+    scale = float(rng.uniform(1.0, 3.0))
+    data = {
+        "name": "integrator-delay",
+        "duration_h": 5.0,
+        "seed": int(rng.integers(1, 2**31)),
+        "noise": {"PSE": 0.0005 * scale, "LOAD": 0.0005 * scale, "SLEV": 0.05 * scale},
+        "setpoint": [
+            {"at_h": float(rng.uniform(1.0, 2.5)), "LOAD": float(rng.choice([0.42, 0.48]))}
+        ],
+        "mismatch": [{"element": element, "delay_add_h": float(rng.uniform(0.01, 0.03))}],
+    }
+    scenario = parse_scenario(data, "<integrator delay>")
+    model = paper_model()
+    plant = scenario.plant_model(model)
+    traj = simulate_run(scenario, plant, model, config, run_streams(scenario.seed)[1])
+    return element, Window.from_trajectory(traj, model, OP)
+
+
+def test_a_delay_added_to_an_integrating_element_names_no_sibling(
+    config: Config, analysis: Analysis
+) -> None:
+    rng = np.random.default_rng(run_seed())
+    wrong = []
+    for _ in range(DELAY_CASES):
+        element, window = _delay_window(config, rng)
+        detection = analysis.detect(window)
+        assert detection.error is None
+        others = sorted(set(detection.flagged) - {element})
+        if others:
+            wrong.append((element, others))
+    assert len(wrong) <= SIBLINGS_ALLOWED, wrong
+
+
+def test_the_late_onset_is_the_maximum_likelihood_one_under_each_noise_model() -> None:
+    """Brute force over the onset grid: the chosen onset minimises the whitened residual
+    sum of squares of ``e`` on a level and the ramp, for the raw data and for fitted
+    random-walk and AR noise models (a raw-data onset differs under coloured noise)."""
+    rng = np.random.default_rng(run_seed())
+    n = 1800
+    t = np.arange(n) / (n - 1)
+    differs = 0
+    for _ in range(6):
+        onset = rng.uniform(0.3, 0.7)
+        walk = np.cumsum(rng.normal(size=n)) * rng.uniform(0.2, 2.0) / np.sqrt(n)
+        e = np.maximum(t - onset, 0.0) + walk + 0.02 * rng.normal(size=n)
+        level = np.ones((n, 1))
+        _, drift = fit_drift(e, level)
+        _, ar = fit_ar(drift(e), drift(level), 2)
+        raw = onset_drift_columns(e)[1]
+        for whiten in (None, drift, compose(ar, drift)):
+            f = whiten or (lambda x: x)
+            rss = []
+            for o in ONSET_GRID:
+                X = f(np.column_stack([np.ones(n), np.maximum(t - o, 0.0)]))
+                coef, *_ = np.linalg.lstsq(X, f(e), rcond=None)
+                rss.append(float(np.sum((f(e) - X @ coef) ** 2)))
+            chosen = onset_drift_columns(e, whiten)[1]
+            assert chosen == pytest.approx(ONSET_GRID[int(np.argmin(rss))]), (whiten, chosen)
+            differs += whiten is not None and chosen != raw
+    assert differs > 0  # the test can tell a whitened onset from the raw one
