@@ -167,6 +167,9 @@ def _gauss_newton(
     return _Fit(shifts, columns, offsets, coef, cov, rss, m)
 
 
+RIVAL_ONSETS = tuple(float(f) for f in np.arange(0.025, 0.95, 0.025))
+"""Onsets tried (fractions of the window) for the late drift of a drift rival."""
+
 MAX_ADDED_DELAY = 20.0
 """Largest delay the relinearised fit may add to an element without one (samples)."""
 
@@ -265,6 +268,9 @@ def select_row(
     matters when it moves the controller's prediction by a fraction of what the CV
     moves, so a weakly excited element with a large relative error is immaterial.
 
+    A drift is a rival too: a chosen element is ambiguous when the row without it
+    fits about as well with a drift (a slow pole error and a late ramp look alike).
+
     ``rivals`` holds wider blocks of some elements (a delay added to an element the
     model has without one) that only ever serve as rival explanations: a chosen
     element is ambiguous too when the row fits about as well with it replaced by such
@@ -348,6 +354,30 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
+    def drift_rival(names: set[str], v: Key) -> float:
+        """BIC of ``names`` under the drift variant ``v``, a late drift's onset fitted
+        together with ``names`` (the rival at its best: an onset fitted to ``e`` alone
+        also answers to the error of the element left out)."""
+        if v[0] != 2 or not names:
+            return bic(names, v)
+        _, chosen = fit_of(names, v)
+        whiten = noise[v[1]][2]
+        ew, cols = whiten(e), [whiten(b.X) for b in chosen]
+        t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+
+        def late_ramp(onset: float) -> FloatArray:
+            return np.column_stack([np.ones(n), np.maximum(t - onset, 0.0)])
+
+        rss = []
+        for onset in RIVAL_ONSETS:
+            X = np.hstack([whiten(late_ramp(onset)), *cols])
+            coef, *_ = np.linalg.lstsq(X, ew, rcond=None)
+            rss.append(float(np.sum((ew - X @ coef) ** 2)))
+        best_onset = RIVAL_ONSETS[int(np.argmin(rss))]
+        refit = _gauss_newton(e, chosen, whiten, 4, late_ramp(best_onset))
+        n_par = sum(b.X.shape[1] for b in chosen) + penalties[2]
+        return max(bic(names, v), loglik(refit.rss, m) - 0.5 * n_par * np.log(m))
+
     # The drift column and the noise model are candidates too: every subset is tried
     # with each, and the best admissible (subset, drift, noise model) wins.
     best: tuple[float, set[str], Key] = max(
@@ -378,6 +408,11 @@ def select_row(
             rival = max(bic(swapped, v) for v in variants)
             if best[0] - rival < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append(y)
+        drifts = [v for v in variants if v[0] > 0]
+        if options.get("drift_rivals", 1) and drifts and x not in ambiguous:
+            without = max(drift_rival(chosen_set - {x}, v) for v in drifts)
+            if best[0] - without < SWAP_MARGIN:
+                ambiguous.setdefault(x, []).append("a drift instead")
         for y in rivals or {}:
             if y == x or y in ambiguous.get(x, []):
                 continue

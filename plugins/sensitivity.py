@@ -33,7 +33,9 @@ when swapping it for another element of its row fits about as well, and also whe
 delay added to an element the model has without one does (``delay_rivals``): in the
 integrating LOAD and SLEV rows such a delay changes the output by about ``-k dth u``,
 proportional to the MV, which a sibling's gain change can mimic. These wider blocks
-only ever serve as rivals, so the tests of the plain ones keep their power.
+only ever serve as rivals, so the tests of the plain ones keep their power. And it is
+"inconclusive" ("fits about as well with a drift instead") when the row without it
+fits about as well under a drifting disturbance (``drift_rivals``).
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
@@ -42,7 +44,7 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
 ``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``, ``delay_rivals = 1``.
+= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``.
 """
 
 from __future__ import annotations
@@ -80,6 +82,7 @@ DEFAULTS: dict[str, float] = {
     "movement_fraction": 0.1,
     "onset_drift": 1,
     "delay_rivals": 1,
+    "drift_rivals": 1,
 }
 
 

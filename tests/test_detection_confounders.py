@@ -4,6 +4,9 @@
   SLEV rows): its output change is about ``-k * dth * u``, proportional to the MV,
   which a gain change of a sibling element can mimic. The sibling must not be named;
   before the delay rivals (``delay_rivals``) 6 of 40 such windows named one.
+* A gain error beside a ramp that starts mid-run: a slower pole of a sibling element
+  mimics the ramp, so the sibling must not be named; before the drift rivals
+  (``drift_rivals``) 9 of 60 such windows named one.
 * The late-onset drift of the noise model: its onset is the maximum-likelihood one
   under each noise model tried, the likelihood the model choice compares.
 
@@ -14,6 +17,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -29,8 +34,6 @@ from sim.scenario import parse_scenario
 
 INTEGRATING = ("g21", "g22", "g23", "g31", "g32", "g33")
 DELAY_CASES = 24
-# With the rivals no sibling was named in 160 windows; without them in 15%, which
-# gives 2 or more of 24 with probability 0.89.
 SIBLINGS_ALLOWED = 1
 
 
@@ -45,38 +48,73 @@ def analysis(config: Config) -> Analysis:
     return build_analysis(config.analysis)
 
 
-def _delay_window(config: Config, rng: np.random.Generator) -> tuple[str, Window]:
-    element = str(rng.choice(INTEGRATING))
+RAMP_CASES = 24
+RAMP_RATES = {"PSE": 0.004, "LOAD": 0.003}  # CV units per hour, the largest drawn
+
+
+def _window(config: Config, data: dict[str, Any]) -> Window:
+    scenario = parse_scenario(data, f"<{data['name']}>")
+    model = paper_model()
+    plant = scenario.plant_model(model)
+    traj = simulate_run(scenario, plant, model, config, run_streams(scenario.seed)[1])
+    return Window.from_trajectory(traj, model, OP)
+
+
+def _base(name: str, rng: np.random.Generator) -> dict[str, Any]:
     scale = float(rng.uniform(1.0, 3.0))
-    data = {
-        "name": "integrator-delay",
+    return {
+        "name": name,
         "duration_h": 5.0,
         "seed": int(rng.integers(1, 2**31)),
         "noise": {"PSE": 0.0005 * scale, "LOAD": 0.0005 * scale, "SLEV": 0.05 * scale},
         "setpoint": [
             {"at_h": float(rng.uniform(1.0, 2.5)), "LOAD": float(rng.choice([0.42, 0.48]))}
         ],
-        "mismatch": [{"element": element, "delay_add_h": float(rng.uniform(0.01, 0.03))}],
     }
-    scenario = parse_scenario(data, "<integrator delay>")
-    model = paper_model()
-    plant = scenario.plant_model(model)
-    traj = simulate_run(scenario, plant, model, config, run_streams(scenario.seed)[1])
-    return element, Window.from_trajectory(traj, model, OP)
 
 
-def test_a_delay_added_to_an_integrating_element_names_no_sibling(
-    config: Config, analysis: Analysis
+def _delay_case(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
+    element = str(rng.choice(INTEGRATING))
+    data = _base("integrator-delay", rng)
+    data["mismatch"] = [{"element": element, "delay_add_h": float(rng.uniform(0.01, 0.03))}]
+    return element, data
+
+
+def _ramp_case(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
+    """A gain error of 25-100% in the PSE or LOAD row, a ramp on that CV from 0.5-3 h,
+    and a PSE set-point move besides the LOAD one."""
+    element = str(rng.choice(["g11", "g12", "g13", "g21", "g22", "g23"]))
+    cv = "PSE" if element[1] == "1" else "LOAD"
+    data = _base("gain-beside-a-ramp", rng)
+    gain = float(np.exp(rng.choice([-1.0, 1.0]) * rng.uniform(np.log(1.25), np.log(2.0))))
+    rate = float(rng.choice([-1.0, 1.0]) * RAMP_RATES[cv] * rng.uniform(0.3, 1.0))
+    data["mismatch"] = [{"element": element, "gain": gain}]
+    data["disturbance"] = [
+        {"cv": cv, "kind": "ramp", "at_h": float(rng.uniform(0.5, 3.0)), "size": rate}
+    ]
+    move = {"at_h": float(rng.uniform(0.5, 3.0)), "PSE": float(rng.choice([0.77, 0.83]))}
+    data["setpoint"] = sorted([*data["setpoint"], move], key=lambda m: float(m["at_h"]))
+    return element, data
+
+
+@pytest.mark.parametrize(
+    ("draw", "count"), [(_delay_case, DELAY_CASES), (_ramp_case, RAMP_CASES)], ids=["delay", "ramp"]
+)
+def test_a_look_alike_of_a_sibling_names_no_sibling(
+    config: Config, analysis: Analysis, draw: Callable[..., Any], count: int
 ) -> None:
+    """Windows with one mismatched element and a look-alike: at most one of them names
+    any other element (with the rivals none did in 160 delay and 60 ramp windows;
+    without them 15% did, which gives 2 or more of 24 with probability 0.89)."""
     rng = np.random.default_rng(run_seed())
     wrong = []
-    for _ in range(DELAY_CASES):
-        element, window = _delay_window(config, rng)
-        detection = analysis.detect(window)
+    for _ in range(count):
+        element, data = draw(rng)
+        detection = analysis.detect(_window(config, data))
         assert detection.error is None
         others = sorted(set(detection.flagged) - {element})
         if others:
-            wrong.append((element, others))
+            wrong.append((data, others))
     assert len(wrong) <= SIBLINGS_ALLOWED, wrong
 
 
