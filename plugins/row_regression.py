@@ -354,29 +354,28 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    def drift_rival(names: set[str], v: Key) -> float:
-        """BIC of ``names`` under the drift variant ``v``, a late drift's onset fitted
+    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+    grid = np.asarray(RIVAL_ONSETS)
+    ramps = np.maximum(t[:, None] - grid[None, :], 0.0)  # a ramp from each onset
+    whitened: dict[int, FloatArray] = {}
+
+    def drift_rival(names: set[str], k: int) -> float:
+        """BIC of ``names`` under noise model ``k`` with a late drift, its onset fitted
         together with ``names`` (the rival at its best: an onset fitted to ``e`` alone
         also answers to the error of the element left out)."""
-        if v[0] != 2 or not names:
-            return bic(names, v)
-        _, chosen = fit_of(names, v)
-        whiten = noise[v[1]][2]
-        ew, cols = whiten(e), [whiten(b.X) for b in chosen]
-        t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
-
-        def late_ramp(onset: float) -> FloatArray:
-            return np.column_stack([np.ones(n), np.maximum(t - onset, 0.0)])
-
-        rss = []
-        for onset in RIVAL_ONSETS:
-            X = np.hstack([whiten(late_ramp(onset)), *cols])
-            coef, *_ = np.linalg.lstsq(X, ew, rcond=None)
-            rss.append(float(np.sum((ew - X @ coef) ** 2)))
-        best_onset = RIVAL_ONSETS[int(np.argmin(rss))]
-        refit = _gauss_newton(e, chosen, whiten, 4, late_ramp(best_onset))
-        n_par = sum(b.X.shape[1] for b in chosen) + penalties[2]
-        return max(bic(names, v), loglik(refit.rss, m) - 0.5 * n_par * np.log(m))
+        chosen = [pool[nm] for nm in sorted(names, key=order.index)]
+        whiten = noise[k][2]
+        ew = whiten(e)
+        q, _ = np.linalg.qr(np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)]))
+        ep = ew - q @ (q.T @ ew)
+        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY + ONSET_PENALTY
+        if k not in whitened:
+            whitened[k] = whiten(ramps)
+        hp = whitened[k] - q @ (q.T @ whitened[k])  # every onset at once, given the rest
+        gain = (hp.T @ ep) ** 2 / np.maximum(np.sum(hp**2, axis=0), 1e-300)
+        nuisance = np.column_stack([np.ones(n), ramps[:, int(np.argmax(gain))]])
+        refit = _gauss_newton(e, chosen, whiten, 4, nuisance)
+        return loglik(refit.rss, m) - 0.5 * n_par * np.log(m)
 
     # The drift column and the noise model are candidates too: every subset is tried
     # with each, and the best admissible (subset, drift, noise model) wins.
@@ -408,9 +407,12 @@ def select_row(
             rival = max(bic(swapped, v) for v in variants)
             if best[0] - rival < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append(y)
-        drifts = [v for v in variants if v[0] > 0]
-        if options.get("drift_rivals", 1) and drifts and x not in ambiguous:
-            without = max(drift_rival(chosen_set - {x}, v) for v in drifts)
+        if options.get("drift_rivals", 1) and use_trend and x not in ambiguous:
+            rest = chosen_set - {x}
+            without = max(
+                max(bic(rest, v) for v in variants if v[0] > 0),
+                max(drift_rival(rest, k) for k in range(len(noise))),
+            )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
         for y in rivals or {}:
