@@ -35,7 +35,8 @@ the local Jacobian is exact inside each interval). Standard errors:
 ``cov = A^-1 S A^-T``, ``A = Z^T J``, ``S`` the HAC long-run covariance of
 ``z_n e_n`` (:func:`plugins.element_fit.hac_covariance`); a free delay's from the
 least-squares profile likelihood under the same noise model where that is wider
-(:mod:`plugins.delay_profile`). Without a set-point change
+(:mod:`plugins.delay_profile`); under a late drift each widened to cover its region
+under the start's profile (:mod:`plugins.start_profile`). Without a set-point change
 in the window there are no instruments and the result has no elements
 (``details["status"] = "insufficient_excitation"``).
 

@@ -33,12 +33,13 @@ noise_model : "auto" | "white", default "auto"
     "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
     times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
 drift_model : "auto" | "none", default "auto"
-    "auto" lets the data choose (BIC, one parameter per column) whether the residual
-    model also has a level, a level and a drift (a straight line over the window: a
-    ramp, or after the integrated model's differencing a random walk with drift), or a
-    drift that starts inside the window (with a step there), estimated jointly with
-    the elements and reported under ``noise_model`` (``deterministic``, ``level``,
-    ``drift``, ``drift_start_h``); "none" never adds them.
+    "auto" lets the data choose (BIC, one parameter per column the prefilter leaves)
+    whether the residual model also has a level, a level and a drift (a straight line
+    over the window: a ramp, or after the integrated model's differencing a random
+    walk with drift), or a drift that starts inside the window (with a step there),
+    estimated jointly with the elements and reported under ``noise_model``
+    (``deterministic``, ``level``, ``drift``, ``drift_start_h``); "none" never adds
+    them.
 max_ar_order : int, default 10
     Largest order of the AR part of the noise model.
 hac_lags : "auto" | int, default "auto"
@@ -68,6 +69,7 @@ from plugins.noise_model import (
     select_noise_model,
 )
 from plugins.row_fit import FloatArray, Param, RowFit, element_response
+from plugins.start_profile import start_standard_errors
 from sim.model import Element, element_index
 
 __all__ = [
@@ -213,7 +215,9 @@ def run_update(
     window so the tail starts from each candidate's own state.
 
     Free delays get profile-likelihood standard errors (:mod:`plugins.delay_profile`;
-    the regions under ``details.rows.<CV>.delay_profile``).
+    the regions under ``details.rows.<CV>.delay_profile``); under a drift that starts
+    inside the window every parameter's also carries the start's profile
+    (:mod:`plugins.start_profile`; under ``details.rows.<CV>.drift_start_profile``).
     """
     rows = flagged_rows(flagged)
     starts, used_hints = _starts(window, [n for v in rows.values() for n in v], hints)
@@ -238,6 +242,11 @@ def run_update(
         outcome = estimator(fit, x_start, opts)
         local = np.sqrt(np.abs(np.diag(outcome.cov)))
         se_x, profiled = delay_standard_errors(fit, outcome.x, local)
+        start_details: dict[str, Any] = {}
+        if noise.get("drift_start_h", 0.0) > 0:  # a late drift: its start's profile too
+            se_x, start_details = start_standard_errors(
+                fit, outcome.x, se_x, noise["deterministic"], noise["drift_start_h"]
+            )
         coef = fit.nuisance_coef(outcome.x).tolist()
         noise.update(zip(noise["deterministic"], coef, strict=True))
         e_after, _ = fit.residual(outcome.x)
@@ -264,6 +273,7 @@ def run_update(
             "noise_model": noise,
             **outcome.details,
             **({"delay_profile": profiled} if profiled else {}),
+            **({"drift_start_profile": start_details} if start_details else {}),
         }
         if N - n_est >= 2 and n_est >= 10 * (fit.drop + 1):
             rb, ra, x_val, part = _holdout(fit, estimator, opts, n_est)

@@ -29,14 +29,18 @@ against it, confidently wrong (perfect model, PSE ramp 0.005/h: g11's pole 3-5
 standard errors off, and a hold-out "improvement" of 55-78 %). The residual model
 therefore also has a deterministic part, ``e = beta_0 + beta_1 t + v`` with ``v`` the
 ARIMA noise above; the candidates none, level, and level plus drift are each given
-their own ``c`` and AR part, and the smallest BIC wins (one parameter per column,
-one for ``c < 1``, one per AR coefficient). Under the integrated model the drift
+their own ``c`` and AR part, and the smallest BIC wins (one parameter per column
+the prefilter leaves, one for ``c < 1``, one per AR coefficient; differencing
+annihilates a level, and charging it anyway cost the drift of a random walk with
+drift a BIC unit of ``log n`` it does not have: left out in 42 of 140 windows of a
+g21 test case, where g21's gain then had an rms z of 1.55). Under the integrated model the drift
 column becomes a constant after differencing, so a random walk with drift is covered
 too. A drift that starts inside the window (a ramp from 2 h) is a fourth candidate,
 a broken line: level, drift from the start, and a step there, the step being the
-drift's derivative by its start, so that the start's uncertainty reaches the
-standard errors; the start is scanned with the elements at the model and again at
-the fit (:func:`_drift_start`) and costs one more BIC parameter. The columns are
+drift's derivative by its start, so that the start's local uncertainty reaches the
+standard errors (its profile, :mod:`plugins.start_profile`, the rest); the start is
+scanned with the elements at the model and again at the fit (:func:`_drift_start`)
+and costs one more BIC parameter. The columns are
 prefiltered like the residual and projected out of residual,
 Jacobian and instruments (:meth:`plugins.row_fit.RowFit.whiten`), which is the joint
 least-squares (or IV, with the columns as their own instruments) fit of elements and
@@ -185,8 +189,9 @@ def _select_filter(
     likelihood, then the AR order by BIC; returns the start, its info and the BIC.
 
     The BIC charges one parameter per noise-model coefficient, per deterministic
-    column, ``extra`` more (a drift's start time) and, when ``free``, the element
-    parameters; ``free=False`` keeps the elements at ``x0`` (the residual alone).
+    column the prefilter leaves (differencing annihilates a level: no parameter),
+    ``extra`` more (a drift's start time) and, when ``free``, the element parameters;
+    ``free=False`` keeps the elements at ``x0`` (the residual alone).
     """
     e0 = fit.residual(x0)[0]
 
@@ -197,7 +202,7 @@ def _select_filter(
         return fit.whitened(x)[0] if free else fit.whiten(e0)
 
     def crit(x: FloatArray, n_noise: int) -> float:
-        k = n_noise + fit.nuisance.shape[1] + extra + (len(fit.params) if free else 0)
+        k = n_noise + fit.nuisance_rank() + extra + (len(fit.params) if free else 0)
         return _bic(whitened(x), k)
 
     one = np.ones(1)

@@ -200,6 +200,11 @@ class RowFit:
                 self._basis = U[:, sv > 1e-8]
         return self._basis
 
+    def nuisance_rank(self) -> int:
+        """Number of nuisance columns the prefilter leaves (a level under differencing
+        is annihilated: it is no parameter of the prefiltered fit)."""
+        return int(self._nuisance_basis().shape[1])
+
     def nuisance_coef(self, x: FloatArray) -> FloatArray:
         """Least-squares coefficients of the nuisance columns at ``x`` (prefiltered)."""
         if not self._nuisance.shape[1]:

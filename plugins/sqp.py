@@ -39,7 +39,8 @@ Jacobian) and ``S`` the HAC long-run covariance of the scores ``J_n (L e)_n``
 (:func:`plugins.element_fit.hac_covariance`), honest under autocorrelated residuals;
 a free delay's from its profile likelihood instead where that is wider
 (:mod:`plugins.delay_profile`: the local curvature of a nearly flat, rugged profile
-understates it).
+understates it); under a drift that starts inside the window every parameter's
+widened to cover its region under the start's profile (:mod:`plugins.start_profile`).
 
 Options (``[analysis.updaters.sqp]``)
 -------------------------------------

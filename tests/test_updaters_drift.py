@@ -206,7 +206,9 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
     (a z-variance 3.9 times too large) fails. Without the drift term (the previous
     residual model, ``drift_model = "none"``) the PSE ramp fails it. Under the PSE
     random walk plus ramp the delay's local (sandwich) standard error, reported beside
-    the profile's, is printed for comparison: its rms z is about 3 on most draws."""
+    the profile's, is printed for comparison: its rms z is about 3 on most draws. A
+    late drift's start is profiled too (``drift_start_profile``): held at its scanned
+    value it left one window in about 200 with g11's k, a, th 3-5 se off."""
     element = "g21" if case == "load-walk-with-drift" else "g11"
     windows = coverage_windows(case)
     n = len(windows)
@@ -215,11 +217,16 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
     z_old: dict[str, list[float]] = {}
     z_local: dict[str, list[float]] = {}
     old = sqp.SqpUpdater({"drift_model": "none"})
+    late = 0
     for window, plant in windows:
         for name, factory in UPDATERS.items():
             z, row, _ = z_scores(factory({}), window, plant, element)
             for p, v in z.items():
                 zs.setdefault((name, p), []).append(v)
+            if row["noise_model"].get("drift_start_h", 0.0) > 0:  # a late drift: its start profiled
+                factors = row["drift_start_profile"]["se_factor"].values()
+                assert all(f >= 1.0 for f in factors), row["drift_start_profile"]
+                late += 1
             profile = row.get("delay_profile", {}).get(f"{element}.th")
             if profile is not None:  # the same estimate over the local se
                 error = row["estimate"]["th"] - plant[element].th
@@ -234,6 +241,8 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
         print(
             case, name, "th on the local se: rms z", round(math.sqrt(np.mean(np.square(values))), 2)
         )
+    if case == "pse-ramp-late":  # the late ramps are found as such (most windows)
+        assert late >= len(UPDATERS) * (n - 2), late
     # every free delay got its profile (g11's delay is free; g21 has none)
     assert {k: len(v) for k, v in z_local.items()} == (
         {} if element == "g21" else dict.fromkeys(UPDATERS, n)
