@@ -19,15 +19,14 @@ from itertools import combinations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
+from plugins.block_fit import Block, BlockStats, Fit, fit_blocks, stats_in_fit
 from plugins.row_noise import (
     compose,
     fit_ar,
     fit_drift,
     loglik,
     nuisance_columns,
-    ols,
     onset_drift_columns,
 )
 
@@ -47,54 +46,6 @@ alike over one set-point step)."""
 
 ONSET_PENALTY = 1
 """Extra BIC parameter charged for a drift whose onset is fitted (the onset time)."""
-
-CONVERGED = 1e-3
-"""Gauss-Newton stops once no relative shift moves by more than this in a step (far
-below any shift's standard error)."""
-
-MAX_SHIFT = 1.5
-"""Largest relative parameter shift the relinearised fit may reach (+150%)."""
-
-
-Rebuild = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
-
-
-@dataclass(frozen=True)
-class Block:
-    """One element's columns ``X`` (samples x parameters) at the model's parameters.
-
-    ``rebuild(shift)``, if given, returns the columns and the exact output change
-    ``y(p) - y(p0)`` at shifted parameters, so the fit can be relinearised
-    (Gauss-Newton) when a shift is too large for the first-order model.
-    """
-
-    element: str
-    parameters: tuple[str, ...]
-    units: tuple[float, ...]
-    X: FloatArray
-    rebuild: Rebuild | None = None
-
-
-@dataclass(frozen=True)
-class BlockStats:
-    """How one block fares in a fit.
-
-    ``score``: rms of the implied change of the element's output over the rms of its
-    output (0.5 = the element's contribution is 50% off). ``bound``: the score at which
-    the block's joint Wald test would just reach the test level. ``shifts``: each
-    parameter's estimate and standard error in its unit.
-    """
-
-    score: float
-    bound: float
-    wald: float
-    p_value: float
-    shifts: dict[str, tuple[float, float]]
-    plausible: bool = True
-
-    def passes(self, threshold: float) -> bool:
-        """Material, significant, and a gain/pole shift inside the fit's range."""
-        return self.plausible and self.score > threshold and self.score > self.bound
 
 
 @dataclass(frozen=True)
@@ -116,120 +67,8 @@ class RowSelection:
     drift_onset: float | None = None
 
 
-@dataclass(frozen=True)
-class _Fit:
-    """A (relinearised) least-squares fit of one row: the state after the last step."""
-
-    shifts: list[FloatArray]
-    columns: list[FloatArray]
-    offsets: list[FloatArray]
-    coef: FloatArray
-    cov: FloatArray
-    rss: float
-    n_nuisance: int
-
-
-def _gauss_newton(
-    e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int, nuisance: FloatArray
-) -> _Fit:
-    """Fit ``e`` on the ``nuisance`` columns and ``blocks``, relinearising rebuildable blocks.
-
-    Each step regresses ``e`` minus the blocks' exact output changes on their columns
-    at the current shifts (whitened by ``whiten``) and moves the shifts; between steps
-    the shifts are clipped to the allowed range and the blocks rebuilt there. Without
-    rebuildable blocks one step is the linear fit; with them, the steps stop early once
-    the shifts have settled (:data:`CONVERGED`).
-    """
-    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
-    columns = [b.X for b in blocks]
-    offsets = [np.zeros(len(e)) for _ in blocks]
-    relinearise = any(b.rebuild is not None for b in blocks)
-    steps = iterations if relinearise else 1
-    m = nuisance.shape[1]
-    wn = whiten(nuisance)
-    for step in range(steps):
-        target = whiten(e - sum(offsets, np.zeros(len(e))))
-        X = np.hstack([wn, *(whiten(c) for c in columns)])
-        coef, cov = ols(target, X)
-        rss = float(np.sum((target - X @ coef) ** 2))
-        start = m
-        for n, b in enumerate(blocks):
-            width = b.X.shape[1]
-            shifts[n] = shifts[n] + coef[start : start + width]
-            start += width
-        if step == steps - 1 or float(np.max(np.abs(coef[m:]), initial=0.0)) < CONVERGED:
-            break
-        for n, b in enumerate(blocks):
-            if b.rebuild is not None:
-                lo, hi = _shift_range(b.parameters)
-                shifts[n] = np.clip(shifts[n], lo, hi)
-                columns[n], offsets[n] = b.rebuild(shifts[n])
-    return _Fit(shifts, columns, offsets, coef, cov, rss, m)
-
-
 RIVAL_ONSETS = tuple(float(f) for f in np.arange(0.025, 0.95, 0.025))
 """Onsets tried (fractions of the window) for the late drift of a drift rival."""
-
-MAX_ADDED_DELAY = 20.0
-"""Largest delay the relinearised fit may add to an element without one (samples)."""
-
-
-def _shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
-    """Bounds of the shifts in the relinearised fit: ``k`` keeps its sign, ``a > 0``,
-    ``th >= 0``; a delay added to an element without one (``dth``, samples) is >= 0."""
-    lo = np.array([0.0 if p == "dth" else -0.9 for p in parameters])
-    hi = np.array([MAX_ADDED_DELAY if p == "dth" else MAX_SHIFT for p in parameters])
-    return lo, hi
-
-
-def _stats(
-    fit: _Fit, blocks: list[Block], index: int, alpha: float, reference: float
-) -> BlockStats:
-    """Joint Wald test and materiality of ``blocks[index]`` in ``fit`` (of all ``blocks``)."""
-    start = fit.n_nuisance + sum(b.X.shape[1] for b in blocks[:index])
-    b = blocks[index]
-    sl = slice(start, start + b.X.shape[1])
-    d, C = fit.shifts[index], fit.cov[sl, sl]
-    wald = float(d @ np.linalg.pinv(C) @ d)
-    p_value = float(stats.chi2.sf(wald, len(d)))
-    crit = float(stats.chi2.isf(alpha, len(d)))
-    output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
-    change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
-    scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
-    score = float(np.sqrt(np.mean(change**2)) / scale)
-    bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
-    se = np.sqrt(np.maximum(np.diag(C), 0.0))
-    shifted = {
-        p: (float(v / u), float(s / u))
-        for p, u, v, s in zip(b.parameters, b.units, d, se, strict=True)
-    }
-    plausible = all(
-        -0.9 <= shifted[p][0] <= MAX_SHIFT for p in ("k", "a") if p in shifted
-    )  # a gain that flips sign or a pole 3x off is a misfit, not a finding
-    return BlockStats(score, bound, wald, p_value, shifted, plausible)
-
-
-def block_stats(
-    e: FloatArray,
-    blocks: list[Block],
-    index: int,
-    alpha: float,
-    whiten: Filter | None = None,
-    iterations: int = 4,
-    *,
-    reference: float = 0.0,
-    trend: bool = True,
-) -> BlockStats:
-    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all.
-
-    ``e`` and the blocks' columns are raw; ``whiten`` is the noise model's filter.
-    Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
-    steps), so large shifts are judged on the exact output change. ``reference`` is
-    the rms of the CV's predicted movement (see :func:`select_row`).
-    """
-    nuisance = nuisance_columns(len(e), trend)
-    fit = _gauss_newton(e, blocks, whiten or (lambda x: x), iterations, nuisance)
-    return _stats(fit, blocks, index, alpha, reference)
 
 
 def select_row(
@@ -295,7 +134,7 @@ def select_row(
     # relinearised so that a large shift's first-order misfit is not mistaken for a
     # drifting disturbance; one from the residual alone, so that a drift is not
     # mistaken for shifts of the elements. The data choose (joint BIC below).
-    full = _gauss_newton(e, blocks, ident, 5, line)
+    full = fit_blocks(e, blocks, ident, 5, line)
     references = [
         (e - sum(full.offsets, np.zeros(n)), np.hstack([line, *full.columns])),
         (e, line),
@@ -309,7 +148,7 @@ def select_row(
         noise.append((theta, ar, compose(ar_whiten, drift)))
 
     order = [b.element for b in blocks]
-    fits: dict[tuple[tuple[str, ...], int, int], tuple[_Fit, list[Block]]] = {}
+    fits: dict[tuple[tuple[str, ...], int, int], tuple[Fit, list[Block]]] = {}
     Key = tuple[int, int]  # (drift column or not, noise model)
     variants: list[Key] = [(t, k) for k in range(len(noise)) for t in range(len(nuisances))]
     late = [onset_drift_columns(e, f) for _, _, f in noise] if late_drift else []
@@ -321,12 +160,12 @@ def select_row(
 
     pool = {b.element: b for b in blocks} | {f"{k}+": b for k, b in (rivals or {}).items()}
 
-    def fit_of(names: set[str], v: Key) -> tuple[_Fit, list[Block]]:
+    def fit_of(names: set[str], v: Key) -> tuple[Fit, list[Block]]:
         key = (tuple(sorted(names, key=lambda nm: (order.index(nm.rstrip("+")), nm))), *v)
         if key not in fits:
             chosen = [pool[nm] for nm in key[0]]
             whiten = noise[v[1]][2]
-            fits[key] = (_gauss_newton(e, chosen, whiten, 4, nuisance_of(v)), chosen)
+            fits[key] = (fit_blocks(e, chosen, whiten, 4, nuisance_of(v)), chosen)
         return fits[key]
 
     def joint_material(names: set[str], v: Key) -> bool:
@@ -345,7 +184,9 @@ def select_row(
 
     def stats_of(names: set[str], v: Key) -> dict[str, BlockStats]:
         fit, chosen = fit_of(names, v)
-        return {b.element: _stats(fit, chosen, k, alpha, reference) for k, b in enumerate(chosen)}
+        return {
+            b.element: stats_in_fit(fit, chosen, k, alpha, reference) for k, b in enumerate(chosen)
+        }
 
     m = len(noise[0][2](e))  # samples after whitening (the same for every noise model)
 
@@ -374,7 +215,7 @@ def select_row(
         hp = whitened[k] - q @ (q.T @ whitened[k])  # every onset at once, given the rest
         gain = (hp.T @ ep) ** 2 / np.maximum(np.sum(hp**2, axis=0), 1e-300)
         nuisance = np.column_stack([np.ones(n), ramps[:, int(np.argmax(gain))]])
-        refit = _gauss_newton(e, chosen, whiten, 4, nuisance)
+        refit = fit_blocks(e, chosen, whiten, 4, nuisance)
         return loglik(refit.rss, m) - 0.5 * n_par * np.log(m)
 
     # The drift column and the noise model are candidates too: every subset is tried

@@ -33,8 +33,11 @@ from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import parse_scenario
 
 INTEGRATING = ("g21", "g22", "g23", "g31", "g32", "g33")
-DELAY_CASES = 24
-SIBLINGS_ALLOWED = 1
+DELAY_CASES = 30
+SIBLINGS_ALLOWED = 2
+"""Of 30 windows. With the rivals 0 of 160 delay and 2 of 210 ramp windows named a
+sibling (about 1%: 3 or more of 30 with probability 0.006); without them 15% did
+(3 or more of 30 with probability 0.85)."""
 
 
 def run_seed() -> int:
@@ -48,7 +51,7 @@ def analysis(config: Config) -> Analysis:
     return build_analysis(config.analysis)
 
 
-RAMP_CASES = 24
+RAMP_CASES = 30
 RAMP_RATES = {"PSE": 0.004, "LOAD": 0.003}  # CV units per hour, the largest drawn
 
 
@@ -103,9 +106,8 @@ def _ramp_case(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
 def test_a_look_alike_of_a_sibling_names_no_sibling(
     config: Config, analysis: Analysis, draw: Callable[..., Any], count: int
 ) -> None:
-    """Windows with one mismatched element and a look-alike: at most one of them names
-    any other element (with the rivals none did in 160 delay and 60 ramp windows;
-    without them 15% did, which gives 2 or more of 24 with probability 0.89)."""
+    """Windows with one mismatched element and a look-alike: at most
+    :data:`SIBLINGS_ALLOWED` of them name any other element."""
     rng = np.random.default_rng(run_seed())
     wrong = []
     for _ in range(count):

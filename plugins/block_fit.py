@@ -1,0 +1,185 @@
+"""The fit of one CV row on its elements' blocks, and each block's test.
+
+Used by :mod:`plugins.row_regression`, which chooses among such fits. A *block* is
+one element's columns (its parameter sensitivities); the fit regresses the residual
+on nuisance columns and blocks after a noise model's whitening filter, relinearising
+large shifts (Gauss-Newton), and :func:`block_stats` gives a block's joint Wald test
+and materiality in it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+from plugins.row_noise import nuisance_columns, ols
+
+__all__ = ["Block", "BlockStats", "Fit", "block_stats", "fit_blocks", "shift_range", "stats_in_fit"]
+
+FloatArray = NDArray[np.float64]
+Filter = Callable[[FloatArray], FloatArray]
+
+CONVERGED = 1e-3
+"""Gauss-Newton stops once no relative shift moves by more than this in a step (far
+below any shift's standard error)."""
+
+MAX_SHIFT = 1.5
+"""Largest relative parameter shift the relinearised fit may reach (+150%)."""
+
+
+Rebuild = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+
+
+@dataclass(frozen=True)
+class Block:
+    """One element's columns ``X`` (samples x parameters) at the model's parameters.
+
+    ``rebuild(shift)``, if given, returns the columns and the exact output change
+    ``y(p) - y(p0)`` at shifted parameters, so the fit can be relinearised
+    (Gauss-Newton) when a shift is too large for the first-order model.
+    """
+
+    element: str
+    parameters: tuple[str, ...]
+    units: tuple[float, ...]
+    X: FloatArray
+    rebuild: Rebuild | None = None
+
+
+@dataclass(frozen=True)
+class BlockStats:
+    """How one block fares in a fit.
+
+    ``score``: rms of the implied change of the element's output over the rms of its
+    output (0.5 = the element's contribution is 50% off). ``bound``: the score at which
+    the block's joint Wald test would just reach the test level. ``shifts``: each
+    parameter's estimate and standard error in its unit.
+    """
+
+    score: float
+    bound: float
+    wald: float
+    p_value: float
+    shifts: dict[str, tuple[float, float]]
+    plausible: bool = True
+
+    def passes(self, threshold: float) -> bool:
+        """Material, significant, and a gain/pole shift inside the fit's range."""
+        return self.plausible and self.score > threshold and self.score > self.bound
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A (relinearised) least-squares fit of one row: the state after the last step."""
+
+    shifts: list[FloatArray]
+    columns: list[FloatArray]
+    offsets: list[FloatArray]
+    coef: FloatArray
+    cov: FloatArray
+    rss: float
+    n_nuisance: int
+
+
+def fit_blocks(
+    e: FloatArray, blocks: list[Block], whiten: Filter, iterations: int, nuisance: FloatArray
+) -> Fit:
+    """Fit ``e`` on the ``nuisance`` columns and ``blocks``, relinearising rebuildable blocks.
+
+    Each step regresses ``e`` minus the blocks' exact output changes on their columns
+    at the current shifts (whitened by ``whiten``) and moves the shifts; between steps
+    the shifts are clipped to the allowed range and the blocks rebuilt there. Without
+    rebuildable blocks one step is the linear fit; with them, the steps stop early once
+    the shifts have settled (:data:`CONVERGED`).
+    """
+    shifts = [np.zeros(b.X.shape[1]) for b in blocks]
+    columns = [b.X for b in blocks]
+    offsets = [np.zeros(len(e)) for _ in blocks]
+    relinearise = any(b.rebuild is not None for b in blocks)
+    steps = iterations if relinearise else 1
+    m = nuisance.shape[1]
+    wn = whiten(nuisance)
+    for step in range(steps):
+        target = whiten(e - sum(offsets, np.zeros(len(e))))
+        X = np.hstack([wn, *(whiten(c) for c in columns)])
+        coef, cov = ols(target, X)
+        rss = float(np.sum((target - X @ coef) ** 2))
+        start = m
+        for n, b in enumerate(blocks):
+            width = b.X.shape[1]
+            shifts[n] = shifts[n] + coef[start : start + width]
+            start += width
+        if step == steps - 1 or float(np.max(np.abs(coef[m:]), initial=0.0)) < CONVERGED:
+            break
+        for n, b in enumerate(blocks):
+            if b.rebuild is not None:
+                lo, hi = shift_range(b.parameters)
+                shifts[n] = np.clip(shifts[n], lo, hi)
+                columns[n], offsets[n] = b.rebuild(shifts[n])
+    return Fit(shifts, columns, offsets, coef, cov, rss, m)
+
+
+MAX_ADDED_DELAY = 20.0
+"""Largest delay the relinearised fit may add to an element without one (samples)."""
+
+
+def shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
+    """Bounds of the shifts in the relinearised fit: ``k`` keeps its sign, ``a > 0``,
+    ``th >= 0``; a delay added to an element without one (``dth``, samples) is >= 0."""
+    lo = np.array([0.0 if p == "dth" else -0.9 for p in parameters])
+    hi = np.array([MAX_ADDED_DELAY if p == "dth" else MAX_SHIFT for p in parameters])
+    return lo, hi
+
+
+def stats_in_fit(
+    fit: Fit, blocks: list[Block], index: int, alpha: float, reference: float
+) -> BlockStats:
+    """Joint Wald test and materiality of ``blocks[index]`` in ``fit`` (of all ``blocks``)."""
+    start = fit.n_nuisance + sum(b.X.shape[1] for b in blocks[:index])
+    b = blocks[index]
+    sl = slice(start, start + b.X.shape[1])
+    d, C = fit.shifts[index], fit.cov[sl, sl]
+    wald = float(d @ np.linalg.pinv(C) @ d)
+    p_value = float(stats.chi2.sf(wald, len(d)))
+    crit = float(stats.chi2.isf(alpha, len(d)))
+    output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
+    change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
+    scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
+    score = float(np.sqrt(np.mean(change**2)) / scale)
+    bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
+    se = np.sqrt(np.maximum(np.diag(C), 0.0))
+    shifted = {
+        p: (float(v / u), float(s / u))
+        for p, u, v, s in zip(b.parameters, b.units, d, se, strict=True)
+    }
+    plausible = all(
+        -0.9 <= shifted[p][0] <= MAX_SHIFT for p in ("k", "a") if p in shifted
+    )  # a gain that flips sign or a pole 3x off is a misfit, not a finding
+    return BlockStats(score, bound, wald, p_value, shifted, plausible)
+
+
+def block_stats(
+    e: FloatArray,
+    blocks: list[Block],
+    index: int,
+    alpha: float,
+    whiten: Filter | None = None,
+    iterations: int = 4,
+    *,
+    reference: float = 0.0,
+    trend: bool = True,
+) -> BlockStats:
+    """Joint Wald test and materiality of ``blocks[index]`` in the fit of ``e`` on all.
+
+    ``e`` and the blocks' columns are raw; ``whiten`` is the noise model's filter.
+    Blocks with ``rebuild`` are relinearised at the estimate (Gauss-Newton, a few
+    steps), so large shifts are judged on the exact output change. ``reference`` is
+    the rms of the CV's predicted movement (see :func:`plugins.row_regression.select_row`).
+    """
+    nuisance = nuisance_columns(len(e), trend)
+    fit = fit_blocks(e, blocks, whiten or (lambda x: x), iterations, nuisance)
+    return stats_in_fit(fit, blocks, index, alpha, reference)
