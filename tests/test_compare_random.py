@@ -9,8 +9,6 @@ default detector names a wrong element in at most one draw and beats the baselin
 from __future__ import annotations
 
 import argparse
-import os
-import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +20,7 @@ from monitor.config import Config
 from monitor.random_draws import DISTRIBUTION
 from monitor.study import run_study
 from sim.scenario import load_scenario
+from tests.run_seeds import run_seed
 
 DRAWS = 12
 WRONG_ELEMENT_RATE = 8 / 200  # sensitivity, `mpm compare --random 200 --random-seed 2026`
@@ -30,8 +29,7 @@ DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
 
 @pytest.fixture(scope="module")
 def benchmark(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[RandomRecord], dict, dict]:
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
+    seed = run_seed()
     out = tmp_path_factory.mktemp("random")
     return run_random(DRAWS, seed, DETECTORS, out, workers=2)
 

@@ -15,8 +15,6 @@ Cases are drawn from a seed that changes per run (printed; ``MPM_TEST_SEED``).
 
 from __future__ import annotations
 
-import os
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -31,6 +29,7 @@ from plugins.row_noise import ONSET_GRID, compose, fit_ar, fit_drift, onset_drif
 from sim.model import paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import parse_scenario
+from tests.run_seeds import run_seed
 
 INTEGRATING = ("g21", "g22", "g23", "g31", "g32", "g33")
 DELAY_CASES = 30
@@ -38,12 +37,6 @@ SIBLINGS_ALLOWED = 2
 """Of 30 windows. With the rivals 0 of 160 delay and 2 of 210 ramp windows named a
 sibling (about 1%: 3 or more of 30 with probability 0.006); without them 15% did
 (3 or more of 30 with probability 0.85)."""
-
-
-def run_seed() -> int:
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
-    return seed
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,6 @@
 
 from __future__ import annotations
 
-import os
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -27,17 +25,11 @@ from monitor.window import Window
 from sim.model import paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import Scenario, load_scenario, parse_scenario
+from tests.run_seeds import run_seed
 
 SEEDS = (101, 102, 103, 104, 105)
 ENDS_AFTER_MOVE_H = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
 SET_POINT_MOVE_H = 1.0  # every bundled mismatch scenario moves LOAD's set-point at 1 h
-
-
-def run_seed() -> int:
-    """A seed that changes per run (or ``MPM_TEST_SEED``), printed for reproduction."""
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
-    return seed
 
 
 @pytest.fixture(scope="module")

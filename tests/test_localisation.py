@@ -6,8 +6,6 @@ and cached per module; the detector sees only the window and the model.
 
 from __future__ import annotations
 
-import os
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -20,6 +18,7 @@ from monitor.window import Window
 from sim.model import ELEMENT_NAMES, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import Scenario, load_scenario, parse_scenario
+from tests.run_seeds import run_seed
 
 SEEDS = (101, 102, 103, 104, 105)
 PAPER_SCENARIOS = ("nominal", "tau-g21-g23", "gain-g21", "g11-multi")
@@ -129,8 +128,7 @@ def _random_scenario(rng: np.random.Generator, index: int) -> Scenario:
 
 def test_unseen_random_mismatches_are_located(config: Config, analysis: Analysis) -> None:
     """Twelve random mismatches drawn from a seed that changes per run (printed)."""
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
+    seed = run_seed()
     rng = np.random.default_rng(seed)
     model = paper_model()
     outcomes = []

@@ -13,8 +13,6 @@ come from a seed that changes per run and is printed (``MPM_TEST_SEED``).
 
 from __future__ import annotations
 
-import os
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -29,6 +27,7 @@ from plugins.sensitivity import SensitivityDetector
 from sim.model import SAMPLE_TIME_H, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import load_scenario
+from tests.run_seeds import run_seed
 
 DRAWS = 80
 NOISE = 5e-4
@@ -68,9 +67,7 @@ def _walk_and_ramp(rng: np.random.Generator, n: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def seed() -> int:
-    value = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={value}")
-    return value
+    return run_seed()
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,6 @@ pytest ...`` reproduces a failure).
 from __future__ import annotations
 
 import math
-import os
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -34,6 +32,7 @@ from plugins import closed_loop_id, sqp
 from sim.model import ModelMatrix, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.scenario import parse_scenario
+from tests.run_seeds import run_seed
 
 UPDATERS: dict[str, Callable[..., Updater]] = {
     "sqp": sqp.SqpUpdater,
@@ -50,13 +49,6 @@ figure spreads over about -0.15 to +0.025 from the noise alone)."""
 # Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
 # x (3 + 3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
 ALPHA = 0.01 / 20
-
-
-def run_seed() -> int:
-    """A seed that changes per run (or ``MPM_TEST_SEED``), printed for reproduction."""
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
-    return seed
 
 
 def drift_window(
