@@ -107,8 +107,10 @@ def select_row(
     matters when it moves the controller's prediction by a fraction of what the CV
     moves, so a weakly excited element with a large relative error is immaterial.
 
-    A drift is a rival too: a chosen element is ambiguous when the row without it
-    fits about as well with a drift (a slow pole error and a late ramp look alike).
+    A drift is a rival too (``drift_rivals``): a chosen element is ambiguous when the
+    row without it fits about as well with a drift, a line or a late ramp whose onset
+    is fitted together with the remaining elements (a slower pole of a sibling and a
+    ramp that starts mid-run look alike).
 
     ``rivals`` holds wider blocks of some elements (a delay added to an element the
     model has without one) that only ever serve as rival explanations: a chosen
