@@ -129,16 +129,15 @@ def element_sensitivities(
         up = element_output(model, name, Element(el.k, el.a + h, el.th), u)
         dn = element_output(model, name, Element(el.k, el.a - h, el.th), u)
         out["a"] = (up - dn) / (2 * h) * base.a
-    if delay and base.th > 0:
+    if delay and (base.th > 0 or zero_delay):
         h = 0.05 * model.sample_time_h
         up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
         dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
-        out["th"] = (up - dn) / (h + min(h, el.th)) * base.th
-    elif delay and zero_delay:
-        h = 0.05 * model.sample_time_h
-        up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
-        dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
-        out["dth"] = (up - dn) / (h + min(h, el.th)) * model.sample_time_h
+        slope = (up - dn) / (h + min(h, el.th))  # one-sided at a zero delay
+        if base.th > 0:
+            out["th"] = slope * base.th
+        else:
+            out["dth"] = slope * model.sample_time_h
     return out
 
 
