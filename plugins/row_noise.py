@@ -17,9 +17,11 @@ from scipy import signal
 
 __all__ = [
     "THETA_GRID",
+    "best_column",
     "compose",
     "fit_ar",
     "fit_drift",
+    "late_ramps",
     "loglik",
     "nuisance_columns",
     "ols",
@@ -150,15 +152,28 @@ def onset_drift_columns(e: FloatArray, whiten: Filter | None = None) -> tuple[Fl
     columns and the onset.
     """
     n = len(e)
-    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
-    onsets = np.asarray(ONSET_GRID)
-    H = np.maximum(t[:, None] - onsets[None, :], 0.0)
+    ramps = late_ramps(n, ONSET_GRID)
     f = whiten or (lambda x: x)
-    ones, Hw, ew = f(np.ones((n, 1))), f(H), f(e)
-    # project the (whitened) level out of both sides, then one column at a time
-    level = ones[:, 0] / max(float(np.linalg.norm(ones[:, 0])), 1e-300)
-    Hp = Hw - np.outer(level, level @ Hw)
-    ep = ew - level * (level @ ew)
-    gain = (Hp.T @ ep) ** 2 / np.maximum(np.sum(Hp**2, axis=0), 1e-300)
-    onset = float(onsets[int(np.argmax(gain))])
-    return np.column_stack([np.ones(n), np.maximum(t - onset, 0.0)]), onset
+    best = best_column(f(e), f(ramps), f(np.ones((n, 1))))
+    return np.column_stack([np.ones(n), ramps[:, best]]), ONSET_GRID[best]
+
+
+def late_ramps(n: int, onsets: tuple[float, ...]) -> FloatArray:
+    """(n, len(onsets)) ramps of unit slope per window, each from one of ``onsets``
+    (fractions of the window) on, zero before."""
+    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+    return np.maximum(t[:, None] - np.asarray(onsets)[None, :], 0.0)
+
+
+def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int:
+    """Index of the column of ``candidates`` that, added to ``basis``, fits ``y`` best.
+
+    Least squares for every candidate at once: after projecting ``basis`` out of
+    ``y`` and of each candidate, the candidate explaining most of the rest wins.
+    Pass whitened arrays for the generalised least-squares choice.
+    """
+    q, _ = np.linalg.qr(basis)
+    rest = y - q @ (q.T @ y)
+    cp = candidates - q @ (q.T @ candidates)
+    gain = (cp.T @ rest) ** 2 / np.maximum(np.sum(cp**2, axis=0), 1e-300)
+    return int(np.argmax(gain))

@@ -22,9 +22,11 @@ from numpy.typing import NDArray
 
 from plugins.block_fit import Block, BlockStats, Fit, fit_blocks, stats_in_fit
 from plugins.row_noise import (
+    best_column,
     compose,
     fit_ar,
     fit_drift,
+    late_ramps,
     loglik,
     nuisance_columns,
     onset_drift_columns,
@@ -197,9 +199,7 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
-    grid = np.asarray(RIVAL_ONSETS)
-    ramps = np.maximum(t[:, None] - grid[None, :], 0.0)  # a ramp from each onset
+    ramps = late_ramps(n, RIVAL_ONSETS)
     whitened: dict[int, FloatArray] = {}
 
     def drift_rival(names: set[str], k: int) -> float:
@@ -208,15 +208,12 @@ def select_row(
         also answers to the error of the element left out)."""
         chosen = [pool[nm] for nm in sorted(names, key=order.index)]
         whiten = noise[k][2]
-        ew = whiten(e)
-        q, _ = np.linalg.qr(np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)]))
-        ep = ew - q @ (q.T @ ew)
         n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY + ONSET_PENALTY
         if k not in whitened:
             whitened[k] = whiten(ramps)
-        hp = whitened[k] - q @ (q.T @ whitened[k])  # every onset at once, given the rest
-        gain = (hp.T @ ep) ** 2 / np.maximum(np.sum(hp**2, axis=0), 1e-300)
-        nuisance = np.column_stack([np.ones(n), ramps[:, int(np.argmax(gain))]])
+        basis = np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)])
+        start = best_column(whiten(e), whitened[k], basis)  # fitted with the rest
+        nuisance = np.column_stack([np.ones(n), ramps[:, start]])
         refit = fit_blocks(e, chosen, whiten, 4, nuisance)
         return loglik(refit.rss, m) - 0.5 * n_par * np.log(m)
 
