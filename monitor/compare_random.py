@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from monitor.localisability import LOCALISABLE, localisability
 from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
 from plugins.materiality import MATERIALITY, materiality_scale, rms
 
@@ -47,6 +48,7 @@ class RandomRecord:
     detection_s: dict[str, float] = field(default_factory=dict)
     verdicts: dict[str, dict[str, str]] = field(default_factory=dict)  # of the true elements
     reasons: dict[str, dict[str, str]] = field(default_factory=dict)  # why, where said
+    localisable: dict[str, float] = field(default_factory=dict)  # oracle lambda per element
 
     @property
     def nominal(self) -> bool:
@@ -56,6 +58,14 @@ class RandomRecord:
     def material_and_excited(self) -> bool:
         return bool(self.truth) and all(
             self.material[e] > MATERIALITY and self.excited[e] for e in self.truth
+        )
+
+    @property
+    def localisable_target(self) -> bool:
+        """Material, excited, and each true error localisable by the oracle
+        (:mod:`monitor.localisability`)."""
+        return self.material_and_excited and all(
+            self.localisable.get(e, 0.0) >= LOCALISABLE for e in self.truth
         )
 
     def exact(self, detector: str) -> bool:
@@ -131,7 +141,7 @@ def _run_one(task: tuple[int, str]) -> RandomRecord:
     material = _true_materiality(window, plant, truth)
     return RandomRecord(
         index, path, truth, material, excited, flagged, insufficient, errors, seconds, verdicts,
-        reasons,
+        reasons, localisability(window, plant, scenario, truth),
     )  # fmt: skip
 
 
@@ -183,6 +193,7 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
 
     nominal = [r for r in records if r.nominal]
     target = [r for r in records if r.material_and_excited]
+    localisable = [r for r in records if r.localisable_target]
     mismatch = [r for r in records if not r.nominal]
     out: dict[str, Any] = {}
     for d in detectors:
@@ -198,6 +209,7 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
                 "verdicts": r.verdicts.get(d, {}),
                 "reasons": r.reasons.get(d, {}),
                 "cause": miss_cause(r, d),
+                "localisable": {e: r.localisable.get(e) for e in r.truth},
             }
             for r in target
             if not r.exact(d)
@@ -220,6 +232,7 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
         out[d] = {
             "exact_all": [sum(r.exact(d) for r in records), len(records)],
             "exact_material_excited": [sum(r.exact(d) for r in target), len(target)],
+            "exact_localisable": [sum(r.exact(d) for r in localisable), len(localisable)],
             "exact_mismatch": [sum(r.exact(d) for r in mismatch), len(mismatch)],
             "false_alarm_nominal": [sum(bool(r.flagged[d]) for r in nominal), len(nominal)],
             "wrong_element": [
@@ -246,6 +259,7 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     dets = sorted(summary, key=lambda d: (rank.get(d, len(rank)), d))
     rows = [
         ("exact, material mismatch with excited MVs", "exact_material_excited"),
+        (f"... of those, localisable (oracle lambda >= {LOCALISABLE:g})", "exact_localisable"),
         ("exact, every mismatch draw", "exact_mismatch"),
         ("exact, all draws", "exact_all"),
         ("false alarm on nominal draws (anything flagged)", "false_alarm_nominal"),
@@ -257,7 +271,7 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines = [
         f"{meta['draws']} draws, `--random-seed {meta['random_seed']}`: {meta['nominal']} "
         f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material with "
-        "excited MVs; distribution:",
+        f"excited MVs, {meta.get('localisable', 0)} of these localisable; distribution:",
         "",
         DISTRIBUTION,
         "",
@@ -282,7 +296,9 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     for d in dets:
         misses = summary[d]["misses"]
         if misses:
-            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}): "
+            avoidable = sum(min(m["localisable"].values()) >= LOCALISABLE for m in misses)
+            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}, "
+                      f"{avoidable} of them localisable): "
                       + "; ".join(f"{MISS_CAUSES[k]} {n}"
                                   for k, n in summary[d]["miss_causes"].items() if n)]  # fmt: skip
             lines += [
@@ -292,6 +308,8 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                     f"{e} {v}" + (f" ({m['reasons'][e]})" if m["reasons"].get(e) else "")
                     for e, v in m["verdicts"].items()
                 )
+                + "; oracle lambda "
+                + ", ".join(f"{e} {lam:.3g}" for e, lam in m["localisable"].items())
                 for m in misses[:20]
             ]
             if len(misses) > 20:
@@ -352,6 +370,7 @@ def run_random(
         "nominal": sum(r.nominal for r in records),
         "mismatch": sum(not r.nominal for r in records),
         "target": sum(r.material_and_excited for r in records),
+        "localisable": sum(r.localisable_target for r in records),
         "workers": workers,
         "wall_s": time.perf_counter() - t0,
         "out_dir": str(out_dir),

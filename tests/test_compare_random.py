@@ -42,7 +42,8 @@ def test_every_draw_is_a_scenario_file_with_a_record(benchmark) -> None:
         scenario = load_scenario(r.file)
         assert tuple(scenario.mismatched_elements) == r.truth
         assert set(r.flagged) == set(DETECTORS) and not r.errors
-        assert set(r.material) == set(r.truth) == set(r.excited)
+        assert set(r.material) == set(r.truth) == set(r.excited) == set(r.localisable)
+        assert all(lam >= 0 for lam in r.localisable.values())
     assert meta["nominal"] + meta["mismatch"] == DRAWS
 
 
@@ -61,6 +62,8 @@ def test_rates_agree_with_the_records(benchmark) -> None:
         assert s["exact_all"] == [sum(r.exact(d) for r in records), DRAWS]
         assert s["false_alarm_nominal"][1] == meta["nominal"]
         assert s["exact_material_excited"][1] == meta["target"]
+        assert s["exact_localisable"][1] == meta["localisable"] <= meta["target"]
+        assert s["exact_localisable"][0] <= s["exact_material_excited"][0]
         tp, pos = s["recall"]
         assert pos == sum(len(r.truth) for r in records) and 0 <= tp <= pos
         assert len(s["misses"]) == meta["target"] - s["exact_material_excited"][0]
