@@ -239,14 +239,18 @@ def select_row(
         if nm not in chosen_set:
             result[nm] = stats_of(chosen_set | {nm}, chosen_v)[nm]
     ambiguous: dict[str, list[str]] = {}
+    others = [
+        set(t) for size in range(1, len(order)) for t in combinations(order, size)
+    ]  # every subset, in size order: each fit is cached from the search
     for x in sorted(chosen_set, key=order.index):
-        for y in order:
-            if y in chosen_set:
-                continue
-            swapped = (chosen_set - {x}) | {y}
-            rival = max(bic(swapped, v) for v in variants)
-            if best[0] - rival < SWAP_MARGIN:
-                ambiguous.setdefault(x, []).append(y)
+        for other in others:
+            new = other - chosen_set
+            if x in other or not new:
+                continue  # x kept, or x merely dropped (its own test's business)
+            if best[0] - max(bic(other, v) for v in variants) < SWAP_MARGIN:
+                label = " and ".join(sorted(new, key=order.index))
+                if label not in ambiguous.get(x, []):
+                    ambiguous.setdefault(x, []).append(label)
         if options.get("drift_rivals", 1) and use_trend and x not in ambiguous:
             rest = chosen_set - {x}
             without = max(
