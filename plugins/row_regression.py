@@ -100,9 +100,10 @@ def select_row(
     subset with the best Bayesian information criterion (the empty set included). A
     row has at most three elements, so all subsets are tried: collinear elements (CFF
     and SFW move together to hold SLEV) then neither share each other's error nor the
-    blame for it. An element of the chosen subset is *ambiguous* when swapping it for
-    another element of the row fits about as well (BIC within :data:`SWAP_MARGIN`),
-    whether or not that rival is admissible: the window cannot tell which is wrong.
+    blame for it. An element of the chosen subset is *ambiguous* when a subset without
+    it but with another element of the row (one, or two together) fits about as well
+    (BIC within :data:`SWAP_MARGIN`), whether or not that rival is admissible: the
+    window cannot tell which is wrong.
 
     The score's scale is the larger of the element's own output rms and
     ``reference``, a fraction of the rms of the CV's predicted movement: an error

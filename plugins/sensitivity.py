@@ -29,10 +29,11 @@ Elements of an MV without excitation get ``insufficient_excitation``. Estimated
 parameters go to the updaters as hints.
 
 Rival explanations: an element is "inconclusive" ("fits about as well with ...")
-when swapping it for another element of its row fits about as well, and also when a
-delay added to an element the model has without one does (``delay_rivals``): in the
-integrating LOAD and SLEV rows such a delay changes the output by about ``-k dth u``,
-proportional to the MV, which a sibling's gain change can mimic. These wider blocks
+when swapping it for another element of its row, or for two of them together, fits
+about as well, and also when a delay added to an element the model has without one
+does (``delay_rivals``): in the integrating LOAD and SLEV rows such a delay changes
+the output by about ``-k dth u``, proportional to the MV, which a sibling's gain
+change can mimic. These wider blocks
 only ever serve as rivals, so the tests of the plain ones keep their power. And it is
 "inconclusive" ("fits about as well with a drift instead") when the row without it
 fits about as well under a drifting disturbance (``drift_rivals``).
