@@ -79,6 +79,7 @@ def select_row(
     options: Mapping[str, float],
     reference: float = 0.0,
     rivals: Mapping[str, Block] | None = None,
+    unexcited: Mapping[str, Block] | None = None,
 ) -> RowSelection:
     """Which elements of one CV row explain its residual (best admissible subset).
 
@@ -120,7 +121,10 @@ def select_row(
     element is ambiguous too when the row fits about as well with it replaced by such
     a block (a delay change of an integrator looks like a gain change of a sibling).
     They never enter the chosen model, so the tests of the plain blocks keep their
-    power.
+    power. So do the blocks in ``unexcited``, of elements whose MV moved too little
+    for a verdict of their own: a chosen element is ambiguous when such an element,
+    in its place, fits about as well (a weakly excited element's error otherwise
+    lands on a sibling).
     """
     n = len(e)
     alpha = (1.0 - options["confidence"]) / max(len(blocks), 1)
@@ -163,10 +167,14 @@ def select_row(
 
     alpha /= len(variants)  # Bonferroni over the noise models tried as well
 
-    pool = {b.element: b for b in blocks} | {f"{k}+": b for k, b in (rivals or {}).items()}
+    pool = (
+        {b.element: b for b in blocks}
+        | {f"{k}+": b for k, b in (rivals or {}).items()}
+        | {f"{k}~": b for k, b in (unexcited or {}).items()}
+    )
 
     def fit_of(names: set[str], v: Key) -> tuple[Fit, list[Block]]:
-        key = (tuple(sorted(names, key=lambda nm: (order.index(nm.rstrip("+")), nm))), *v)
+        key = (tuple(sorted(names, key=lambda nm: (nm.rstrip("+~"), nm))), *v)
         if key not in fits:
             chosen = [pool[nm] for nm in key[0]]
             whiten = noise[v[1]][2]
@@ -260,6 +268,10 @@ def select_row(
             )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
+        for y in unexcited or {}:
+            swapped = (chosen_set - {x}) | {f"{y}~"}
+            if best[0] - max(bic(swapped, v) for v in variants) < SWAP_MARGIN:
+                ambiguous.setdefault(x, []).append(f"{y} (too weakly excited to judge)")
         for y in rivals or {}:
             if y == x or y in ambiguous.get(x, []):
                 continue

@@ -36,7 +36,9 @@ the output by about ``-k dth u``, proportional to the MV, which a sibling's gain
 change can mimic. These wider blocks
 only ever serve as rivals, so the tests of the plain ones keep their power. And it is
 "inconclusive" ("fits about as well with a drift instead") when the row without it
-fits about as well under a drifting disturbance (``drift_rivals``).
+fits about as well under a drifting disturbance (``drift_rivals``), or when an
+element whose MV moved too little for a verdict of its own fits about as well in its
+place (``unexcited_rivals``; "too weakly excited to judge").
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
@@ -45,7 +47,7 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
 ``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``.
+= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``, ``unexcited_rivals = 1``.
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ DEFAULTS: dict[str, float] = {
     "onset_drift": 1,
     "delay_rivals": 1,
     "drift_rivals": 1,
+    "unexcited_rivals": 1,
 }
 
 
@@ -226,6 +229,7 @@ class SensitivityDetector:
         model = window.model
         warm = int(o["warmup_samples"])
         usable = {i for i, mv in enumerate(model.mv_names) if excitation.mv_ok(mv)}
+        all_mvs = set(range(len(model.mv_names)))
         elements: dict[str, ElementVerdict] = {}
         estimates: dict[str, dict[str, float]] = {}
         rows: dict[str, Any] = {}
@@ -240,7 +244,12 @@ class SensitivityDetector:
                 if o["delay_rivals"]
                 else {}
             )
-            row = select_row(e, blocks, o, reference, rivals) if blocks else None
+            unexcited = (
+                {b.element: b for b in self.row_blocks(window, j, all_mvs - usable)}
+                if o["unexcited_rivals"]
+                else {}
+            )
+            row = select_row(e, blocks, o, reference, rivals, unexcited) if blocks else None
             rows[cv] = _row_figures(row, blocks)
             for i, mv in enumerate(model.mv_names):
                 name = f"g{j + 1}{i + 1}"
