@@ -22,7 +22,7 @@ from scipy import stats
 from monitor.config import Config
 from monitor.study import run_streams, simulate_run
 from monitor.window import Window
-from plugins.row_regression import select_row
+from plugins.row_regression import Block, select_row
 from plugins.sensitivity import SensitivityDetector
 from sim.model import SAMPLE_TIME_H, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
@@ -125,3 +125,22 @@ def test_a_real_shift_is_flagged_with_the_right_size(window: Window) -> None:
     assert row.selected == ["g21"]
     value, se = row.stats["g21"].shifts["k"]
     assert abs(value - 0.5) < 4 * se
+
+
+def test_an_unexcited_look_alike_makes_the_chosen_element_inconclusive(
+    window: Window, seed: int
+) -> None:
+    """An element left out of the row's blocks (its MV moved too little for a verdict)
+    whose output could have made the residual as well as the chosen element's: the
+    chosen element is then ambiguous with it, not a plain mismatch. The look-alike here
+    is made to match g21's gain column, so it fits as well whatever the noise."""
+    detector = SensitivityDetector()
+    blocks = detector.row_blocks(window, 1, {0, 1})
+    g21 = next(b for b in blocks if b.element == "g21")
+    e = 0.5 * g21.X[:, 0] + _white(np.random.default_rng(seed), window.n_samples)
+    plain = select_row(e - e[0], blocks, detector.options)
+    assert plain.selected == ["g21"] and not plain.ambiguous
+    look_alike = Block("g23", ("k",), (1.0,), g21.X[:, :1].copy())
+    guarded = select_row(e - e[0], blocks, detector.options, unexcited={"g23": look_alike})
+    assert guarded.selected == ["g21"]
+    assert guarded.ambiguous == {"g21": ["g23 (too weakly excited to judge)"]}
