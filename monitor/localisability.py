@@ -56,8 +56,8 @@ def noncentrality(
     -------
     float
         ``lambda`` (dimensionless): the squared signal-to-noise ratio of the change
-        after the nuisance is projected out; the mean of the squared t statistic of
-        a test of the change's amplitude is ``1 + lambda``.
+        after the nuisance is projected out; the mean of the squared z statistic of
+        the GLS test of the change's amplitude (known noise) is ``1 + lambda``.
     """
     if np.ndim(covariance) == 0:
         scale = 1.0 / np.sqrt(float(covariance))
@@ -115,15 +115,15 @@ def look_alikes(window: Any, scenario: Any, name: str) -> tuple[FloatArray, Floa
     t_h = window.t_h
     n = len(t_h)
     cols: list[FloatArray] = [np.ones((n, 1))]
-    walk = np.zeros((n, n))
-    has_walk = False
+    covariance: FloatArray | float = max(float(scenario.noise_std()[j]) ** 2, 1e-300)
     for dist in scenario.disturbances:
         if CV_NAMES.index(dist.cv) != j:
             continue
         since = np.clip(t_h - dist.at_h, 0.0, None)
         if dist.kind == "random_walk":
-            walk += dist.size**2 * np.minimum.outer(since, since)
-            has_walk = True
+            if np.ndim(covariance) == 0:
+                covariance = float(covariance) * np.eye(n)
+            covariance = covariance + dist.size**2 * np.minimum.outer(since, since)
         elif dist.kind == "step":
             cols.append((t_h >= dist.at_h - 1e-12).astype(float)[:, None])
         else:
@@ -137,6 +137,4 @@ def look_alikes(window: Any, scenario: Any, name: str) -> tuple[FloatArray, Floa
             model, sibling, window.du, pole=pole, delay=True, zero_delay=True
         )
         cols.extend(c[:, None] for c in sens.values() if np.ptp(c) > 0)
-    variance = max(float(scenario.noise_std()[j]) ** 2, 1e-300)
-    covariance: FloatArray | float = walk + variance * np.eye(n) if has_walk else variance
     return np.hstack(cols), covariance
