@@ -227,7 +227,8 @@ def test_serve_listens_on_loopback_only(monkeypatch):
     port = free_port()
     rec, url = open_recording("t", "serve", SinkOptions(mode="serve", port=port), None)
     try:
-        assert url == f"rerun+http://127.0.0.1:{port}/proxy"
+        # rerun-sdk 0.47 renamed the path /proxy to /relay (and still accepts /proxy).
+        assert url in {f"rerun+http://127.0.0.1:{port}/{path}" for path in ("proxy", "relay")}
         addrs = wait_for_listening(port)
         assert addrs == {"0100007F"}, addrs  # 127.0.0.1, nothing on 0.0.0.0 or other IPs
     finally:

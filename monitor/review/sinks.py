@@ -13,6 +13,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -78,6 +79,13 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def _server_sink() -> Any:
+    """The sink class that serves a recording: ``RelayServerSink`` from rerun-sdk 0.47,
+    ``GrpcServerSink`` before (the old name now warns that it is deprecated)."""
+    relay = getattr(rr, "RelayServerSink", None)
+    return relay if relay is not None else rr.GrpcServerSink
+
+
 def open_recording(
     app_id: str,
     recording_id: str,
@@ -94,12 +102,12 @@ def open_recording(
     """
     options.check()
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
-    sinks: list[rr.FileSink | rr.GrpcServerSink | rr.GrpcSink] = []
+    sinks: list[Any] = []
     url: str | None = None
     if options.rrd is not None:
         sinks.append(rr.FileSink(str(options.rrd)))
     if options.mode == "serve":
-        server = rr.GrpcServerSink(
+        server = _server_sink()(
             bind_ip=options.bind_ip,
             port=options.port,
             server_memory_limit=options.server_memory_limit,
