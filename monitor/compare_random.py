@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from monitor.localisability import LOCALISABLE, localisability
+from monitor.localisability import LOCALISABLE, localisability, true_changes
 from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
 from plugins.materiality import MATERIALITY, materiality_scale, rms
 
@@ -90,17 +90,15 @@ def _init_worker(detectors: Sequence[str], config_path: str | None) -> None:
     _WORKER["detectors"] = {d: build_variant(host, config, d) for d in detectors}
 
 
-def _true_materiality(window: Any, plant: Any, truth: Sequence[str]) -> dict[str, float]:
-    """Noise-free materiality score of each true mismatch on this window's MVs."""
-    from sim.lti import simulate_elements
+def _true_materiality(window: Any, changes: Mapping[str, Any]) -> dict[str, float]:
+    """Noise-free materiality score of each true mismatch (its output change) on this
+    window's MVs."""
     from sim.model import element_index
 
     model_out = window.element_outputs
-    plant_out = simulate_elements(plant, window.du, window.initial_state)
     out = {}
-    for name in truth:
+    for name, change in changes.items():
         j, i = element_index(name)
-        change = plant_out[:, j, i] - model_out[:, j, i]
         movement = rms(window.yhat[:, j] - window.yhat[0, j])
         out[name] = rms(change) / materiality_scale(rms(model_out[:, j, i]), movement)
     return out
@@ -138,10 +136,10 @@ def _run_one(task: tuple[int, str]) -> RandomRecord:
         except PluginError as err:
             flagged[name], insufficient[name], errors[name] = (), False, str(err)
         seconds[name] = time.perf_counter() - t0
-    material = _true_materiality(window, plant, truth)
+    changes = true_changes(window, plant, truth)
     return RandomRecord(
-        index, path, truth, material, excited, flagged, insufficient, errors, seconds, verdicts,
-        reasons, localisability(window, plant, scenario, truth),
+        index, path, truth, _true_materiality(window, changes), excited, flagged, insufficient,
+        errors, seconds, verdicts, reasons, localisability(window, scenario, changes),
     )  # fmt: skip
 
 

@@ -24,14 +24,14 @@ oracle calls localisable.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg
 
-__all__ = ["LOCALISABLE", "localisability", "look_alikes", "noncentrality"]
+__all__ = ["LOCALISABLE", "localisability", "look_alikes", "noncentrality", "true_changes"]
 
 FloatArray = NDArray[np.float64]
 
@@ -78,24 +78,35 @@ def noncentrality(
     return float(rest @ rest)
 
 
-def localisability(
-    window: Any, plant: Any, scenario: Any, truth: Sequence[str]
-) -> dict[str, float]:
-    """Oracle noncentrality ``lambda`` of each true mismatch in ``window`` (module docstring).
+def true_changes(window: Any, plant: Any, truth: Sequence[str]) -> dict[str, FloatArray]:
+    """The change of each true element's output on ``window``'s MVs (CV units).
 
-    ``plant`` is the drawn plant's model matrix, ``scenario`` its
-    :class:`sim.scenario.Scenario` (noise levels and disturbances).
+    ``plant`` is the drawn plant's model matrix: its element output minus the model's,
+    both driven from the window's initial state, noise-free.
     """
     from sim.lti import simulate_elements
     from sim.model import element_index
 
     plant_out = simulate_elements(plant, window.du, window.initial_state)
-    out: dict[str, float] = {}
+    out: dict[str, FloatArray] = {}
     for name in truth:
         j, i = element_index(name)
-        change = plant_out[:, j, i] - window.element_outputs[:, j, i]
-        out[name] = noncentrality(change, *look_alikes(window, scenario, name))
+        out[name] = plant_out[:, j, i] - window.element_outputs[:, j, i]
     return out
+
+
+def localisability(
+    window: Any, scenario: Any, changes: Mapping[str, FloatArray]
+) -> dict[str, float]:
+    """Oracle noncentrality ``lambda`` of each true mismatch in ``window`` (module docstring).
+
+    ``scenario`` is the draw's :class:`sim.scenario.Scenario` (noise levels and
+    disturbances), ``changes`` the true elements' output changes (:func:`true_changes`).
+    """
+    return {
+        name: noncentrality(change, *look_alikes(window, scenario, name))
+        for name, change in changes.items()
+    }
 
 
 def look_alikes(window: Any, scenario: Any, name: str) -> tuple[FloatArray, FloatArray | float]:

@@ -16,7 +16,13 @@ import pytest
 from scipy import linalg
 
 from monitor.config import Config
-from monitor.localisability import LOCALISABLE, localisability, look_alikes, noncentrality
+from monitor.localisability import (
+    LOCALISABLE,
+    localisability,
+    look_alikes,
+    noncentrality,
+    true_changes,
+)
 from monitor.study import run_streams, simulate_run
 from monitor.window import Window
 from sim.model import paper_model
@@ -80,9 +86,9 @@ def test_the_paper_case_is_localisable_at_its_noise_and_not_at_a_hundred_times(
     config: Config, seed: int
 ) -> None:
     window, plant, scenario = _paper_window(config, seed, 1.0)
-    lam = localisability(window, plant, scenario, ["g21"])["g21"]
+    lam = localisability(window, scenario, true_changes(window, plant, ["g21"]))["g21"]
     assert lam > 10 * LOCALISABLE, lam
     nuisance, _ = look_alikes(window, scenario, "g21")
     assert nuisance.shape[1] >= 3  # a level and the gains of g22 and g23 at least
     noisy, plant, scenario = _paper_window(config, seed, 100.0)
-    assert localisability(noisy, plant, scenario, ["g21"])["g21"] < LOCALISABLE
+    assert localisability(noisy, scenario, true_changes(noisy, plant, ["g21"]))["g21"] < LOCALISABLE
