@@ -23,6 +23,13 @@ Conventions (pinned; both correlation detectors use them):
   pairs (``phi`` up to 0.98, ``N = 1800``) the bound is exceeded at about the nominal
   1 % rate, where the naive bound is exceeded 37 % (``phi = 0.9``) to 70 %
   (``phi = 0.98``) of the time.
+* **Partialled columns** (``partialled``): a partial correlation after least squares
+  on ``p`` columns has the null distribution of a plain one with ``p`` fewer pairs
+  (Fisher), so ``p`` comes off the effective pairs, ``n_eff - 2 - p`` degrees of
+  freedom. It matters on short, smooth windows where ``n_eff`` is a few tens: with a
+  step disturbance in a nominal residual and one set-point step response on the other
+  side, both partialled on a level, a line and hourly hinges, 5 % of trials pass
+  0.4 and the 99.9 % bound without it and 1-2.5 % with it.
 """
 
 from __future__ import annotations
@@ -106,6 +113,7 @@ def bartlett_bound(
     *,
     max_lag: int | None = None,
     z: float = Z99,
+    partialled: int = 0,
 ) -> FloatArray:
     """(len(lags),) ``H0`` bounds on ``|rho_xy(k)|`` (Bartlett; module docstring), below 1.
 
@@ -116,6 +124,8 @@ def bartlett_bound(
     pairs, ``t / sqrt(t^2 + n_eff - 2)`` with ``t`` Student's quantile on ``n_eff - 2``
     degrees of freedom: ``z / sqrt(n_eff)`` for long windows, and never above 1 (a
     window of one smooth step, ``n_eff`` near 2, gets a bound near 1, not 3).
+    ``partialled``: columns partialled out of both series by least squares, taken off
+    the degrees of freedom (module docstring).
     """
     n = len(x)
     m = min(n // 2 if max_lag is None else max_lag, n - 1)
@@ -125,7 +135,7 @@ def bartlett_bound(
     s = float(prod[0] + 2.0 * prod[1:].sum())
     k = np.abs(np.asarray(lags, dtype=np.float64))
     var = np.maximum(s, 1e-300) * (n - k) / n**2
-    dof = 1.0 / var - 2.0
+    dof = 1.0 / var - 2.0 - partialled
     level = 2.0 * float(stats.norm.sf(z))
     out = np.ones(len(k))
     ok = dof >= 1.0
@@ -202,6 +212,7 @@ def correlation_verdict(
     details: Mapping[str, Any] | None = None,
     null_bound: float | None = None,
     level: float = 0.99,
+    partialled: int = 0,
 ) -> ElementVerdict:
     """Score, bound and verdict of one element from its residual side ``x`` and MV side ``y``.
 
@@ -215,7 +226,7 @@ def correlation_verdict(
     values = lagged_correlation(x, y, lags)
     if null_bound is None:
         z = float(stats.norm.isf((1.0 - level) / 2.0))
-        bound = bartlett_bound(x, y, lags, max_lag=bartlett_max_lag, z=z)
+        bound = bartlett_bound(x, y, lags, max_lag=bartlett_max_lag, z=z, partialled=partialled)
     else:
         bound = np.full(len(values), min(null_bound, 1.0))
     at = int(np.argmax(np.abs(values)))

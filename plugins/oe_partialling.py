@@ -135,4 +135,5 @@ class OETest:
             level=opt["bound_level"],
             details=details,
             null_bound=bound,
+            partialled=self.drift.shape[1] if opt["partial_dof"] else 0,
         )

@@ -33,6 +33,10 @@ quantile of the largest correlation over all lags under ``H0``, from ``null_draw
 2000`` phase-randomised copies of the purged residual side (same periodogram),
 each purged like the residual side (:func:`plugins.correlation_stats.surrogate_bound`);
 the phases are seeded by the window's data, so a window always gets the same verdict.
+With ``partial_dof = 1`` (default) Bartlett's bound counts the columns partialled by
+least squares (drift, and in ``model`` the other elements' sensitivities) as degrees
+of freedom used (:mod:`plugins.correlation_stats`); the ``oe`` variant's fitted OE
+models are not a projection on given columns and are not counted.
 On the randomized benchmark both give the same verdicts within a draw or two; the
 surrogate costs about 20 times more and passes its bound too often on random walks.
 Every bound is at most 1.
@@ -109,6 +113,7 @@ CHECKS: dict[str, tuple[Any, Any]] = {
     "drift_knots_h": (None, number(0.0, 24.0, optional=True)),
     "bound": ("bartlett", choice("bartlett", "surrogate")),
     "bound_level": (0.999, number(0.5, 0.9999)),
+    "partial_dof": (1, number(0, 1, integer=True)),
     "null_draws": (2000, number(100, 100_000, integer=True)),
     "oe_nb": (3, number(1, 10, integer=True)),
     "oe_nf": (3, number(1, 10, integer=True)),
@@ -302,6 +307,7 @@ class PartialCorrelation:
                 level=opt["bound_level"],
                 details={"unique_fraction": unique, "gain_error_rel": gain_error},
                 null_bound=bound,
+                partialled=z.shape[1] if opt["partial_dof"] else 0,
             )
             out[name] = with_power(verdict, x, eps_x, eps_e, movement[j])
         figures["sensitivities"] = list(opt["sensitivities"])

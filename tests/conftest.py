@@ -41,3 +41,20 @@ def study(config: Config) -> Callable[..., StudyResult]:
         return cache[key]
 
     return get
+
+
+def pytest_report_header() -> str:
+    from tests.run_seeds import SESSION_SEED
+
+    return f"random draws: MPM_TEST_SEED={SESSION_SEED}"
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> object:
+    """Every failing test's report names the session's seed (a failure replays with it)."""
+    from tests.run_seeds import SESSION_SEED
+
+    report = yield
+    if getattr(report, "failed", False):
+        report.sections.append(("random draws", f"MPM_TEST_SEED={SESSION_SEED}"))
+    return report

@@ -1,7 +1,9 @@
-"""The seed of a test's random draws: new each run, printed, and settable to reproduce one.
+"""The seed of a test's random draws: new each session, printed, and settable to replay.
 
-Tests that draw their cases at random call :func:`run_seed`; a failure prints
-``MPM_TEST_SEED=<seed>``, and setting that variable replays the same draws.
+Tests that draw their cases at random call :func:`run_seed`. One seed serves the whole
+pytest session: it is in the report header, and ``tests/conftest.py`` adds it to the
+report of every failing test, so ``MPM_TEST_SEED=<seed> pytest ...`` replays the
+failure even when the draws came from a module-scoped fixture set up by another test.
 """
 
 from __future__ import annotations
@@ -9,9 +11,10 @@ from __future__ import annotations
 import os
 import time
 
+SESSION_SEED = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
+
 
 def run_seed() -> int:
-    """A seed that changes per run (or ``MPM_TEST_SEED``), printed for reproduction."""
-    seed = int(os.environ.get("MPM_TEST_SEED", time.time_ns() % 2**31))
-    print(f"MPM_TEST_SEED={seed}")
-    return seed
+    """The session's seed (or ``MPM_TEST_SEED``), printed for reproduction."""
+    print(f"MPM_TEST_SEED={SESSION_SEED}")
+    return SESSION_SEED

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from scipy import signal
+from scipy import signal, stats
 
 from monitor.config import Config
 from monitor.errors import ConfigError
@@ -28,6 +28,7 @@ from plugins.setpoint_driven import project_on_setpoints
 from sim.model import ELEMENT_NAMES, MV_NAMES, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.scenario import load_scenario
+from tests.run_seeds import run_seed
 
 SEEDS = (101, 102, 103, 104, 105)
 LOAD_ROW = ("g21", "g22", "g23")
@@ -160,6 +161,46 @@ def test_bartlett_bound_holds_its_level_on_independent_ar1_pairs(phi: float) -> 
         assert naive / pairs > 0.01 + 10 * spread
 
 
+def test_partialled_bound_holds_under_a_step_disturbance() -> None:
+    """A nominal row whose residual holds a step disturbance (not stationary), against
+    one set-point step response as the MV side, both partialled on a level, a line and
+    hourly hinges and low-passed like ``partial_correlation``'s sides. Flagged above 0.4
+    and the 99.9% bound at the largest |correlation| over lags 1-60. With the partialled
+    columns' degrees of freedom taken off Bartlett's effective pairs 1-2.5% of trials
+    flag, without 5%: a step-shaped disturbance near the set-point step is a look-alike
+    no bound removes, but the correction takes most of it. Seed per run."""
+    rng = np.random.default_rng(run_seed())
+    n, trials = 1800, 1500
+    t = np.linspace(0.0, 5.0, n)
+    hinges = [np.maximum(t - k, 0.0) for k in (1.0, 2.0, 3.0, 4.0)]
+    q, _ = np.linalg.qr(np.column_stack([np.ones(n), t, *hinges]))
+    partialled = q.shape[1] - 1
+    pole = math.exp(-1.0 / 18.0)  # the 0.05 h low-pass at 10 s sampling
+    z = float(stats.norm.isf(0.0005))
+    lags = list(range(1, 61))
+
+    def side(x: np.ndarray) -> np.ndarray:
+        f = signal.lfilter([1.0 - pole], [1.0, -pole], x)
+        out: np.ndarray = f - q @ (q.T @ f)
+        return out
+
+    flags = {True: 0, False: 0}
+    for _ in range(trials):
+        at, tau = rng.uniform(0.5, 3.0), rng.uniform(0.1, 0.5)
+        mv_side = side(np.where(t > at, 1.0 - np.exp(-(t - at) / tau), 0.0))
+        step = np.where(t > rng.uniform(0.5, 4.5), rng.choice([-1.0, 1.0]) * 0.003, 0.0)
+        residual = side(step + 0.001 * rng.normal(size=n))
+        values = cs.lagged_correlation(residual, mv_side, lags)
+        k = int(np.argmax(np.abs(values)))
+        for correct in flags:
+            bound = cs.bartlett_bound(
+                residual, mv_side, [lags[k]], z=z, partialled=partialled if correct else 0
+            )[0]
+            flags[correct] += bool(abs(values[k]) > max(bound, 0.4))
+    assert flags[True] <= 0.04 * trials, flags
+    assert flags[True] <= 0.75 * flags[False], flags  # the correction takes a quarter or more
+
+
 def test_reflection_coefficients_round_trip_and_stabilise() -> None:
     f = np.asarray(np.poly([0.95, 0.5 + 0.3j, 0.5 - 0.3j]).real, dtype=np.float64)
     assert oe_fit.poly_from_reflection(oe_fit.reflection_from_poly(f)) == pytest.approx(f)
@@ -211,13 +252,19 @@ def test_tau_g21_g23_does_not_flag_g22(detected: Callable[..., DetectionResult],
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_tau_g21_g23_flags_g23_and_nothing_outside_the_truth(
+def test_tau_g21_g23_keeps_g23_open_and_flags_nothing_outside_the_truth(
     detected: Callable[..., DetectionResult], seed: int
 ) -> None:
     """g21 and g23 respond to the one LOAD step almost alike (unique fraction about
-    3e-4): g23 is found, g21 is not separable from it on these windows."""
-    flags = load_flags(detected("partial_correlation", "tau-g21-g23", seed))
-    assert "g23" in flags and flags <= {"g21", "g23"}
+    3e-4). g23 correlates well above 0.4, but one smooth step leaves few effective
+    pairs once the partialled columns have taken their degrees of freedom: g23 stays
+    open (never "ok"), and nothing outside the truth is flagged. Without that
+    correction (``partial_dof = 0``) the bound is lower and g23 is flagged."""
+    result = detected("partial_correlation", "tau-g21-g23", seed)
+    assert load_flags(result) <= {"g21", "g23"}
+    g23 = result.elements["g23"]
+    assert g23.verdict != "ok" and g23.score is not None and g23.score > 0.6
+    assert "g23" in load_flags(detected("partial_correlation", "tau-g21-g23", seed, partial_dof=0))
 
 
 @pytest.mark.parametrize(
