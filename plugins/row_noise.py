@@ -22,6 +22,7 @@ __all__ = [
     "fit_ar",
     "fit_drift",
     "late_ramps",
+    "late_steps",
     "loglik",
     "nuisance_columns",
     "ols",
@@ -163,6 +164,12 @@ def late_ramps(n: int, onsets: tuple[float, ...]) -> FloatArray:
     (fractions of the window) on, zero before."""
     t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
     return np.maximum(t[:, None] - np.asarray(onsets)[None, :], 0.0)
+
+
+def late_steps(n: int, onsets: tuple[float, ...]) -> FloatArray:
+    """(n, len(onsets)) unit steps, each at one of ``onsets`` (fractions of the window)."""
+    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
+    return (t[:, None] >= np.asarray(onsets)[None, :] - 1e-12).astype(np.float64)
 
 
 def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int:

@@ -27,6 +27,7 @@ from plugins.row_noise import (
     fit_ar,
     fit_drift,
     late_ramps,
+    late_steps,
     loglik,
     nuisance_columns,
     onset_drift_columns,
@@ -114,7 +115,9 @@ def select_row(
     A drift is a rival too (``drift_rivals``): a chosen element is ambiguous when the
     row without it fits about as well with a drift, a line or a late ramp whose onset
     is fitted together with the remaining elements (a slower pole of a sibling and a
-    ramp that starts mid-run look alike).
+    ramp that starts mid-run look alike). With ``step_rivals`` a step disturbance is
+    one as well, its onset fitted to the sample together with the remaining elements
+    (a step just after a set-point move looks like a gain change of the MVs that moved).
 
     ``rivals`` holds wider blocks of some elements (a delay added to an element the
     model has without one) that only ever serve as rival explanations: a chosen
@@ -208,21 +211,26 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    ramps = late_ramps(n, RIVAL_ONSETS)
-    whitened: dict[int, FloatArray] = {}
+    # A step's onset must be right to the sample (a ramp's may be a little off).
+    step_onsets = tuple(float(k) / max(n - 1, 1) for k in range(n // 50, n - n // 50))
+    shapes = {"ramp": late_ramps(n, RIVAL_ONSETS)}
+    if options.get("step_rivals", 0):
+        shapes["step"] = late_steps(n, step_onsets)
+    whitened: dict[tuple[str, int], FloatArray] = {}
 
-    def drift_rival(names: set[str], k: int) -> float:
-        """BIC of ``names`` under noise model ``k`` with a late drift, its onset fitted
-        together with ``names`` (the rival at its best: an onset fitted to ``e`` alone
-        also answers to the error of the element left out)."""
+    def drift_rival(names: set[str], k: int, shape: str = "ramp") -> float:
+        """BIC of ``names`` under noise model ``k`` with a late drift (or a step), its
+        onset fitted together with ``names`` (the rival at its best: an onset fitted
+        to ``e`` alone also answers to the error of the element left out)."""
         chosen = [pool[nm] for nm in sorted(names, key=order.index)]
         whiten = noise[k][2]
         n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY + ONSET_PENALTY
-        if k not in whitened:
-            whitened[k] = whiten(ramps)
+        columns = shapes[shape]
+        if (shape, k) not in whitened:
+            whitened[shape, k] = whiten(columns)
         basis = np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)])
-        start = best_column(whiten(e), whitened[k], basis)  # fitted with the rest
-        nuisance = np.column_stack([np.ones(n), ramps[:, start]])
+        start = best_column(whiten(e), whitened[shape, k], basis)  # fitted with the rest
+        nuisance = np.column_stack([np.ones(n), columns[:, start]])
         refit = fit_blocks(e, chosen, whiten, 4, nuisance)
         return loglik(refit.rss, m) - 0.5 * n_par * np.log(m)
 
@@ -268,6 +276,11 @@ def select_row(
             )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
+        if options.get("step_rivals", 0) and x not in ambiguous:
+            rest = chosen_set - {x}
+            without = max(drift_rival(rest, k, "step") for k in range(len(noise)))
+            if best[0] - without < SWAP_MARGIN:
+                ambiguous.setdefault(x, []).append("a step disturbance instead")
         for y in unexcited or {}:
             swapped = (chosen_set - {x}) | {f"{y}~"}
             if best[0] - max(bic(swapped, v) for v in variants) < SWAP_MARGIN:

@@ -38,7 +38,11 @@ only ever serve as rivals, so the tests of the plain ones keep their power. And 
 "inconclusive" ("fits about as well with a drift instead") when the row without it
 fits about as well under a drifting disturbance (``drift_rivals``), or when an
 element whose MV moved too little for a verdict of its own fits about as well in its
-place (``unexcited_rivals``; "too weakly excited to judge").
+place (``unexcited_rivals``; "too weakly excited to judge"), or when the row without
+it fits about as well with a step disturbance whose onset is fitted to the sample
+(``step_rivals``; "a step disturbance instead"): a load or feed step just after a
+set-point move looks like a gain change of the MVs that moved, and a delay change
+of an integrating element after one MV step is a step in its residual.
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
@@ -47,7 +51,8 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
 ``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``, ``unexcited_rivals = 1``.
+= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``, ``unexcited_rivals = 1``,
+``step_rivals = 1``.
 """
 
 from __future__ import annotations
@@ -87,6 +92,7 @@ DEFAULTS: dict[str, float] = {
     "delay_rivals": 1,
     "drift_rivals": 1,
     "unexcited_rivals": 1,
+    "step_rivals": 1,
 }
 
 

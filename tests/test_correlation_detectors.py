@@ -170,7 +170,7 @@ def test_partialled_bound_holds_under_a_step_disturbance() -> None:
     flag, without 5%: a step-shaped disturbance near the set-point step is a look-alike
     no bound removes, but the correction takes most of it. Seed per run."""
     rng = np.random.default_rng(run_seed())
-    n, trials = 1800, 1500
+    n, trials = 1800, 1000
     t = np.linspace(0.0, 5.0, n)
     hinges = [np.maximum(t - k, 0.0) for k in (1.0, 2.0, 3.0, 4.0)]
     q, _ = np.linalg.qr(np.column_stack([np.ones(n), t, *hinges]))

@@ -122,7 +122,7 @@ def test_a_real_shift_is_flagged_with_the_right_size(window: Window) -> None:
     rng = np.random.default_rng(5)
     e = 0.5 * g21.X[:, 0] + _white(rng, window.n_samples)
     row = select_row(e - e[0], blocks, detector.options)
-    assert row.selected == ["g21"]
+    assert row.selected == ["g21"] and not row.ambiguous  # no rival takes a real shift
     value, se = row.stats["g21"].shifts["k"]
     assert abs(value - 0.5) < 4 * se
 
@@ -144,3 +144,31 @@ def test_an_unexcited_look_alike_makes_the_chosen_element_inconclusive(
     guarded = select_row(e - e[0], blocks, detector.options, unexcited={"g23": look_alike})
     assert guarded.selected == ["g21"]
     assert guarded.ambiguous == {"g21": ["g23 (too weakly excited to judge)"]}
+
+
+@pytest.mark.parametrize("row", [0, 1], ids=["PSE", "LOAD"])
+def test_a_step_just_after_the_setpoint_move_names_no_element(
+    window: Window, seed: int, row: int
+) -> None:
+    """A perfect model whose residual holds a step 5-10 noise standard deviations high,
+    0-20 samples after the set-point move (where the MVs' responses rise fastest): it
+    looks like a gain change of the elements that moved. With the step rival nothing is
+    called a mismatch; without it (``step_rivals = 0``) the LOAD row names an element
+    in a third to a half of the draws, the PSE row in some."""
+    detector = SensitivityDetector()
+    blocks = detector.row_blocks(window, row, {0, 1, 2})
+    move = 1 + max(int(np.argmax(np.abs(np.diff(b.X[:, 0])))) for b in blocks)
+    rng = np.random.default_rng([seed, row])
+    n, draws = window.n_samples, 16
+    named = {True: 0, False: 0}
+    for _ in range(draws):
+        onset = move + int(rng.integers(0, 21))
+        size = rng.uniform(5.0, 10.0) * NOISE * rng.choice([-1.0, 1.0])
+        e = np.where(np.arange(n) >= onset, size, 0.0) + _white(rng, n)
+        for guard in named:
+            options = {**detector.options, "step_rivals": int(guard)}
+            result = select_row(e - e[0], blocks, options)
+            named[guard] += any(x not in result.ambiguous for x in result.selected)
+    assert named[True] == 0, named
+    if row == 1:
+        assert named[False] >= 2, named  # a case the rival is needed for
