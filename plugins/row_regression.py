@@ -214,7 +214,7 @@ def select_row(
     # A step's onset must be right to the sample (a ramp's may be a little off).
     step_onsets = tuple(float(k) / max(n - 1, 1) for k in range(n // 50, n - n // 50))
     shapes = {"ramp": late_ramps(n, RIVAL_ONSETS)}
-    if options.get("step_rivals", 0):
+    if options.get("step_rivals", 1):
         shapes["step"] = late_steps(n, step_onsets)
     whitened: dict[tuple[str, int], FloatArray] = {}
 
@@ -276,7 +276,7 @@ def select_row(
             )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
-        if options.get("step_rivals", 0) and x not in ambiguous:
+        if options.get("step_rivals", 1) and x not in ambiguous:
             rest = chosen_set - {x}
             without = max(drift_rival(rest, k, "step") for k in range(len(noise)))
             if best[0] - without < SWAP_MARGIN:
