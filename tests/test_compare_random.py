@@ -23,7 +23,7 @@ from sim.scenario import load_scenario
 from tests.run_seeds import run_seed
 
 DRAWS = 12
-WRONG_ELEMENT_RATE = 8 / 200  # sensitivity, `mpm compare --random 200 --random-seed 2026`
+WRONG_ELEMENT_RATE = 12 / 1000  # sensitivity before its step rival, five 200-draw seeds
 DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
 
 
@@ -86,10 +86,10 @@ def test_rates_agree_with_the_records(benchmark) -> None:
 def test_the_default_detector_is_trustworthy_and_ahead_of_the_baseline(benchmark) -> None:
     _, summary, _ = benchmark
     sens, base = summary["sensitivity"], summary["cross_correlation"]
-    # The 200-draw benchmark in the README names a wrong element in 8 of 200 draws (4%).
-    # A per-run seed makes the count binomial: allow what that rate exceeds with
-    # probability below 1e-3 (3 of 12), so CI does not flake while a rise to a third of
-    # the draws still fails more often than not.
+    # Five 200-draw seeds named a wrong element in 3 of 1000 draws, 12 before the step
+    # rival. A per-run seed makes the count binomial: allow what the older rate exceeds
+    # with probability below 1e-3 (2 of 12), so CI does not flake while a return to a
+    # few percent fails often and a rise to a third of the draws nearly always.
     limit = int(binom.ppf(1 - 1e-3, DRAWS, WRONG_ELEMENT_RATE))
     assert sens["wrong_element"][0] <= limit, sens
     assert sens["recall"][0] >= base["recall"][0]
