@@ -184,10 +184,14 @@ def run_bench(
     steps: int = 600,
     warmup: int = 100,
     study_repeats: int = 3,
+    analysis_repeats: int = 5,
     seed: int = 7,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """All benchmark figures as one JSON-ready object.
+
+    ``study_repeats`` and ``analysis_repeats``: how often each whole study, and each
+    detection and update, is timed (medians; ``mpm bench --quick`` times each once).
 
     ``progress`` is called after each of six stages: the MPC steps, detection and
     updates, the whole studies, the simulator's publish rate, the monitor daemon, and
@@ -198,7 +202,7 @@ def run_bench(
     tell = progress or (lambda _stage: None)
     mpc = _mpc_closed_loop(config, steps, warmup, seed)
     tell(f"MPC step, {steps} steps per back end")
-    analysis = _analysis_timings(config, repeats=5, seed=seed)
+    analysis = _analysis_timings(config, repeats=analysis_repeats, seed=seed)
     tell("detection and updates")
     default = config.controller.backend
     walls, recorded, logging = [], [], []

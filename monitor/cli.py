@@ -135,7 +135,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(dumps(result) if args.json else "\n".join(live_lines(result)))
         return 0
     with Progress("mpm bench", BENCH_STAGES, enabled=not args.quiet) as bar:
-        result = run_bench(config, steps=args.steps, progress=bar)
+        repeats = {"study_repeats": 1, "analysis_repeats": 1} if args.quick else {}
+        result = run_bench(config, steps=args.steps, progress=bar, **repeats)
     if args.json:
         print(dumps(result))
         return 0
@@ -250,7 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="only the live-service figures, with the multi-plant and scaled-time runs",
     )
     bench.add_argument(
-        "--quick", action="store_true", help="--live-only with tiny runs (a check, not figures)"
+        "--quick",
+        action="store_true",
+        help="each figure measured once (with --live-only: tiny runs); a check, not figures",
     )
     bench.set_defaults(func=_cmd_bench)
 

@@ -11,7 +11,7 @@ from monitor.bench import MONITOR_KEYS
 
 def test_bench_json_has_the_promised_fields() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "monitor.cli", "bench", "--json", "--steps", "500"],
+        [sys.executable, "-m", "monitor.cli", "bench", "--json", "--steps", "500", "--quick"],
         capture_output=True,
         text=True,
         check=False,
@@ -33,7 +33,7 @@ def test_bench_json_has_the_promised_fields() -> None:
     assert bench["detection_s"] == bench["detection_s_by_detector"]["sensitivity"]
     assert set(bench["update_s"]) == {"sqp", "closed_loop_id"}
     assert all(v > 0 for v in bench["update_s"].values())
-    assert bench["study_wall_s"] > 0
+    assert bench["study_wall_s"] > 0 and bench["study_repeats"] == 1  # --quick
     rate = bench["sim_publish_samples_per_s"]
     assert rate > 0 and bench["sim_publish_values_per_s"] == 9 * rate
     for key in MONITOR_KEYS:  # the monitor daemon's figures, also under "monitor"
