@@ -130,15 +130,13 @@ def look_alikes(window: Any, scenario: Any, name: str) -> tuple[FloatArray, Floa
     for dist in scenario.disturbances:
         if CV_NAMES.index(dist.cv) != j:
             continue
-        since = np.clip(t_h - dist.at_h, 0.0, None)
         if dist.kind == "random_walk":
+            since = np.clip(t_h - dist.at_h, 0.0, None)
             if np.ndim(covariance) == 0:
                 covariance = float(covariance) * np.eye(n)
             covariance = covariance + dist.size**2 * np.minimum.outer(since, since)
-        elif dist.kind == "step":
-            cols.append((t_h >= dist.at_h - 1e-12).astype(float)[:, None])
-        else:
-            cols.append(since[:, None])
+        else:  # a step or a ramp of unknown size, at its known onset
+            cols.append(dist.unit_shape(t_h)[:, None])
     for other in range(len(model.mv_names)):
         if other == i:
             continue

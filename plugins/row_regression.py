@@ -211,21 +211,26 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    # A step's onset must be right to the sample (a ramp's may be a little off).
-    step_onsets = tuple(float(k) / max(n - 1, 1) for k in range(n // 50, n - n // 50))
-    shapes = {"ramp": late_ramps(n, RIVAL_ONSETS)}
-    if options.get("step_rivals", 1):
-        shapes["step"] = late_steps(n, step_onsets)
+    shapes: dict[str, FloatArray] = {}  # candidate columns, built when a rival needs them
     whitened: dict[tuple[str, int], FloatArray] = {}
 
-    def drift_rival(names: set[str], k: int, shape: str = "ramp") -> float:
+    def candidates(shape: str) -> FloatArray:
+        if shape not in shapes:
+            if shape == "ramp":
+                shapes[shape] = late_ramps(n, RIVAL_ONSETS)
+            else:  # a step's onset must be right to the sample (a ramp's may be a little off)
+                onsets = tuple(k / max(n - 1, 1) for k in range(n // 50, n - n // 50))
+                shapes[shape] = late_steps(n, onsets)
+        return shapes[shape]
+
+    def disturbance_rival(names: set[str], k: int, shape: str = "ramp") -> float:
         """BIC of ``names`` under noise model ``k`` with a late drift (or a step), its
         onset fitted together with ``names`` (the rival at its best: an onset fitted
         to ``e`` alone also answers to the error of the element left out)."""
         chosen = [pool[nm] for nm in sorted(names, key=order.index)]
         whiten = noise[k][2]
         n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY + ONSET_PENALTY
-        columns = shapes[shape]
+        columns = candidates(shape)
         if (shape, k) not in whitened:
             whitened[shape, k] = whiten(columns)
         basis = np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)])
@@ -272,13 +277,13 @@ def select_row(
             rest = chosen_set - {x}
             without = max(
                 max(bic(rest, v) for v in variants if v[0] > 0),
-                max(drift_rival(rest, k) for k in range(len(noise))),
+                max(disturbance_rival(rest, k) for k in range(len(noise))),
             )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
         if options.get("step_rivals", 1) and x not in ambiguous:
             rest = chosen_set - {x}
-            without = max(drift_rival(rest, k, "step") for k in range(len(noise)))
+            without = max(disturbance_rival(rest, k, "step") for k in range(len(noise)))
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a step disturbance instead")
         for y in unexcited or {}:

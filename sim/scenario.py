@@ -89,6 +89,15 @@ class Disturbance:
     at_h: float
     size: float
 
+    def unit_shape(self, times_h: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A step's or ramp's course at ``times_h`` (h) for a ``size`` of 1: 0 before
+        ``at_h``, then 1 (step) or the hours since ``at_h`` (ramp)."""
+        after = times_h >= self.at_h - 1e-12
+        if self.kind == "step":
+            return after.astype(np.float64)
+        out: NDArray[np.float64] = np.where(after, times_h - self.at_h, 0.0)
+        return out
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -180,11 +189,8 @@ class Scenario:
         walk = 0
         for dist in self.disturbances:
             col = CV_NAMES.index(dist.cv)
-            after = times_h >= dist.at_h - 1e-12
-            if dist.kind == "step":
-                out[after, col] += dist.size * scale
-            elif dist.kind == "ramp":
-                out[after, col] += dist.size * scale * (times_h[after] - dist.at_h)
+            if dist.kind in ("step", "ramp"):
+                out[:, col] += dist.size * scale * dist.unit_shape(times_h)
             else:
                 # Increment over (t_{n-1}, t_n] counted from at_h: zero at t = at_h itself.
                 prev = np.concatenate([[prev_time_h], times_h[:-1]])

@@ -17,6 +17,7 @@ from monitor.config import Config, load_config
 from monitor.study import StudyResult, run_study
 from monitor.threads import limit_threads
 from sim.scenario import load_scenario
+from tests.run_seeds import SESSION_SEED
 
 # Like the CLI: one BLAS/OpenMP thread unless MPM_BLAS_THREADS says otherwise (the
 # suite is small dense problems; see monitor/threads.py).
@@ -44,16 +45,12 @@ def study(config: Config) -> Callable[..., StudyResult]:
 
 
 def pytest_report_header() -> str:
-    from tests.run_seeds import SESSION_SEED
-
     return f"random draws: MPM_TEST_SEED={SESSION_SEED}"
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> object:
     """Every failing test's report names the session's seed (a failure replays with it)."""
-    from tests.run_seeds import SESSION_SEED
-
     report = yield
     if getattr(report, "failed", False):
         report.sections.append(("random draws", f"MPM_TEST_SEED={SESSION_SEED}"))

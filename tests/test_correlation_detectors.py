@@ -25,7 +25,7 @@ from monitor.window import Window
 from plugins import correlation_stats as cs
 from plugins import cross_correlation, model_partialling, oe_fit, partial_correlation
 from plugins.setpoint_driven import project_on_setpoints
-from sim.model import ELEMENT_NAMES, MV_NAMES, paper_model
+from sim.model import ELEMENT_NAMES, MV_NAMES, SAMPLE_TIME_H, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.scenario import load_scenario
 from tests.run_seeds import run_seed
@@ -175,12 +175,11 @@ def test_partialled_bound_holds_under_a_step_disturbance() -> None:
     hinges = [np.maximum(t - k, 0.0) for k in (1.0, 2.0, 3.0, 4.0)]
     q, _ = np.linalg.qr(np.column_stack([np.ones(n), t, *hinges]))
     partialled = q.shape[1] - 1
-    pole = math.exp(-1.0 / 18.0)  # the 0.05 h low-pass at 10 s sampling
     z = float(stats.norm.isf(0.0005))
     lags = list(range(1, 61))
 
     def side(x: np.ndarray) -> np.ndarray:
-        f = signal.lfilter([1.0 - pole], [1.0, -pole], x)
+        f = cs.lowpass(x, partial_correlation.MODEL_PREFILTER_H, SAMPLE_TIME_H)
         out: np.ndarray = f - q @ (q.T @ f)
         return out
 
