@@ -127,21 +127,28 @@ def ramp_windows(config: Config) -> Callable[[str], list[tuple[Window, ModelMatr
 def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater, kind):
     """The truth (the model) within 3 reported standard errors in 4 of 5 seeds per
     parameter (5 of 5 expected; 4 tolerates one miss), no material hold-out
-    improvement, and the drift found and reported in the noise model."""
+    improvement, and the drift found and reported in the noise model: its rate in
+    every window, from the window's start in 4 of 5 (the late-drift candidate's scanned
+    start beat the whole-window line on 2 of 320 such windows, 0.6 %, by 1-4 BIC
+    units; one such window is tolerated, two would be a criterion gone lenient)."""
     _, element = RAMPS[kind]
     up = UPDATERS[updater]({})
     inside: dict[str, int] = {}
+    from_start = 0
     for window, plant, rate in ramp_windows(kind):
         z, row, improvement = z_scores(up, window, plant, element)
         noise = row["noise_model"]
         print(kind, updater, {p: round(v, 2) for p, v in z.items()}, round(improvement, 4))
+        print("  noise model:", noise["deterministic"], f"from {noise['drift_start_h']:.3f} h")
         for p, v in z.items():
             inside[p] = inside.get(p, 0) + int(abs(v) <= 3)
         assert improvement < MATERIAL_IMPROVEMENT, (z, improvement)
-        assert noise["deterministic"] == ["level", "drift"], noise
+        assert noise["deterministic"][:2] == ["level", "drift"], noise
         assert noise["drift"] == pytest.approx(rate, rel=0.2), noise
+        from_start += int(noise["deterministic"] == ["level", "drift"])
     assert len(inside) == (3 if element == "g11" else 1)
     assert all(v >= RAMP_SEEDS - 1 for v in inside.values()), inside
+    assert from_start >= RAMP_SEEDS - 1, from_start
 
 
 COVERAGE_CASES = ("pse-ramp", "pse-ramp-late", "load-walk-with-drift", "pse-walk-plus-ramp")
