@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from monitor.analysis import Analysis, DetectionOutcome, build_analysis
 from monitor.config import Config
@@ -126,13 +127,25 @@ def _random_scenario(rng: np.random.Generator, index: int) -> Scenario:
     return parse_scenario(data, f"<random {index}>")
 
 
+UNSEEN_DRAWS = 24
+UNSEEN_EXACT_RATE = 266 / 300
+"""Exact rate of the default detector on these draws, measured over 25 session seeds
+of 12 draws (none of the 300 named a wrong element). Every miss was "inconclusive":
+a SLEV-row g32 that g31 or g33 fits as well after the one LOAD move (13); a g11
+pole that a drift, a step disturbance or its siblings explain as well, or whose
+error the window cannot show (16); g12 and g13 poles (5: four that the other fits
+as well, one that the window cannot show)."""
+
+
 def test_unseen_random_mismatches_are_located(config: Config, analysis: Analysis) -> None:
-    """Twelve random mismatches drawn from a seed that changes per run (printed)."""
+    """Random mismatches drawn from a seed that changes per run (printed): exact on
+    at least the count a 1e-3 binomial tail at the measured rate allows (a fall of the
+    rate to 65% fails about half the time), a wrong element at most once."""
     seed = run_seed()
     rng = np.random.default_rng(seed)
     model = paper_model()
     outcomes = []
-    for index in range(12):
+    for index in range(UNSEEN_DRAWS):
         scenario = _random_scenario(rng, index)
         traj = simulate_run(
             scenario, scenario.plant_model(model), model, config, run_streams(scenario.seed)[1]
@@ -141,7 +154,5 @@ def test_unseen_random_mismatches_are_located(config: Config, analysis: Analysis
         outcomes.append((scenario.mismatched_elements, outcome.flagged, scenario.mismatches[0]))
     exact = sum(truth == flagged for truth, flagged, _ in outcomes)
     clean = sum(set(flagged) <= set(truth) for truth, flagged, _ in outcomes)
-    # Measured: 47 exact of 48 over four seeds, the miss an "inconclusive" verdict on
-    # two collinear SLEV-row elements. Three misses in twelve would be implausible.
-    assert exact >= 10, (seed, outcomes)
-    assert clean >= 11, (seed, outcomes)  # a wrong element at most once (99% tests)
+    assert exact >= int(stats.binom.ppf(1e-3, UNSEEN_DRAWS, UNSEEN_EXACT_RATE)), (seed, outcomes)
+    assert clean >= UNSEEN_DRAWS - 1, (seed, outcomes)
