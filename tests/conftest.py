@@ -6,8 +6,10 @@ session cache only saves time; every test still reads the figures it asserts on.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -42,6 +44,29 @@ def study(config: Config) -> Callable[..., StudyResult]:
         return cache[key]
 
     return get
+
+
+MAX_WORKERS = 8
+"""Most pytest-xdist workers ``-n auto`` starts (each holds numpy, zenoh and rerun)."""
+
+
+def cgroup_cpus(path: str = "/sys/fs/cgroup/cpu.max") -> int | None:
+    """CPUs a cgroup v2 quota allows (``"200000 100000"``: 2), ``None`` without one."""
+    try:
+        quota, period = Path(path).read_text(encoding="ascii").split()[:2]
+    except (OSError, ValueError):
+        return None
+    return None if quota == "max" else max(1, math.ceil(int(quota) / int(period)))
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto``: the CPUs this process may run on, within a container's CPU quota
+    (affinity alone counts every host core there) and at most MAX_WORKERS;
+    ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still decides when set."""
+    if "PYTEST_XDIST_AUTO_NUM_WORKERS" in os.environ:
+        return None
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return min(cpus or 1, cgroup_cpus() or MAX_WORKERS, MAX_WORKERS)
 
 
 def pytest_report_header() -> str:
