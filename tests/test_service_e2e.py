@@ -15,6 +15,11 @@ from tests.zenoh_helpers import free_endpoint
 
 SIM = [sys.executable, "-m", "monitor.cli", "sim", "gain-g21", "--speed", "3000"]
 SIM += ["--duration-h", "6", "--setpoint", "3:LOAD=0.45", "--wait-for-subscribers", "--linger"]
+SIM += ["--hold-at-h", "2.5"]
+"""At 3000 times real time the plant reaches the 3 h move 3.6 s after the start; a
+monitor slowed by other work (load 4 on two cores) approved only after it, left no
+move in model 2's windows and so no verdict of model 2. Held at 2.5 h until the
+approved model is applied, the second move always comes after the redesign."""
 
 
 def test_gain_g21_detected_approved_redesigned_then_nothing_flagged(tmp_path: Path) -> None:
