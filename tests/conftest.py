@@ -54,9 +54,9 @@ def cgroup_cpus(path: str = "/sys/fs/cgroup/cpu.max") -> int | None:
     """CPUs a cgroup v2 quota allows (``"200000 100000"``: 2), ``None`` without one."""
     try:
         quota, period = Path(path).read_text(encoding="ascii").split()[:2]
-    except (OSError, ValueError):
+        return None if quota == "max" else max(1, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError, ZeroDivisionError):  # no cgroup v2, or not a quota
         return None
-    return None if quota == "max" else max(1, math.ceil(int(quota) / int(period)))
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:

@@ -12,7 +12,14 @@ from tests.conftest import MAX_WORKERS, cgroup_cpus, pytest_xdist_auto_num_worke
 
 @pytest.mark.parametrize(
     ("text", "cpus"),
-    [("max 100000\n", None), ("200000 100000\n", 2), ("150000 100000\n", 2), ("50000 100000", 1)],
+    [
+        ("max 100000\n", None),
+        ("200000 100000\n", 2),
+        ("150000 100000\n", 2),
+        ("50000 100000", 1),
+        ("garbage\n", None),
+        ("100000 0\n", None),
+    ],
 )
 def test_cgroup_quota_in_cpus(tmp_path: Path, text: str, cpus: int | None) -> None:
     path = tmp_path / "cpu.max"
