@@ -47,8 +47,12 @@ MATERIAL_IMPROVEMENT = 0.03
 """A hold-out improvement above this is a claim (on a perfect model under a ramp the
 figure spreads over about -0.15 to +0.025 from the noise alone)."""
 # Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
-# x (3 + 3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 1 % family-wise false failure.
-ALPHA = 0.01 / 20
+# x (3 + 3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 0.1 % family-wise false
+# failure. At 1 % (the earlier level) 1.1 % of resampled runs failed, and a CI run did
+# (MPM_TEST_SEED=66335636: closed_loop_id's a, sum z^2 24.2 against 24.1); with every
+# se halved a Monte Carlo of normal z's (7 independent checks of 6 windows) still fails
+# 91 % of runs at this level (98 % at 1 %).
+ALPHA = 0.001 / 20
 
 
 def drift_window(
@@ -202,7 +206,7 @@ def coverage_windows(config: Config) -> Callable[[str], list[tuple[Window, Model
 def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case):
     """Over windows with drawn seeds and drift rates, sum z^2 of every parameter stays
     below the chi-square(n) quantile at ALPHA: an se too small by a factor of about 2
-    (a z-variance 3.9 times too large) fails. Without the drift term (the previous
+    (a z-variance 4 times too large) fails about 9 runs in 10. Without the drift term (the previous
     residual model, ``drift_model = "none"``) the PSE ramp fails it. Under the PSE
     random walk plus ramp the delay's local (sandwich) standard error, reported beside
     the profile's, is printed for comparison: its rms z is about 3 on most draws. A
