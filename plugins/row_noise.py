@@ -18,11 +18,11 @@ from scipy import signal
 __all__ = [
     "THETA_GRID",
     "best_column",
+    "best_shifted_column",
     "compose",
     "fit_ar",
     "fit_drift",
     "late_ramps",
-    "late_steps",
     "loglik",
     "nuisance_columns",
     "ols",
@@ -166,12 +166,6 @@ def late_ramps(n: int, onsets: tuple[float, ...]) -> FloatArray:
     return np.maximum(t[:, None] - np.asarray(onsets)[None, :], 0.0)
 
 
-def late_steps(n: int, onsets: tuple[float, ...]) -> FloatArray:
-    """(n, len(onsets)) unit steps, each at one of ``onsets`` (fractions of the window)."""
-    t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
-    return (t[:, None] >= np.asarray(onsets)[None, :] - 1e-12).astype(np.float64)
-
-
 def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int:
     """Index of the column of ``candidates`` that, added to ``basis``, fits ``y`` best.
 
@@ -183,4 +177,32 @@ def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int
     rest = y - q @ (q.T @ y)
     cp = candidates - q @ (q.T @ candidates)
     gain = (cp.T @ rest) ** 2 / np.maximum(np.sum(cp**2, axis=0), 1e-300)
+    return int(np.argmax(gain))
+
+
+def best_shifted_column(
+    y: FloatArray, first: FloatArray, shifts: NDArray[np.int_], basis: FloatArray
+) -> int:
+    """:func:`best_column` for candidates that are ``first`` delayed by ``shifts``
+    samples (zero-filled): what a time-invariant whitening filter makes of steps at
+    successive onsets, given ``first``, the filtered step at the earliest onset.
+
+    The same choice as :func:`best_column` on the (n, len(shifts)) matrix, from
+    correlations computed by FFT: ``O(n log n)`` per basis column instead of ``O(n)``
+    per candidate, so every sample can be tried as a step's onset.
+    """
+    m = len(y)
+    q, _ = np.linalg.qr(basis)
+    rest = y - q @ (q.T @ y)
+
+    def dots(a: FloatArray) -> FloatArray:
+        """``a`` (m, k) against each delayed ``first``: (len(shifts), k)."""
+        full = signal.fftconvolve(a, first[::-1, None], axes=0)  # full[m-1+d] = a[d:]@first
+        return full[m - 1 + shifts]
+
+    norms = np.cumsum(first**2)[m - 1 - shifts]
+    along = dots(rest[:, None])[:, 0]
+    left = norms - np.sum(dots(q) ** 2, axis=1)
+    usable = left > 1e-9 * np.maximum(norms, 1e-300)  # not (nearly) in the basis
+    gain = np.where(usable, along**2 / np.where(usable, left, 1.0), 0.0)
     return int(np.argmax(gain))

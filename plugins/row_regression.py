@@ -23,11 +23,11 @@ from numpy.typing import NDArray
 from plugins.block_fit import Block, BlockStats, Fit, fit_blocks, stats_in_fit
 from plugins.row_noise import (
     best_column,
+    best_shifted_column,
     compose,
     fit_ar,
     fit_drift,
     late_ramps,
-    late_steps,
     loglik,
     nuisance_columns,
     onset_drift_columns,
@@ -69,6 +69,10 @@ class RowSelection:
     reference: float = 0.0
     drift_onset: float | None = None
 
+
+STEP_RIVALS = (("step",), ("step", "step"), ("ramp", "step"), ("step", "ramp"))
+"""The disturbances a step rival may add, in the order their onsets are fitted: a
+step, two steps (a feed change and its correction), a step with a late drift."""
 
 RIVAL_ONSETS = tuple(float(f) for f in np.arange(0.025, 0.95, 0.025))
 """Onsets tried (fractions of the window) for the late drift of a drift rival."""
@@ -116,8 +120,11 @@ def select_row(
     row without it fits about as well with a drift, a line or a late ramp whose onset
     is fitted together with the remaining elements (a slower pole of a sibling and a
     ramp that starts mid-run look alike). With ``step_rivals`` a step disturbance is
-    one as well, its onset fitted to the sample together with the remaining elements
-    (a step just after a set-point move looks like a gain change of the MVs that moved).
+    one as well (a step just after a set-point move looks like a gain change of the
+    MVs that moved): one step, two, or a step and a late drift (:data:`STEP_RIVALS`),
+    each onset fitted to the sample in turn together with the remaining elements, and
+    weighed against the chosen subset given the same disturbances, so that a step
+    really in the window, away from the change, does not count for the rival alone.
 
     ``rivals`` holds wider blocks of some elements (a delay added to an element the
     model has without one) that only ever serve as rival explanations: a chosen
@@ -211,31 +218,40 @@ def select_row(
         n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
         return loglik(fit.rss, m) - 0.5 * n_par * np.log(m)
 
-    shapes: dict[str, FloatArray] = {}  # candidate columns, built when a rival needs them
-    whitened: dict[tuple[str, int], FloatArray] = {}
+    ramps = late_ramps(n, RIVAL_ONSETS)  # a ramp's onset may be a little off
+    # A step's onset must be right to the sample (a ramp's may be a little off); from
+    # after the samples the whitening drops, where steps are shifted copies of the first.
+    step_onsets = np.arange(max(n // 50, int(options["ar_order"]) + 2), n - n // 50)
+    whitened: dict[tuple[str, int], FloatArray] = {}  # per noise model, when a rival needs them
 
-    def candidates(shape: str) -> FloatArray:
-        if shape not in shapes:
-            if shape == "ramp":
-                shapes[shape] = late_ramps(n, RIVAL_ONSETS)
-            else:  # a step's onset must be right to the sample (a ramp's may be a little off)
-                onsets = tuple(k / max(n - 1, 1) for k in range(n // 50, n - n // 50))
-                shapes[shape] = late_steps(n, onsets)
-        return shapes[shape]
-
-    def disturbance_rival(names: set[str], k: int, shape: str = "ramp") -> float:
-        """BIC of ``names`` under noise model ``k`` with a late drift (or a step), its
-        onset fitted together with ``names`` (the rival at its best: an onset fitted
-        to ``e`` alone also answers to the error of the element left out)."""
-        chosen = [pool[nm] for nm in sorted(names, key=order.index)]
+    def best_onset(shape: str, k: int, basis: FloatArray) -> FloatArray:
+        """The ramp (or step) column that, added to ``basis`` (whitened), fits ``e`` best
+        under noise model ``k``: all onsets at once."""
         whiten = noise[k][2]
-        n_par = sum(b.X.shape[1] for b in chosen) + DRIFT_PENALTY + ONSET_PENALTY
-        columns = candidates(shape)
         if (shape, k) not in whitened:
-            whitened[shape, k] = whiten(columns)
-        basis = np.hstack([whiten(np.ones((n, 1))), *(whiten(b.X) for b in chosen)])
-        start = best_column(whiten(e), whitened[shape, k], basis)  # fitted with the rest
-        nuisance = np.column_stack([np.ones(n), columns[:, start]])
+            first = np.where(np.arange(n) >= step_onsets[0], 1.0, 0.0)[:, None]
+            whitened[shape, k] = whiten(ramps if shape == "ramp" else first)
+            whitened["e", k] = whiten(e)
+        if shape == "ramp":
+            return ramps[:, best_column(whitened["e", k], whitened[shape, k], basis)]
+        shift = step_onsets - step_onsets[0]
+        at = best_shifted_column(whitened["e", k], whitened[shape, k][:, 0], shift, basis)
+        return np.where(np.arange(n) >= step_onsets[at], 1.0, 0.0)
+
+    def disturbance_rival(names: set[str], v: Key, shapes: tuple[str, ...] = ("ramp",)) -> float:
+        """BIC of ``names`` under variant ``v`` (its level or drift, its noise model)
+        with late drifts and steps (``shapes``) added, each onset fitted in turn together
+        with ``names`` and the ones before (the rival at its best: an onset fitted to
+        ``e`` alone also answers to the error of the element left out)."""
+        chosen = [pool[nm] for nm in sorted(names, key=order.index)]
+        whiten = noise[v[1]][2]
+        n_par = sum(b.X.shape[1] for b in chosen) + penalties[v[0]]
+        n_par += len(shapes) * (DRIFT_PENALTY + ONSET_PENALTY)
+        nuisance = nuisance_of(v)
+        blocks_w = [whiten(b.X) for b in chosen]
+        for shape in shapes:
+            basis = np.hstack([whiten(nuisance), *blocks_w])
+            nuisance = np.column_stack([nuisance, best_onset(shape, v[1], basis)])
         refit = fit_blocks(e, chosen, whiten, 4, nuisance)
         return loglik(refit.rss, m) - 0.5 * n_par * np.log(m)
 
@@ -261,6 +277,7 @@ def select_row(
         if nm not in chosen_set:
             result[nm] = stats_of(chosen_set | {nm}, chosen_v)[nm]
     ambiguous: dict[str, list[str]] = {}
+    with_step: float | None = None  # the chosen subset's BIC with a step, when needed
     others = [
         set(t) for size in range(1, len(order)) for t in combinations(order, size)
     ]  # every subset, in size order: each fit is cached from the search
@@ -277,14 +294,20 @@ def select_row(
             rest = chosen_set - {x}
             without = max(
                 max(bic(rest, v) for v in variants if v[0] > 0),
-                max(disturbance_rival(rest, k) for k in range(len(noise))),
+                max(disturbance_rival(rest, (0, k)) for k in range(len(noise))),
             )
             if best[0] - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a drift instead")
         if options.get("step_rivals", 1) and x not in ambiguous:
+            # Both sides get the step (on top of each level, drift and noise model):
+            # a step really in the window must not count for the rival alone.
+            if with_step is None:
+                with_step = max(
+                    disturbance_rival(chosen_set, v, c) for v in variants for c in STEP_RIVALS
+                )
             rest = chosen_set - {x}
-            without = max(disturbance_rival(rest, k, "step") for k in range(len(noise)))
-            if best[0] - without < SWAP_MARGIN:
+            without = max(disturbance_rival(rest, v, c) for v in variants for c in STEP_RIVALS)
+            if max(best[0], with_step) - without < SWAP_MARGIN:
                 ambiguous.setdefault(x, []).append("a step disturbance instead")
         for y in unexcited or {}:
             swapped = (chosen_set - {x}) | {f"{y}~"}

@@ -40,9 +40,11 @@ fits about as well under a drifting disturbance (``drift_rivals``), or when an
 element whose MV moved too little for a verdict of its own fits about as well in its
 place (``unexcited_rivals``; "too weakly excited to judge"), or when the row without
 it fits about as well with a step disturbance whose onset is fitted to the sample
-(``step_rivals``; "a step disturbance instead"): a load or feed step just after a
-set-point move looks like a gain change of the MVs that moved, and a delay change
-of an integrating element after one MV step is a step in its residual.
+(``step_rivals``; "a step disturbance instead"; one or two steps, or a step and a
+late drift, weighed against the chosen elements given the same): a load or feed
+step just after a set-point move looks like a gain change of the MVs that moved,
+and a delay change of an integrating element after one MV step is a step in its
+residual.
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller

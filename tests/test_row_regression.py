@@ -172,3 +172,25 @@ def test_a_step_just_after_the_setpoint_move_names_no_element(
     assert named[True] == 0, named
     if row == 1:
         assert named[False] >= 2, named  # a case the rival is needed for
+
+
+def test_a_step_elsewhere_does_not_hide_a_real_shift(window: Window, seed: int) -> None:
+    """A real gain shift of g21 and a step disturbance of the LOAD row, 5-10 noise
+    standard deviations high, well after the set-point move. The step rival is weighed
+    against the chosen elements given a step of their own; weighed against them without
+    one (as it was), a rival fitting the real step rather than g21's error won on the
+    step alone and called a clear g21 shift "inconclusive" in 8-11 of 16 draws. (g22
+    may still fit about as well: one set-point move moves both MVs.)"""
+    detector = SensitivityDetector()
+    blocks = detector.row_blocks(window, 1, {0, 1, 2})
+    g21 = next(b for b in blocks if b.element == "g21")
+    move = 1 + max(int(np.argmax(np.abs(np.diff(b.X[:, 0])))) for b in blocks)
+    rng = np.random.default_rng([seed, 21])
+    n = window.n_samples
+    for _ in range(16):
+        onset = int(rng.integers(move + n // 10, n - n // 20))
+        size = rng.uniform(5.0, 10.0) * NOISE * rng.choice([-1.0, 1.0])
+        e = 0.5 * g21.X[:, 0] + np.where(np.arange(n) >= onset, size, 0.0) + _white(rng, n)
+        row = select_row(e - e[0], blocks, detector.options)
+        assert row.selected == ["g21"], (onset, size, row.selected)
+        assert "a step disturbance instead" not in row.ambiguous.get("g21", []), (onset, size)
