@@ -45,7 +45,10 @@ WALK_RAMP_WINDOWS = 8
 on the local standard error: more windows make the check sharper)."""
 MATERIAL_IMPROVEMENT = 0.03
 """A hold-out improvement above this is a claim (on a perfect model under a ramp the
-figure spreads over about -0.15 to +0.025 from the noise alone)."""
+figure spreads over about -0.15 to +0.025 from the noise alone: at most 2.3% in 1,160
+PSE windows measured, sqp and closed_loop_id, and 3.1% once in CI)."""
+IMPROVEMENT_CAP = 0.05
+"""No window may pass this (the false proposal this guards against claimed +55%)."""
 # Coverage checks: per (updater, parameter) sum z^2 <= chi2(1 - ALPHA, n); 2 updaters
 # x (3 + 3 + 3 parameters of g11 + 1 of g21), Bonferroni for a 0.1 % family-wise false
 # failure. At 1 % (the earlier level) 1.1 % of resampled runs failed, and a CI run did
@@ -131,14 +134,16 @@ def ramp_windows(config: Config) -> Callable[[str], list[tuple[Window, ModelMatr
 def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater, kind):
     """The truth (the model) within 3 reported standard errors in 4 of 5 seeds per
     parameter (5 of 5 expected; 4 tolerates one miss), no material hold-out
-    improvement, and the drift found and reported in the noise model: its rate in
+    improvement in 4 of 5 (one window of a far tail tolerated, as for the z's: CI met
+    3.1% on ``MPM_TEST_SEED=1585237556``, 1,160 resampled windows stayed under 2.3%)
+    and none above 5%, and the drift found and reported in the noise model: its rate in
     every window, from the window's start in 4 of 5 (the late-drift candidate's scanned
     start beat the whole-window line on 2 of 320 such windows, 0.6 %, by 1-4 BIC
     units; one such window is tolerated, two would be a criterion gone lenient)."""
     _, element = RAMPS[kind]
     up = UPDATERS[updater]({})
     inside: dict[str, int] = {}
-    from_start = 0
+    from_start = claims = 0
     for window, plant, rate in ramp_windows(kind):
         z, row, improvement = z_scores(up, window, plant, element)
         noise = row["noise_model"]
@@ -146,13 +151,15 @@ def test_a_ramp_on_a_perfect_model_gives_no_false_proposal(ramp_windows, updater
         print("  noise model:", noise["deterministic"], f"from {noise['drift_start_h']:.3f} h")
         for p, v in z.items():
             inside[p] = inside.get(p, 0) + int(abs(v) <= 3)
-        assert improvement < MATERIAL_IMPROVEMENT, (z, improvement)
+        assert improvement < IMPROVEMENT_CAP, (z, improvement)
+        claims += int(improvement >= MATERIAL_IMPROVEMENT)
         assert noise["deterministic"][:2] == ["level", "drift"], noise
         assert noise["drift"] == pytest.approx(rate, rel=0.2), noise
         from_start += int(noise["deterministic"] == ["level", "drift"])
     assert len(inside) == (3 if element == "g11" else 1)
     assert all(v >= RAMP_SEEDS - 1 for v in inside.values()), inside
     assert from_start >= RAMP_SEEDS - 1, from_start
+    assert claims <= 1, f"{claims} of {RAMP_SEEDS} windows claim a material improvement"
 
 
 COVERAGE_CASES = ("pse-ramp", "pse-ramp-late", "load-walk-with-drift", "pse-walk-plus-ramp")
