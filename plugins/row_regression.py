@@ -224,19 +224,23 @@ def select_row(
     step_onsets = np.arange(max(n // 50, int(options["ar_order"]) + 2), n - n // 50)
     whitened: dict[tuple[str, int], FloatArray] = {}  # per noise model, when a rival needs them
 
+    def unit_step(at: int) -> FloatArray:
+        return np.where(np.arange(n) >= at, 1.0, 0.0)
+
     def best_onset(shape: str, k: int, basis: FloatArray) -> FloatArray:
         """The ramp (or step) column that, added to ``basis`` (whitened), fits ``e`` best
         under noise model ``k``: all onsets at once."""
         whiten = noise[k][2]
-        if (shape, k) not in whitened:
-            first = np.where(np.arange(n) >= step_onsets[0], 1.0, 0.0)[:, None]
-            whitened[shape, k] = whiten(ramps if shape == "ramp" else first)
+        if ("e", k) not in whitened:
             whitened["e", k] = whiten(e)
+        if (shape, k) not in whitened:
+            columns = ramps if shape == "ramp" else unit_step(step_onsets[0])[:, None]
+            whitened[shape, k] = whiten(columns)
         if shape == "ramp":
             return ramps[:, best_column(whitened["e", k], whitened[shape, k], basis)]
         shift = step_onsets - step_onsets[0]
         at = best_shifted_column(whitened["e", k], whitened[shape, k][:, 0], shift, basis)
-        return np.where(np.arange(n) >= step_onsets[at], 1.0, 0.0)
+        return unit_step(step_onsets[at])
 
     def disturbance_rival(names: set[str], v: Key, shapes: tuple[str, ...] = ("ramp",)) -> float:
         """BIC of ``names`` under variant ``v`` (its level or drift, its noise model)
