@@ -23,13 +23,17 @@ def test_the_fft_step_search_matches_the_explicit_one(walk: float, n: int) -> No
     """Residuals with a random walk (the fitted noise models differ: no drift, a
     partial and a full random walk), one real step and smooth regressors: the onset
     chosen from correlations equals the one from the (n, onsets) matrix of whitened
-    steps, for the real step and for draws without one."""
+    steps, for the real step and for draws without one, in a long window and in a
+    short one (onsets from the fourth sample on, after the samples the whitening
+    drops). The step is 8 noise standard deviations high so that the search must also
+    find it: at 4 it lost to the random walk's largest innovation in up to 7% of draws
+    (none of 1,800 at 8; the two searches agreed on all 3,600)."""
     rng = np.random.default_rng([run_seed(), int(walk * 100), n])
     onsets = np.arange(max(n // 50, 4), n - n // 50)
     steps = (np.arange(n)[:, None] >= onsets[None, :]).astype(np.float64)
     X = np.column_stack([np.convolve(rng.normal(size=n), np.ones(n // 15) / (n // 15), "same")
                          for _ in range(2)]).cumsum(axis=0)  # fmt: skip
-    for size in (0.0, 4.0):
+    for size in (0.0, 8.0):
         at = int(rng.integers(onsets[0], onsets[-1]))
         e = walk * np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
         e += size * (np.arange(n) >= at) + X @ np.array([0.3, -0.2])
@@ -44,4 +48,4 @@ def test_the_fft_step_search_matches_the_explicit_one(walk: float, n: int) -> No
         )
         assert shifted == explicit, (size, onsets[shifted], onsets[explicit])
         if size:
-            assert abs(onsets[shifted] - at) <= 2  # a step of 4 noise sd is found
+            assert abs(onsets[shifted] - at) <= 2  # a step of 8 noise sd is found
