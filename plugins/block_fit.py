@@ -83,6 +83,9 @@ class Fit:
     cov: FloatArray
     rss: float
     n_nuisance: int
+    dof: int
+    """Residual degrees of freedom: whitened samples minus columns (at most 0 when the
+    fit interpolates the data and says nothing of the noise)."""
 
 
 def fit_blocks(
@@ -120,7 +123,7 @@ def fit_blocks(
                 lo, hi = shift_range(b.parameters)
                 shifts[n] = np.clip(shifts[n], lo, hi)
                 columns[n], offsets[n] = b.rebuild(shifts[n])
-    return Fit(shifts, columns, offsets, coef, cov, rss, m)
+    return Fit(shifts, columns, offsets, coef, cov, rss, m, len(target) - X.shape[1])
 
 
 MAX_ADDED_DELAY = 20.0
@@ -138,14 +141,21 @@ def shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
 def stats_in_fit(
     fit: Fit, blocks: list[Block], index: int, alpha: float, reference: float
 ) -> BlockStats:
-    """Joint Wald test and materiality of ``blocks[index]`` in ``fit`` (of all ``blocks``)."""
+    """Joint Wald test and materiality of ``blocks[index]`` in ``fit`` (of all ``blocks``).
+
+    The noise variance is estimated from the fit's residual, so the test is the F test
+    (Wald over the block's width against ``F(width, dof)``): in a window of a few samples
+    the residual is nearly zero and the chi-square test would see power that is not there.
+    A fit without residual degrees of freedom shows nothing (bound infinite).
+    """
     start = fit.n_nuisance + sum(b.X.shape[1] for b in blocks[:index])
     b = blocks[index]
     sl = slice(start, start + b.X.shape[1])
     d, C = fit.shifts[index], fit.cov[sl, sl]
-    wald = float(d @ np.linalg.pinv(C) @ d)
-    p_value = float(stats.chi2.sf(wald, len(d)))
-    crit = float(stats.chi2.isf(alpha, len(d)))
+    q, dof = len(d), fit.dof
+    wald = float(d @ np.linalg.pinv(C) @ d) if dof > 0 else 0.0
+    p_value = float(stats.f.sf(wald / q, q, dof)) if dof > 0 else 1.0
+    crit = q * float(stats.f.isf(alpha, q, dof)) if dof > 0 else float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
     change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
     scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)

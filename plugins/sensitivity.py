@@ -19,11 +19,12 @@ approximates the MVs.
 Verdicts: ``score`` is the rms change of the element's contribution to its CV's
 prediction that the estimate implies, over the larger of that contribution's rms
 and ``movement_fraction`` times the rms of the CV's predicted movement (0.5: the
-contribution is 50% off), ``bound`` the score at which its joint Wald test would
+contribution is 50% off), ``bound`` the score at which its joint Wald (F) test would
 just be significant at 99% after Bonferroni over the row's elements and noise-model
-variants, ``threshold`` the materiality (0.1). "mismatch": in its row's final model
-and not interchangeable with another element of the row; "ok": not flagged and the
-bound is below the threshold; otherwise "inconclusive" (the reason is in the
+variants (infinite when the fit leaves no residual degrees of freedom),
+``threshold`` the materiality (0.1). "mismatch": in its row's final model and not
+interchangeable with another element of the row; "ok": not flagged and the bound is
+below the threshold; otherwise "inconclusive" (the reason is in the
 details); significant but immaterial shifts are marked ``significant_immaterial``.
 Elements of an MV without excitation get ``insufficient_excitation``. Estimated
 parameters go to the updaters as hints.

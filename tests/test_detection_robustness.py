@@ -155,3 +155,27 @@ def test_early_windows_never_name_a_wrong_element(
                     assert verdict.bound < verdict.threshold, (name, seed, after, element)
     if name == "gain-g21":  # a +50% gain error shows within half an hour
         assert judged > 0
+
+
+@pytest.mark.parametrize("name", ["gain-g21", "tau-g21-g23"])
+def test_a_window_of_a_few_samples_calls_no_mismatched_element_ok(
+    config: Config, analysis: Analysis, name: str
+) -> None:
+    """A window of 4-12 samples across the move: the row fits nearly interpolate it, so
+    their residual says nothing of the noise and no element may be "ok" on that."""
+    scenario = load_scenario(name)
+    short = replace(scenario, duration_h=SET_POINT_MOVE_H + 0.1)
+    truth = set(scenario.mismatched_elements)
+    model = paper_model()
+    traj = simulate_run(short, short.plant_model(model), model, config, run_streams(SEEDS[0])[1])
+    full = Window.from_trajectory(traj, model, OP)
+    move = int(np.searchsorted(full.t_h, SET_POINT_MOVE_H))
+    for before in (1, 2, 4):
+        for after in range(3, 9):
+            detection = analysis.detect(full.slice(move - before, move + after))
+            if detection.result is None:
+                continue
+            assert set(detection.flagged) <= truth, (before, after, detection.flagged)
+            for element in truth:
+                verdict = detection.result.elements[element].verdict
+                assert verdict != "ok", (before, after, element)
