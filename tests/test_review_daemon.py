@@ -70,6 +70,7 @@ def live_recording(tmp_path_factory, config):
             store.close()
             session.close()
             plant.close()
+            assert daemon.join(), "a daemon thread outlived the closed session"
     return rolling_path(rrd, "mill", 0), collect
 
 

@@ -33,6 +33,7 @@ class Running:
         self.daemon.close()
         self.store.close()
         self.session.close()
+        assert self.daemon.join(), "a daemon thread outlived the closed session"
 
 
 @pytest.fixture

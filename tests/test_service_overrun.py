@@ -47,6 +47,7 @@ def daemon(tmp_path: Path, config: Any) -> Iterator[Daemon]:
             yield d
         finally:
             d.close()
+    assert d.join(), "a daemon thread outlived the closed session"
 
 
 def served(d: Daemon, plant_id: str) -> Any:

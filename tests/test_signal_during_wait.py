@@ -64,5 +64,6 @@ def test_the_main_loop_stops_after_slow_signal_handlers(tmp_path: Path, config: 
         daemon.close()
         store.close()
         session.close()
+        assert daemon.join(), "a daemon thread outlived the closed session"
     assert len(handled) == SIGNALS
     assert not rescued.is_set(), "the main loop hung in its event wait after a signal"

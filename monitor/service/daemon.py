@@ -164,6 +164,25 @@ class Daemon(Ingest, Discovery, Results, Sealing):
         self.tokens.clear()
         self._declared.clear()
 
+    def join(self, timeout: float = 30.0) -> bool:
+        """Wait up to ``timeout`` s for the daemon's own threads to end (analysis,
+        discovery, ingest), after :meth:`close` and after the caller closed the session
+        (the ingest thread ends when the session closes its channel); whether they did.
+
+        For a process that embeds the daemon and then returns to the interpreter's
+        shutdown: a daemon thread still in native code then is ended by unwinding its
+        stack, which aborts the process when the stack holds C++ frames (an analysis in
+        scipy's FFT: ``terminate called without an active exception``, SIGABRT, once
+        after ``mpm bench --live-only`` had finished) or Rust ones (a Zenoh query).
+        ``mpm monitor`` skips the interpreter's teardown and does not wait.
+        """
+        deadline = time.monotonic() + timeout
+        done = self.worker.join(deadline) and self.discovery.join(deadline)
+        if self._drainer is not None:
+            self._drainer.join(max(deadline - time.monotonic(), 0.0))
+            done = done and not self._drainer.is_alive()
+        return done
+
     # -- the main loop ---------------------------------------------------------------------
 
     def run(self, should_exit: threading.Event) -> None:

@@ -128,6 +128,7 @@ def _served(
     pub = Child("bench publisher", pub_args, module=PUB)
     stop = threading.Event()
     thread: threading.Thread | None = None
+    daemon: _Measured | None = None
     try:
         pub.wait(lambda i: i.get("event") == "ready", timeout, "its ready line")
         if before_daemon is not None:
@@ -149,6 +150,8 @@ def _served(
                 thread.join(10)
                 daemon.close()
     finally:
+        if daemon is not None:  # the session is closed: its threads can end now
+            daemon.join()
         pub.stop()
 
 

@@ -190,6 +190,7 @@ def _ingest(
             pub.wait(10)
             if pub.stdout is not None:
                 pub.stdout.close()
+    daemon.join()  # the session is closed: its threads can end now
     return {
         "ingest_samples_per_s": want / wall,
         "latency_ms_p50": float(np.percentile(lat, 50)),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -70,6 +71,13 @@ class Pool:
     def shutdown(self) -> None:
         for _ in self.threads:
             self.tasks.put(None)
+
+    def join(self, deadline: float) -> bool:
+        """Wait for the threads to end (after :meth:`shutdown`) until ``deadline``
+        (``time.monotonic()``); whether they all did."""
+        for t in self.threads:
+            t.join(max(deadline - time.monotonic(), 0.0))
+        return not any(t.is_alive() for t in self.threads)
 
 
 class Ring:
