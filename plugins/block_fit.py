@@ -153,9 +153,12 @@ def stats_in_fit(
     sl = slice(start, start + b.X.shape[1])
     d, C = fit.shifts[index], fit.cov[sl, sl]
     q, dof = len(d), fit.dof
-    wald = float(d @ np.linalg.pinv(C) @ d) if dof > 0 else 0.0
-    p_value = float(stats.f.sf(wald / q, q, dof)) if dof > 0 else 1.0
-    crit = q * float(stats.f.isf(alpha, q, dof)) if dof > 0 else float("inf")
+    if dof > 0:
+        wald = float(d @ np.linalg.pinv(C) @ d)
+        p_value = float(stats.f.sf(wald / q, q, dof))
+        crit = q * float(stats.f.isf(alpha, q, dof))
+    else:  # the fit interpolates: no noise estimate, no power
+        wald, p_value, crit = 0.0, 1.0, float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
     change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
     scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
