@@ -13,8 +13,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from monitor.service.transport import ZenohSettings, parse_zenoh_table
 from monitor.tomlcheck import TableReader, read_toml
+from monitor.wire.transport import ZenohSettings, parse_zenoh_table
 from sim import limits
 from sim.model import CV_NAMES, MV_NAMES
 from sim.mpc import ControllerSettings

@@ -19,14 +19,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from monitor.service.payload import (
-    SCHEMA_VERSION,
-    ApprovedModel,
-    HistoryReply,
-    ModelMessage,
-    model_message_from_matrix,
-)
+from monitor.wire.payload import SCHEMA_VERSION, ApprovedModel, HistoryReply, ModelMessage
 from sim.model import ModelMatrix, paper_model
+from sim.model_messages import approved_matrix, model_message_from_matrix
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 from sim.plant import LinearPlant
@@ -209,7 +204,7 @@ class LiveLoop:
         The new controller's estimator is restarted from the recorded MVs and CVs, and
         the version is bumped. Call :meth:`check` first.
         """
-        model = approved.to_matrix(self.model)
+        model = approved_matrix(approved, self.model)
         controller = MPC(model, self.settings, self.op)
         m = self.record.n
         controller.restart_from(self.record.u[:m], self.record.y[:m])

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from monitor.wire.names import CV_NAMES, ELEMENT_NAMES, MV_NAMES
+
 __all__ = [
     "CV_NAMES",
     "CV_UNITS",
@@ -35,13 +37,8 @@ __all__ = [
 SAMPLE_TIME_H = 10.0 / 3600.0
 """Sample time T of the paper: 10 s, in hours."""
 
-CV_NAMES: tuple[str, ...] = ("PSE", "LOAD", "SLEV")
-MV_NAMES: tuple[str, ...] = ("CFF", "MFS", "SFW")
 CV_UNITS: Mapping[str, str] = {"PSE": "fraction", "LOAD": "fraction", "SLEV": "m3"}
 MV_UNITS: Mapping[str, str] = {"CFF": "m3/h", "MFS": "t/h", "SFW": "m3/h"}
-ELEMENT_NAMES: tuple[str, ...] = tuple(
-    f"g{i + 1}{j + 1}" for i in range(len(CV_NAMES)) for j in range(len(MV_NAMES))
-)
 
 
 def element_index(name: str) -> tuple[int, int]:

@@ -30,7 +30,7 @@ from typing import Any, Literal, TextIO
 
 import zenoh
 
-from monitor.service.payload import (
+from monitor.wire.payload import (
     SCHEMA_VERSION,
     ApprovedModel,
     ControllerEvent,
@@ -41,7 +41,7 @@ from monitor.service.payload import (
     encode_model,
     encode_sample,
 )
-from monitor.service.transport import Keys, ZenohSettings, keys, open_session
+from monitor.wire.transport import Keys, ZenohSettings, keys, open_session
 from sim.live import LiveLoop
 from sim.resume import RunState, load_state, replay, run_identity, save_state
 

@@ -19,7 +19,7 @@ from typing import Any
 import msgspec
 
 from monitor.errors import ConfigError
-from monitor.service.payload import ApprovedModel, PayloadError, decode_approved, encode_approved
+from monitor.wire.payload import ApprovedModel, PayloadError, decode_approved, encode_approved
 from sim.live import LiveLoop
 
 __all__ = ["RunState", "load_state", "replay", "save_state"]

@@ -21,12 +21,13 @@ import numpy as np
 import zenoh
 
 from monitor.config import load_config
-from monitor.service import payload as pl
-from monitor.service.json_lines import JsonLines
-from monitor.service.streams import signal_names
-from monitor.service.transport import ZenohSettings, keys
+from monitor.demo.json_lines import JsonLines
+from monitor.runtime.streams import signal_names
 from monitor.study import run_streams, simulate_run
+from monitor.wire import payload as pl
+from monitor.wire.transport import ZenohSettings, keys
 from sim.model import CV_NAMES, MV_NAMES, SAMPLE_TIME_H, paper_model
+from sim.model_messages import model_message_from_matrix
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import load_scenario
 
@@ -78,7 +79,7 @@ class RecordedPlant:
         self.plant = plant
         self.rows = rows
         self.k = keys("mpm", plant)
-        self.model = pl.model_message_from_matrix(paper_model(), OP, plant=plant)
+        self.model = model_message_from_matrix(paper_model(), OP, plant=plant)
         self.sent = 0
         self.lock = threading.Lock()
         self.pubs = [

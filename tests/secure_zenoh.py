@@ -20,8 +20,8 @@ from typing import Any
 
 import zenoh
 
-from monitor.service.json_lines import JsonLines
-from monitor.service.router import load_router_config
+from monitor.demo.json_lines import JsonLines
+from monitor.operations.router import load_router_config
 
 ROOT = Path(__file__).resolve().parent.parent
 ZENOH_DIR = ROOT / "deploy" / "zenoh"

@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from monitor.bench import MONITOR_KEYS
+from monitor.bench.suite import MONITOR_KEYS
 
 
 def test_bench_json_has_the_promised_fields() -> None:

@@ -11,7 +11,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from monitor.cli import main
+from monitor.cli.main import main
 
 
 def test_certs_command_writes_a_chain(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

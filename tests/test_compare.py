@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from monitor import hookimpl
+from monitor.cli.compare import add_compare_command, parse_seeds
 from monitor.compare import COMPARED_RUNS, ComparisonResult, compare_detectors
-from monitor.compare_cli import add_compare_command, parse_seeds
 from monitor.config import Config
 from monitor.detector_variants import parse_variant
 from monitor.errors import ConfigError, MpmError, PluginError

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from scipy.stats import binom
 
-from monitor.compare_cli import add_compare_command
+from monitor.cli.compare import add_compare_command
 from monitor.compare_random import RandomRecord, run_random, to_markdown
 from monitor.config import Config
 from monitor.random_draws import DISTRIBUTION

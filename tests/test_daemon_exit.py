@@ -23,9 +23,9 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     from scipy import signal
     from monitor.config import load_config
-    from monitor.service.daemon import Daemon
-    from monitor.service.store import Store
-    from monitor.service.transport import ZenohSettings, open_session
+    from monitor.runtime.daemon import Daemon
+    from monitor.store.database import Store
+    from monitor.wire.transport import ZenohSettings, open_session
 
     endpoint, state = sys.argv[1], sys.argv[2]
     session = open_session(ZenohSettings(listen=(endpoint,)))

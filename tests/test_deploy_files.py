@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from monitor.cli import build_parser
+from monitor.cli.main import build_parser
 from monitor.config import load_config
-from monitor.service.router_config import render_json5, router_config
+from monitor.operations.router_config import render_json5, router_config
 from tests.yaml_subset import load as load_yaml
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,6 +1,6 @@
 """A first-time user's path: every case seen on a fresh clone, as a named regression test.
 
-The CLI runs in-process (``monitor.cli.main`` with captured output) unless the case
+The CLI runs in-process (``monitor.cli.main.main`` with captured output) unless the case
 needs a real process. A bad input must give exit 2 and one line on stderr naming the
 file (or flag) and the key; a good one exit 0 and a strict-JSON report.
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from monitor.cli import build_parser, main
+from monitor.cli.main import build_parser, main
 from monitor.config import default_config_text, load_config
 from monitor.errors import ConfigError
 from monitor.output import dumps

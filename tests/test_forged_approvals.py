@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from monitor.service.certs import make_test_certs
-from monitor.service.json_lines import JsonLines
-from monitor.service.payload import (
+from monitor.demo.json_lines import JsonLines
+from monitor.operations.certs import make_test_certs
+from monitor.wire.payload import (
     SCHEMA_VERSION,
     ApprovedModel,
     ElementParams,

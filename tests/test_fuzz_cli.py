@@ -33,7 +33,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from monitor.cli import main
+from monitor.cli.main import main
 from monitor.report import validate_report
 
 BOUND_S = 120

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from monitor.service.membership import Membership, assignment, moved, owner
+from monitor.runtime.membership import Membership, assignment, moved, owner
 from tests.secure_zenoh import ZENOH_DIR, client_config, free_port, router, router_copy, sessions
 
 PLANTS = [f"plant-{i}" for i in range(8)]
@@ -40,7 +40,7 @@ def test_assignment_properties() -> None:
 _MEMBER = textwrap.dedent(
     """
     import sys, threading, zenoh
-    from monitor.service.membership import Membership
+    from monitor.runtime.membership import Membership
     cfg = zenoh.Config.from_json5(sys.argv[1])
     with zenoh.open(cfg) as session, Membership(session, sys.argv[2]):
         print("ready", flush=True)

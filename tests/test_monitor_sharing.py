@@ -17,9 +17,9 @@ from typing import Any
 
 import pytest
 
-from monitor.service.membership import assignment
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.runtime.membership import assignment
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, trajectory_rows
 from tests.secure_zenoh import MpmProcess
 from tests.zenoh_helpers import free_endpoint

@@ -8,8 +8,15 @@ import math
 import msgspec
 import pytest
 
-from monitor.service import payload as pl
+from monitor.wire import payload as pl
 from sim.model import ELEMENT_NAMES, paper_model
+from sim.model_messages import (
+    approved_from_matrix,
+    approved_matrix,
+    message_matrix,
+    message_operating_point,
+    model_message_from_matrix,
+)
 from sim.operating_point import PAPER_OPERATING_POINT
 
 
@@ -78,21 +85,19 @@ def test_encoder_refuses_non_finite() -> None:
 
 def _model_msg() -> pl.ModelMessage:
     model = paper_model()
-    return pl.model_message_from_matrix(
-        model, PAPER_OPERATING_POINT, plant="mill", active_from_seq=12
-    )
+    return model_message_from_matrix(model, PAPER_OPERATING_POINT, plant="mill", active_from_seq=12)
 
 
 def test_model_round_trip_and_matrix() -> None:
     msg = _model_msg()
     back = pl.decode_model(pl.encode_model(msg))
     assert back == msg
-    matrix = back.to_matrix()
+    matrix = message_matrix(back)
     original = paper_model()
     assert matrix.elements == original.elements
     assert matrix.version == original.version == back.version
     assert matrix.sample_time_h == original.sample_time_h
-    op = back.to_operating_point()
+    op = message_operating_point(back)
     for name in ("u0", "u_min", "u_max", "y0", "y_min", "y_max"):
         assert getattr(op, name).tolist() == getattr(PAPER_OPERATING_POINT, name).tolist()
     assert back.active_from_seq == 12 and back.plant == "mill"
@@ -132,7 +137,7 @@ def test_model_oversized() -> None:
 
 def _approved() -> pl.ApprovedModel:
     model = paper_model().with_element("g21", paper_model()["g21"].__class__(1e-3, 1e-6, 0.0))
-    return pl.approved_from_matrix(
+    return approved_from_matrix(
         model, plant="mill", proposal_id="p-1", approver="eve", base_version=1, note="ok"
     )
 
@@ -142,7 +147,7 @@ def test_approved_round_trip_and_matrix() -> None:
     back = pl.decode_approved(pl.encode_approved(msg))
     assert back == msg
     base = paper_model()
-    new = back.to_matrix(base)
+    new = approved_matrix(back, base)
     assert new.version == base.version + 1
     assert new["g21"].k == 1e-3 and new["g11"] == base["g11"]
     assert set(back.elements) == set(ELEMENT_NAMES)

@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 
 from monitor import hookimpl
+from monitor.cli.plugins import add_plugins_command
 from monitor.config import load_config
 from monitor.errors import ConfigError, PluginError
 from monitor.plugin_manager import PluginHost, PluginRunError, get_plugin_manager
-from monitor.plugins_cli import add_plugins_command
 from monitor.types import DetectionResult, DetectorSpec, ExcitationResult, UpdaterSpec
 from monitor.window import Window
 from sim.lti import ElementState
@@ -440,7 +440,7 @@ def test_plugins_text_lists_failures_last_and_exits_1(
 def test_plugins_json_in_a_subprocess(flatline_config: Path, tmp_path: Path) -> None:
     code = (
         "import argparse, sys\n"
-        "from monitor.plugins_cli import add_plugins_command\n"
+        "from monitor.cli.plugins import add_plugins_command\n"
         "parser = argparse.ArgumentParser(prog='mpm')\n"
         "add_plugins_command(parser.add_subparsers(dest='command', required=True))\n"
         "args = parser.parse_args(sys.argv[1:])\n"

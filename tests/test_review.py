@@ -176,7 +176,7 @@ def test_step_responses_before_and_after_the_update(recording):
 
 
 def test_cli_study_writes_the_recording(tmp_path, monkeypatch):
-    from monitor.cli import main
+    from monitor.cli.main import main
 
     monkeypatch.setenv("RERUN", "on")
     rrd, out = tmp_path / "s.rrd", tmp_path / "r.json"
@@ -188,7 +188,7 @@ def test_cli_study_writes_the_recording(tmp_path, monkeypatch):
 
 
 def test_cli_rejects_a_recording_in_a_missing_directory(tmp_path, capsys):
-    from monitor.cli import main
+    from monitor.cli.main import main
 
     bad = tmp_path / "nope" / "s.rrd"
     assert main(["study", "gain-g21", "--rrd", str(bad)]) == 2
@@ -248,7 +248,7 @@ def wait_for_listening(port: int, timeout: float = 10.0) -> set[str]:
 
 
 def test_compare_recording_has_every_detector_grid_on_the_same_window(tmp_path, monkeypatch):
-    from monitor.cli import main
+    from monitor.cli.main import main
 
     monkeypatch.setenv("RERUN", "on")
     rrd = tmp_path / "c.rrd"

@@ -14,9 +14,9 @@ from rerun.chunk import RrdReader
 from monitor.review.daemon_sink import RerunSink
 from monitor.review.recorder import rolling_path
 from monitor.review.sinks import SinkOptions
-from monitor.service.daemon import Daemon
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.runtime.daemon import Daemon
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from tests.live_helpers import Collect, RecordedPlant, hub, trajectory_rows
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 

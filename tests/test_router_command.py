@@ -14,11 +14,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from monitor.cli import main
+from monitor.cli.main import main
 from monitor.errors import ConfigError
-from monitor.service.certs import make_test_certs
-from monitor.service.router import load_router_config
-from monitor.service.router_config import render_json5, router_config
+from monitor.operations.certs import make_test_certs
+from monitor.operations.router import load_router_config
+from monitor.operations.router_config import render_json5, router_config
 from tests.secure_zenoh import (
     NAMES,
     ZENOH_DIR,

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from monitor.service.certs import make_test_certs
+from monitor.operations.certs import make_test_certs
 from tests.secure_zenoh import (
     NAMES,
     ZENOH_DIR,

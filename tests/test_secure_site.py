@@ -20,9 +20,9 @@ from typing import Any
 
 import pytest
 
-from monitor.service.certs import make_test_certs
-from monitor.service.payload import decode_model
-from monitor.service.store import DB_NAME
+from monitor.operations.certs import make_test_certs
+from monitor.store.database import DB_NAME
+from monitor.wire.payload import decode_model
 from tests.secure_zenoh import MpmProcess, client_config, free_port, sessions
 
 ROOT = Path(__file__).resolve().parent.parent

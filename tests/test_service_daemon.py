@@ -9,9 +9,9 @@ from typing import Any
 
 import pytest
 
-from monitor.service.daemon import Daemon
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.runtime.daemon import Daemon
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from tests.live_helpers import Collect, RecordedPlant, hub, trajectory_rows
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 

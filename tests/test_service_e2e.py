@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from monitor.service.json_lines import JsonLines
-from monitor.service.store import Store
+from monitor.demo.json_lines import JsonLines
+from monitor.store.database import Store
 from tests.live_helpers import reap, start_monitor
 from tests.test_service_daemon import check_verdict
 from tests.zenoh_helpers import free_endpoint

@@ -8,12 +8,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from monitor.service.payload import encode_sample
-from monitor.service.plant import LivePlant
-from monitor.service.scheduler import ModelInForce, PlantSchedule, cut, gate_verdicts
-from monitor.service.state import Anchor, propagate, switch_model
-from monitor.service.streams import PlantStreams, signal_names
+from monitor.runtime.plant import LivePlant
+from monitor.runtime.scheduler import ModelInForce, PlantSchedule, cut, gate_verdicts
+from monitor.runtime.state import Anchor, propagate, switch_model
+from monitor.runtime.streams import PlantStreams, signal_names
 from monitor.window import Window
+from monitor.wire.payload import encode_sample
 from sim.lti import ElementState
 from sim.model import CV_NAMES, MV_NAMES, SAMPLE_TIME_H, Element, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP

@@ -11,9 +11,9 @@ from typing import Any
 
 import pytest
 
-from monitor.service.json_lines import JsonLines
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.demo.json_lines import JsonLines
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
 from tests.test_service_daemon import check_verdict
 from tests.zenoh_helpers import free_endpoint
@@ -21,9 +21,9 @@ from tests.zenoh_helpers import free_endpoint
 HOSTILE = r"""
 import sys, json, zenoh
 sys.path.insert(0, ".")
-from monitor.service.transport import open_session
+from monitor.wire.transport import open_session
 from tests.zenoh_helpers import peer
-from monitor.service import payload as pl
+from monitor.wire import payload as pl
 endpoint, n = sys.argv[1], int(sys.argv[2])
 T = 10.0 / 3600.0
 bad = [

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from monitor.service import payload as pl
-from monitor.service.daemon import Daemon
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.runtime.daemon import Daemon
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from sim.model import paper_model
+from sim.model_messages import model_message_from_matrix
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from tests.live_helpers import trajectory_rows
 from tests.test_service_daemon import Collect
@@ -53,7 +53,7 @@ def daemon(tmp_path: Path, config: Any) -> Iterator[Daemon]:
 def served(d: Daemon, plant_id: str) -> Any:
     plant = d._plant(plant_id)
     assert plant is not None
-    plant.build(pl.model_message_from_matrix(paper_model(), OP, plant=plant_id), None, 0)
+    plant.build(model_message_from_matrix(paper_model(), OP, plant=plant_id), None, 0)
     plant.replay_pending()
     return plant
 

@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from monitor.service import gate
-from monitor.service.store import SCHEMA_VERSION, Proposal, Store, StoreError, proposal_id
+from monitor.gate import approval as gate
+from monitor.store.database import SCHEMA_VERSION, Proposal, Store, StoreError, proposal_id
 from sim.model import paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 
@@ -114,7 +114,7 @@ def test_stale_proposal_cannot_be_approved(tmp_path: Path) -> None:
 def test_approved_message_has_nine_elements_and_predicted_effect(
     tmp_path: Path, config: Any
 ) -> None:
-    from monitor.service.daemon import approved_message
+    from monitor.runtime.daemon import approved_message
 
     with Store(tmp_path) as store:
         p = file_finding(store, elements={"g21": {**G21["g21"], "k": 7.15e-4 * 1.5}})
@@ -132,9 +132,9 @@ def test_gate_commands_publish_only_what_is_approved(
 ) -> None:
     import json
 
-    from monitor.cli import main
-    from monitor.service import payload as pl
-    from monitor.service.transport import open_session
+    from monitor.cli.main import main
+    from monitor.wire import payload as pl
+    from monitor.wire.transport import open_session
     from tests.live_helpers import RecordedPlant, hub, trajectory_rows
     from tests.zenoh_helpers import free_endpoint, wait_for
 

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from monitor.service.daemon import Daemon
-from monitor.service.store import Store
-from monitor.service.transport import open_session
+from monitor.runtime.daemon import Daemon
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
 from tests.zenoh_helpers import free_endpoint, peer
 
 SIGNALS = 5

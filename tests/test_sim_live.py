@@ -10,9 +10,10 @@ import pytest
 
 from monitor.config import Config
 from monitor.errors import ConfigError
-from monitor.service.payload import ApprovedModel, ElementParams, approved_from_matrix
+from monitor.wire.payload import ApprovedModel, ElementParams
 from sim.live import LiveLoop, check_approved
 from sim.model import Element, paper_model
+from sim.model_messages import approved_from_matrix
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.scenario import ScenarioSignals, SetpointChange, load_scenario
@@ -146,7 +147,7 @@ def test_history_is_bounded_and_lists_models(config: Config) -> None:
 def test_sim_flags_are_checked(
     flags: list[str], needle: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from monitor.cli import main
+    from monitor.cli.main import main
 
     assert main(["sim", "nominal", *flags]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -15,10 +15,11 @@ import pytest
 import zenoh
 
 from monitor.config import Config
-from monitor.service import payload as pl
-from monitor.service.transport import keys, open_session, parse_signal_key
+from monitor.wire import payload as pl
+from monitor.wire.transport import keys, open_session, parse_signal_key
 from sim.live import LiveLoop
 from sim.model import Element, paper_model
+from sim.model_messages import approved_from_matrix, message_matrix
 from sim.scenario import load_scenario
 from tests.sim_process import SimProcess, offline_run
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
@@ -98,7 +99,7 @@ def test_stream_model_and_history_match_the_offline_closed_loop(config: Config) 
 
             model = pl.decode_model(_get_one(session, K.model))  # a late joiner's get
             assert (model.version, model.active_from_seq, model.plant) == (1, 0, "mill")
-            assert model.to_matrix().elements == paper_model().elements
+            assert message_matrix(model).elements == paper_model().elements
 
             hist = pl.decode_history(_get_one(session, f"{K.history}?from_seq=50;to_seq=260"))
             assert (hist.seq_from, hist.seq_to) == (50, 260)
@@ -118,7 +119,7 @@ def test_stream_model_and_history_match_the_offline_closed_loop(config: Config) 
 
 def _approval(base: Any, **changes: Element) -> pl.ApprovedModel:
     model = paper_model().with_elements(changes) if changes else paper_model()
-    return pl.approved_from_matrix(
+    return approved_from_matrix(
         model, plant="mill", proposal_id=base, approver="tester", base_version=1
     )
 
@@ -179,7 +180,7 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
             model = models.get(timeout=10.0)
             assert (model.version, model.active_from_seq) == (2, applied.seq)
             assert model.proposal_id == "good" and model.approver == "tester"
-            assert model.to_matrix()["g21"] == true_g21
+            assert message_matrix(model)["g21"] == true_g21
             assert applied.t_h == applied.seq * T
 
             pub.put(pl.encode_approved(good))  # the same approval again: now stale
@@ -309,7 +310,7 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
 
 def test_stream_through_a_router_session() -> None:
     """Sim and subscriber both connect to a router-mode session (zenohd's stand-in)."""
-    from monitor.service.transport import ZenohSettings
+    from monitor.wire.transport import ZenohSettings
 
     endpoint = free_endpoint()
     n = 120

@@ -11,8 +11,8 @@ import zenoh
 
 from monitor.config import load_config
 from monitor.errors import ConfigError
-from monitor.service import payload as pl
-from monitor.service.transport import (
+from monitor.wire import payload as pl
+from monitor.wire.transport import (
     ZenohSettings,
     add_zenoh_arguments,
     keys,

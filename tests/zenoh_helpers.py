@@ -6,7 +6,7 @@ import socket
 import time
 from collections.abc import Callable
 
-from monitor.service.transport import ZenohSettings
+from monitor.wire.transport import ZenohSettings
 
 
 def free_endpoint() -> str:

@@ -1,6 +1,6 @@
 """The daemon's Rerun sink: ``mpm monitor --rrd PATH`` / ``--rerun serve``.
 
-It implements the daemon's reporting hook (:class:`monitor.service.sinks.Sink`:
+It implements the daemon's reporting hook (:class:`monitor.runtime.sinks.Sink`:
 ``samples``, ``analysis``, ``event``) on top of :class:`~monitor.review.recorder.PlantRecorder`,
 plus ``analysis_detail`` (the window, detection and update behind a verdict), which
 the daemon calls when a sink has it, so the recording holds the same views as a
@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +34,9 @@ from monitor.analysis import DetectionOutcome, UpdateOutcome
 from monitor.review.recorder import PlantRecorder
 from monitor.review.sinks import SinkOptions
 from monitor.window import Window
+from monitor.wire.payload import ModelMessage
 from sim.model import Element, ModelMatrix
+from sim.model_messages import message_matrix, message_operating_point
 from sim.mpc import ControllerSettings
 from sim.operating_point import OperatingPoint
 
@@ -93,15 +95,6 @@ class _Async:
         return submit
 
 
-class _ModelMessage(Protocol):
-    version: int
-    sample_time_h: float
-
-    def to_matrix(self) -> ModelMatrix: ...
-
-    def to_operating_point(self) -> OperatingPoint: ...
-
-
 class RerunSink:
     """Daemon sink writing a review recording (see the module docstring).
 
@@ -128,7 +121,7 @@ class RerunSink:
         self.errors: list[BaseException] = []
         self.controller = controller
         self.step_tests = step_tests
-        self._models: dict[str, _ModelMessage] = {}
+        self._models: dict[str, ModelMessage] = {}
         self._last_t: dict[str, float] = {}
         self._updates: dict[str, tuple[UpdateOutcome, ModelMatrix]] = {}
         self._lookup: Any = None
@@ -148,7 +141,7 @@ class RerunSink:
         """Read plants' models (sample time, limits, parameters) from ``daemon.plants``."""
         self._lookup = daemon
 
-    def _model(self, plant: str) -> _ModelMessage | None:
+    def _model(self, plant: str) -> ModelMessage | None:
         live = getattr(self._lookup, "plants", {}).get(plant) if self._lookup else None
         model = getattr(live, "model", None)
         if model is not None:
@@ -166,12 +159,12 @@ class RerunSink:
         cached = self._columns.get(key)
         if cached is None:  # per model and signal layout, not per batch
             col = {s: i for i, s in enumerate(signals)}
-            matrix = model.to_matrix()
+            matrix = message_matrix(model)
             cached = (
                 [col[f"mv/{m}"] for m in matrix.mv_names],
                 [col[f"cv/{c}"] for c in matrix.cv_names],
                 [col[f"sp/{c}"] for c in matrix.cv_names],
-                model.to_operating_point(),
+                message_operating_point(model),
             )
             self._columns = {k: v for k, v in self._columns.items() if k[0] != plant}
             self._columns[key] = cached
@@ -227,7 +220,7 @@ class RerunSink:
         if kind == "plant":
             if model is not None:
                 self.log.model_in_force(
-                    plant, t_h, model.to_matrix(), note="At start of monitoring.", wall_s=now
+                    plant, t_h, message_matrix(model), note="At start of monitoring.", wall_s=now
                 )
             self.log.event(
                 plant, t_h, "info", f"monitoring on model version {event.get('model_version')}"
@@ -235,7 +228,7 @@ class RerunSink:
         elif kind == "model":
             if model is not None:
                 t_h = float(event.get("active_from_seq", 0)) * model.sample_time_h
-                matrix = model.to_matrix()
+                matrix = message_matrix(model)
                 self.log.model_in_force(plant, t_h, matrix, wall_s=now)
             prop = event.get("proposal_id")
             self.log.event(
@@ -298,7 +291,7 @@ class RerunSink:
             proposed = base.with_elements(
                 {n: Element(e.k, e.a, e.th) for n, e in update.result.elements.items()}
             )
-            op = model.to_operating_point()
+            op = message_operating_point(model)
             self._pending.append(self._pool.submit(self._steps, plant, t_h, base, proposed, op))
 
     def _proposal_document(

@@ -15,10 +15,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from monitor.review.sinks import RERUN_MODES, SinkOptions
+
 if TYPE_CHECKING:
     from monitor.config import Config
     from monitor.review.daemon_sink import RerunSink
-    from monitor.review.sinks import SinkOptions
     from monitor.study import StudyResult
 
 __all__ = [
@@ -31,8 +32,6 @@ __all__ = [
     "sink_options",
     "wait_while_serving",
 ]
-
-RERUN_MODES = ("serve", "spawn")
 
 
 def add_review_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,8 +51,6 @@ def add_review_arguments(parser: argparse.ArgumentParser) -> None:
 
 def sink_options(args: argparse.Namespace) -> SinkOptions:
     """The sinks the parsed arguments ask for."""
-    from monitor.review.sinks import SinkOptions
-
     return SinkOptions(rrd=args.rrd, mode=args.rerun, bind_ip=args.rerun_bind, port=args.rerun_port)
 
 

@@ -4,7 +4,8 @@
 ``127.0.0.1`` (``bind_ip`` to change it) for ``rerun --connect`` or the web viewer,
 keeping at most ``server_memory_limit`` for late viewers (oldest data dropped first).
 ``--rerun spawn`` starts the native viewer, which needs a display; without one it is
-a clear error, not a hang. File and live stream can be combined.
+a clear error, not a hang. File and live stream can be combined. Rerun itself is
+imported only when a recording opens, so the command line can use the options cheaply.
 """
 
 from __future__ import annotations
@@ -13,15 +14,18 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import rerun as rr
-import rerun.blueprint as rrb
+from typing import TYPE_CHECKING, Any
 
 from monitor.errors import MpmError
-from monitor.review.options import RERUN_MODES
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
 
 __all__ = ["RERUN_MODES", "SinkOptions", "open_recording"]
+
+RERUN_MODES = ("serve", "spawn")
+"""The live sinks ``--rerun`` offers: a loopback server or the native viewer."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,8 @@ def has_display() -> bool:
 def _server_sink() -> Any:
     """The sink class that serves a recording: ``RelayServerSink`` from rerun-sdk 0.47,
     ``GrpcServerSink`` before (the old name now warns that it is deprecated)."""
+    import rerun as rr
+
     relay = getattr(rr, "RelayServerSink", None)
     return relay if relay is not None else rr.GrpcServerSink
 
@@ -100,6 +106,8 @@ def open_recording(
         ``spawn`` without a display or without the ``rerun`` executable, or a file
         that cannot be created.
     """
+    import rerun as rr
+
     options.check()
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
     sinks: list[Any] = []

@@ -1,0 +1,7 @@
+"""The ``mpm`` command line: one module per command group, each a thin layer.
+
+``main`` builds the parser and maps errors to exit codes; ``study``, ``compare``,
+``bench``, ``sim``, ``service`` (``monitor``, ``status``), ``gate`` (``proposals``,
+``show``, ``approve``, ``reject``), ``demo``, ``deploy`` (``router``, ``router-config``,
+``certs``) and ``plugins`` add their subcommands.
+"""

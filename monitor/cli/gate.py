@@ -1,0 +1,229 @@
+"""CLI of the approval gate: ``mpm proposals``, ``mpm show``, ``mpm approve``, ``mpm reject``.
+
+They work on the monitor's store under ``--state-dir`` (default: the user's data
+directory); ``mpm approve`` also puts the approved model on the bus, after checking that
+a controller listens for it. Heavy modules are imported inside the commands so
+``mpm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+from typing import Any
+
+from monitor.cli.service import add_state_dir, state_dir, zenoh_config
+
+__all__ = ["add_gate_command"]
+
+
+def _cmd_proposals(args: argparse.Namespace) -> int:
+    from monitor.store.database import Store
+
+    with Store(state_dir(args)) as store:
+        rows = store.proposals(plant=args.plant, all_states=args.all)
+        if args.json:
+            print(json.dumps([p.as_dict() for p in rows], indent=2))
+            return 0
+        if not rows:
+            print("no proposals" if args.all else "no pending proposals")
+        for p in rows:
+            print(
+                f"{p.id}  {p.plant}  {p.state:8s}  against v{p.base_version}  "
+                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}"
+            )
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from monitor.config import load_config
+    from monitor.gate.approval import predicted_effect
+    from monitor.store.database import Store
+
+    with Store(state_dir(args)) as store:
+        p = store.proposal(args.id)
+        evidence = store.evidence(p.id)
+        audit = store.decisions(p.id)
+    base = p.base_model["model"]["elements"]
+    params = {
+        n: {"before": base[n], "after": {k: e[k] for k in ("k", "a", "th")}, "se": e["se"]}
+        for n, e in p.elements.items()
+    }
+    out: dict[str, Any] = {
+        **p.as_dict(),
+        "parameters": params,
+        "evidence": evidence[-1] if evidence else None,
+        "evidence_windows": [e["window_to_seq"] for e in evidence],
+        "audit": audit,
+    }
+    if not args.no_effect:
+        out["predicted_effect"] = predicted_effect(p, load_config(args.config).controller)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+
+    def fmt(x: Any) -> str:
+        return "-" if x is None else f"{x:.4g}"
+
+    for n, v in params.items():
+        b, a, se = v["before"], v["after"], v["se"]
+        print(
+            "  "
+            + f"{n}: "
+            + ", ".join(
+                f"{p} {b[p]:.6g} -> {a[p]:.6g} (se {fmt(se.get(p))})" for p in ("k", "a", "th")
+            )
+        )
+    if evidence:
+        det = evidence[-1]["detection"]
+        for n in p.flagged:
+            el = det.get("elements", {}).get(n, {})
+            print(f"  evidence {n}: score {fmt(el.get('score'))}, bound {fmt(el.get('bound'))}")
+    if "predicted_effect" in out:
+        e = out["predicted_effect"]
+        print(
+            f"  LOAD step settling: current controller {fmt(e['current_controller_h'])} h, "
+            f"redesigned {fmt(e['redesigned_controller_h'])} h ({e['meaning']})"
+        )
+    for d in audit:
+        print(
+            f"  {time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(d['at']))}Z {d['action']} "
+            f"by {d['who']}: {d['note']}"
+        )
+    return 0
+
+
+def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
+    """The first controller event about ``proposal_id`` within ``timeout`` s, else ``None``."""
+    from monitor.wire.payload import PayloadError, decode_event
+
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            raw = answers.get(timeout=left)
+        except queue.Empty:
+            return None
+        try:
+            event = decode_event(raw)
+        except PayloadError:
+            continue
+        if event.proposal_id == proposal_id:
+            return event
+    return None
+
+
+def _cmd_approve(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from monitor.gate import approval as gate
+    from monitor.runtime.daemon import approved_message
+    from monitor.store.database import Store, StoreError
+    from monitor.wire.payload import encode_approved
+    from monitor.wire.transport import keys, open_session
+
+    config, settings = zenoh_config(args)
+    # On a secured bus the name defaults to the Zenoh user the router authenticates.
+    who = gate.approver_identity(config.monitor.approver or settings.user or "")
+    with Store(state_dir(args)) as store:
+        p = store.proposal(args.id)
+        if p.state != "pending":
+            # Refused before touching the bus; gate.approve records the attempt.
+            gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
+        with open_session(settings) as session:
+            # A Queue: a timed SimpleQueue.get interrupted by a signal can hang (CPython 3.11).
+            answers: queue.Queue[bytes] = queue.Queue()
+            listener = None
+            if args.confirm:  # the controller's applied/refused event for this proposal
+                listener = session.declare_subscriber(
+                    keys(settings.prefix, p.plant).events,
+                    lambda s: answers.put(s.payload.to_bytes()),
+                )
+            pub = session.declare_publisher(
+                keys(settings.prefix, p.plant).approved,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            deadline = time.monotonic() + args.timeout
+            while not pub.matching_status.matching:  # type: ignore[attr-defined]
+                if time.monotonic() > deadline:
+                    raise StoreError(
+                        f"no controller listens on {keys(settings.prefix, p.plant).approved} "
+                        f"(waited {args.timeout} s); proposal {p.id} left pending"
+                    )
+                time.sleep(0.02)
+
+            def publish(proposal: Any, who_: str, note: str) -> None:
+                pub.put(encode_approved(approved_message(proposal, who_, note)))
+
+            approved = gate.approve(store, p.id, who=who, note=args.note, publish=publish)
+            pub.undeclare()
+            answer = _controller_answer(answers, p.id, args.timeout) if listener else None
+    print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
+    if args.confirm:
+        if answer is None:
+            print(
+                f"no answer from the controller of {approved.plant} within {args.timeout} s: "
+                "was the approval dropped (an identity the router does not let approve)?",
+                file=sys.stderr,
+            )
+            return 1
+        print(f"controller: {answer.kind} (version {answer.version}): {answer.reason}")
+        return 0 if answer.kind == "applied" else 1
+    return 0
+
+
+def _cmd_reject(args: argparse.Namespace) -> int:
+    from monitor.config import load_config
+    from monitor.gate import approval as gate
+    from monitor.store.database import Store
+
+    config = load_config(args.config)
+    who = gate.approver_identity(config.monitor.approver or config.zenoh.user or "")
+    with Store(state_dir(args)) as store:
+        p = gate.reject(store, args.id, who=who, note=args.note)
+    print(f"rejected {p.id} for {p.plant} by {who}")
+    return 0
+
+
+def add_gate_command(subparsers: Any) -> None:
+    """``mpm proposals``, ``mpm show``, ``mpm approve``, ``mpm reject``."""
+    from monitor.wire.transport import add_zenoh_arguments
+
+    p = subparsers.add_parser("proposals", help="proposals of the monitor (pending by default)")
+    p.add_argument("--plant", help="only this plant")
+    p.add_argument("--all", action="store_true", help="every state, not only pending")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_state_dir(p)
+    p.set_defaults(func=_cmd_proposals)
+
+    s = subparsers.add_parser("show", help="one proposal: parameters, evidence, predicted effect")
+    s.add_argument("id")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.add_argument("--config", help="mpm.toml (controller settings for the predicted effect)")
+    s.add_argument("--no-effect", action="store_true", help="skip the predicted step responses")
+    add_state_dir(s)
+    s.set_defaults(func=_cmd_show)
+
+    for name, func, what in (
+        ("approve", _cmd_approve, "approve a pending proposal and send it to the controller"),
+        ("reject", _cmd_reject, "reject a pending proposal"),
+    ):
+        a = subparsers.add_parser(name, help=what)
+        a.add_argument("id")
+        a.add_argument("--note", default="", help="why (kept in the audit trail)")
+        a.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+        add_state_dir(a)
+        if name == "approve":
+            add_zenoh_arguments(a)
+            a.add_argument(
+                "--timeout", type=float, default=5.0, help="seconds to wait for the controller"
+            )
+            a.add_argument(
+                "--confirm",
+                action="store_true",
+                help="wait for the controller's applied/refused answer; exit 1 without one",
+            )
+        a.set_defaults(func=func)

@@ -1,0 +1,200 @@
+"""CLI of the live monitor: ``mpm monitor`` (the daemon) and ``mpm status`` (its health).
+
+Also the options both these and the gate's commands (:mod:`monitor.cli.gate`)
+take: ``--state-dir`` and the Zenoh settings. Heavy modules are imported inside the
+commands so ``mpm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_monitor_command", "add_state_dir", "state_dir", "zenoh_config"]
+
+
+def state_dir(args: argparse.Namespace) -> Path:
+    """The store's directory: ``--state-dir``, else the user's data directory."""
+    from monitor.store.database import default_state_dir
+
+    return Path(args.state_dir) if args.state_dir else default_state_dir()
+
+
+def add_state_dir(p: argparse.ArgumentParser) -> None:
+    """The ``--state-dir`` option."""
+    p.add_argument(
+        "--state-dir", help="directory of the monitor's SQLite store (default: user data dir)"
+    )
+
+
+def zenoh_config(args: argparse.Namespace) -> Any:
+    """``(config, Zenoh settings)`` from ``--config`` and the Zenoh options."""
+    from monitor.config import load_config
+    from monitor.wire.transport import settings_from_args
+
+    config = load_config(args.config)
+    return config, settings_from_args(config.zenoh, args)
+
+
+# -- mpm monitor / mpm status -------------------------------------------------------------
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from monitor.review.options import review_sink
+    from monitor.runtime.daemon import Daemon
+    from monitor.runtime.sinks import JsonLinesSink
+    from monitor.store.database import Store
+    from monitor.wire.transport import open_session
+
+    config, settings = zenoh_config(args)
+    config = replace(config, zenoh=settings)
+    plants = args.plants or config.monitor.plants
+    stop = threading.Event()
+    signalled: list[float] = []  # when the first signal arrived (monotonic s)
+
+    def on_signal(*_: Any) -> None:
+        if not signalled:
+            signalled.append(time.monotonic())
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    monitor_id = ""
+    sink = JsonLinesSink(sys.stdout)
+    review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
+    try:
+        with Store(state_dir(args)) as store, open_session(settings) as session:
+            membership = None
+            if args.member:
+                from monitor.runtime.membership import Membership
+
+                membership = Membership(
+                    session, args.member, prefix=settings.prefix, group=args.group
+                )
+            daemon = Daemon(
+                session,
+                config,
+                store,
+                plants=plants,
+                auto_approve=args.auto_approve,
+                sinks=[sink] if review is None else [sink, review],
+                membership=membership,
+            )
+            if membership is not None:
+                membership.on_change = lambda _members: daemon.events.put(("members", ""))
+                membership.start()
+            if review is not None:
+                review.attach(daemon)
+            daemon.start()
+            monitor_id = daemon.id
+            sink.write(
+                {
+                    "event": "ready",
+                    "plants": plants,
+                    "monitor": daemon.id,
+                    "state_dir": str(store.dir),
+                    "auto_approve": args.auto_approve,
+                    "member": args.member,
+                    "group": args.group if args.member else None,
+                }
+            )
+            try:
+                daemon.run(stop)
+            finally:
+                daemon.close()
+                if membership is not None:
+                    membership.close()
+    finally:
+        if review is not None:
+            review.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if monitor_id:
+            # What the daemon controls of its 2 s bound: signal -> state flushed, store and
+            # session closed (the process exit after it is the interpreter's and the OS's).
+            took = round(time.monotonic() - signalled[0], 3) if signalled else None
+            sink.write({"event": "stopped", "monitor": monitor_id, "shutdown_s": took})
+    # Everything is closed and flushed (store, tokens, session, and the recording, whose
+    # footer ``disconnect`` writes); skip the interpreter's module teardown, which took
+    # 0.3-1 s on a loaded machine, so the daemon stops within its 2 s bound.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from monitor.wire.transport import open_session
+
+    _config, settings = zenoh_config(args)
+    found: list[dict[str, Any]] = []
+    with open_session(settings) as session:
+        deadline = time.monotonic() + args.timeout
+        while True:
+            replies = session.get(
+                f"{settings.prefix}/{args.plants}/monitor/health",
+                timeout=min(args.timeout, 2.0),
+                consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            found = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+            if found or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+    found.sort(key=lambda h: h["plant"])
+    if args.json:
+        print(json.dumps(found, indent=2))
+        return 0 if found else 1
+    if not found:
+        print("no monitor answered", file=sys.stderr)
+        return 1
+    for h in found:
+        v = h.get("last_verdict") or {}
+        drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
+        print(
+            f"{h['plant']}: model v{h['model_version']}, samples {h['samples_in']}, "
+            f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
+            f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
+            f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {h['lag_s']} s"
+        )
+    return 0
+
+
+def add_monitor_command(subparsers: Any) -> None:
+    """``mpm monitor`` and ``mpm status``."""
+    from monitor.review.options import add_review_arguments
+    from monitor.wire.transport import add_zenoh_arguments
+
+    p = subparsers.add_parser("monitor", help="run the monitor daemon")
+    p.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+    p.add_argument("--plants", help="plant ids to serve, a key expression chunk (default '*')")
+    add_state_dir(p)
+    add_zenoh_arguments(p)
+    p.add_argument(
+        "--auto-approve",
+        action="store_true",
+        help="approve the first pending proposal through the gate (demo only)",
+    )
+    p.add_argument(
+        "--member",
+        help="share the plants with the other monitors of --group (this monitor's unique name)",
+    )
+    p.add_argument("--group", default="default", help="monitor group for --member (default)")
+    add_review_arguments(p)
+    p.set_defaults(func=_cmd_monitor)
+
+    s = subparsers.add_parser("status", help="health of every plant a monitor serves")
+    s.add_argument("--config", help="mpm.toml overriding the bundled defaults")
+    s.add_argument("--plants", default="*", help="plant ids (key expression chunk)")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
+    add_zenoh_arguments(s)
+    s.set_defaults(func=_cmd_status)

@@ -1,0 +1,143 @@
+"""The engineer's gate: approve or reject a proposal; what approving would change.
+
+Only :func:`approve` builds the message the controller listens to, and only after the
+guarded transition ``pending -> approved`` committed; a proposal computed against a
+model that is no longer in force is marked stale and refused, a rejected one cannot
+be approved. ``mpm approve`` and the daemon's ``--auto-approve`` both call it.
+
+:func:`predicted_effect` answers "what would approving do to the LOAD step?": the
+noise-free closed-loop LOAD step (0.45 -> 0.50 at 1 h) of the controller *redesigned
+with the proposed model*, and of the *current* controller, both run on the proposed
+model as the plant: the improvement the proposal promises if it is right.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import getpass
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from monitor.store.database import Proposal, Store, StoreError
+from sim.model import ELEMENT_NAMES, Element, ModelMatrix
+from sim.operating_point import OperatingPoint
+
+__all__ = [
+    "approve",
+    "approved_elements",
+    "approver_identity",
+    "operating_point_from",
+    "predicted_effect",
+    "reject",
+]
+
+
+def approver_identity(configured: str = "") -> str:
+    """Who approves: the configured name, else the OS user."""
+    if configured:
+        return configured
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return os.environ.get("USER", "unknown")
+
+
+def approved_elements(proposal: Proposal) -> dict[str, dict[str, float]]:
+    """All nine elements of the model the proposal asks for (base model + its changes)."""
+    base = proposal.base_model["model"]["elements"]
+    out = {n: {p: float(base[n][p]) for p in ("k", "a", "th")} for n in ELEMENT_NAMES}
+    for name, est in proposal.elements.items():
+        out[name] = {p: float(est[p]) for p in ("k", "a", "th")}
+    return out
+
+
+def _check_current(store: Store, proposal: Proposal, who: str, note: str) -> None:
+    current = store.current_version(proposal.plant)
+    if current is not None and current != proposal.base_version:
+        if proposal.state == "pending":
+            store.transition(
+                proposal.id,
+                to="stale",
+                who=who,
+                note=f"approval refused: controller runs version {current}",
+                action="stale",
+            )
+        raise StoreError(
+            f"proposal {proposal.id} is stale: it was computed against model version "
+            f"{proposal.base_version}, the controller of {proposal.plant} now runs version "
+            f"{current}; wait for a proposal on the current model"
+        )
+
+
+def approve(
+    store: Store,
+    pid: str,
+    *,
+    who: str,
+    note: str = "",
+    publish: Callable[[Proposal, str, str], None],
+) -> Proposal:
+    """Approve a pending, current proposal and hand it to ``publish``.
+
+    ``publish(proposal, who, note)`` puts the ApprovedModel on the bus; it is called
+    only after the approval is committed. A refusal raises :class:`StoreError` and is
+    written to the audit trail.
+    """
+    proposal = store.proposal(pid)
+    if proposal.state != "pending":
+        store.conn.execute(
+            "INSERT INTO decisions (proposal_id, action, who, at, note) "
+            "VALUES (?, 'approve_refused', ?, ?, ?)",
+            (pid, who, time.time(), f"proposal was {proposal.state}"),
+        )
+        raise StoreError(
+            f"proposal {pid} is {proposal.state}: only a pending proposal can be approved"
+        )
+    _check_current(store, proposal, who, note)
+    approved = store.transition(pid, to="approved", who=who, note=note, action="approve")
+    publish(approved, who, note)
+    return approved
+
+
+def reject(store: Store, pid: str, *, who: str, note: str = "") -> Proposal:
+    """Reject a pending proposal (guarded; the decision is in the audit trail)."""
+    return store.transition(pid, to="rejected", who=who, note=note, action="reject")
+
+
+def operating_point_from(base_model: dict[str, Any]) -> OperatingPoint:
+    """The operating point and limits stored with a proposal's base model."""
+    op = base_model["operating_point"]
+    return OperatingPoint(
+        *(np.asarray(op[f.name], dtype=float) for f in dataclasses.fields(OperatingPoint))
+    )
+
+
+def predicted_effect(proposal: Proposal, controller_settings: Any) -> dict[str, Any]:
+    """LOAD step settling of the redesigned vs the current controller, on the proposed model.
+
+    Returns ``{"current_controller_h", "redesigned_controller_h", "meaning"}`` (hours;
+    ``None`` = not settled within the 10 h test).
+    """
+    from monitor.metrics import load_settling_h
+    from sim.closed_loop import step_test
+
+    current = ModelMatrix.from_dict(proposal.base_model["model"])
+    proposed = current.with_elements(
+        {n: Element(**p) for n, p in approved_elements(proposal).items() if n in proposal.elements}
+    )
+    op = operating_point_from(proposal.base_model)
+    before = step_test(proposed, current, controller_settings, op)
+    after = step_test(proposed, proposed, controller_settings, op)
+    return {
+        "current_controller_h": load_settling_h(before),
+        "redesigned_controller_h": load_settling_h(after),
+        "meaning": (
+            "noise-free LOAD step 0.45 -> 0.50 at 1 h, settling within 0.001, with the "
+            "proposed model as the plant: the current controller vs the controller "
+            "redesigned with the proposed model"
+        ),
+    }

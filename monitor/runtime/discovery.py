@@ -1,0 +1,177 @@
+"""How the daemon takes up a plant: its model and history, the backfill, a returning publisher.
+
+A plant is served from its first model message or controller liveliness token; a
+discovery thread asks its controller for the model and its historian for the history
+(``mpm/<plant>/model``, ``mpm/<plant>/history``), the main loop builds the plant on
+them, backfills its window and replays the checks over it, so a monitor that joins
+late or restarts makes the decisions one that watched from the start made.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import zenoh
+
+from monitor.runtime.plant import LivePlant
+from monitor.runtime.workers import Pool
+from monitor.store.database import Store
+from monitor.wire.payload import (
+    HistoryReply,
+    ModelMessage,
+    PayloadError,
+    decode_history,
+    decode_model,
+)
+from monitor.wire.transport import keys
+
+__all__ = ["Discovery"]
+
+BACKFILL_CHUNK = 720
+
+
+class Discovery:
+    """The :class:`~monitor.runtime.daemon.Daemon`'s discovery and backfill (a mixin)."""
+
+    if TYPE_CHECKING:
+        session: zenoh.Session
+        prefix: str
+        store: Store
+        discovery: Pool
+        found: list[tuple[str, Any, bool]]
+        tokens: dict[str, Any]
+
+        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
+        def _advance(self, plant: LivePlant) -> None: ...
+        def _record_model(self, plant: LivePlant, m: ModelMessage) -> None: ...
+
+    def _discover(self, plant: LivePlant, *, refresh: bool) -> None:
+        plant.discovering = True
+        fut = self.discovery.submit(self._fetch, plant.id)
+        self.found.append((plant.id, fut, refresh))
+
+    def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
+        k = keys(self.prefix, plant_id)
+        model = None
+        for reply in self.session.get(k.model, timeout=2.0):
+            if reply.ok is not None:
+                try:
+                    model = decode_model(reply.ok.payload.to_bytes())
+                except PayloadError:
+                    continue
+        history = None
+        for reply in self.session.get(k.history, timeout=5.0):
+            if reply.ok is not None:
+                try:
+                    history = decode_history(reply.ok.payload.to_bytes())
+                except PayloadError:
+                    continue
+        return model, history
+
+    def _apply_discovery(
+        self, plant: LivePlant, model: ModelMessage | None, history: HistoryReply | None
+    ) -> None:
+        with plant.lock:
+            candidates = [*plant.incoming_models]
+            plant.incoming_models.clear()
+        if model is not None:
+            candidates.append(model)
+        if history is not None:
+            candidates.extend(history.model_versions)
+        if not candidates:
+            plant.next_discovery = time.monotonic() + 1.0
+            return
+        candidates.sort(key=lambda m: m.version)
+        first_live = self._first_pending_seq(plant)
+        if history is None and first_live is None:
+            with plant.lock:
+                plant.incoming_models.extend(candidates)
+            plant.next_discovery = time.monotonic() + 1.0
+            return
+        start = history.seq_from if history is not None else int(first_live or 0)
+        initial = [m for m in candidates if m.active_from_seq <= start] or candidates[:1]
+        plant.build(initial[-1], history, start)
+        later = [m for m in candidates if m.version > initial[-1].version]
+        with plant.lock:
+            plant.incoming_models.extend(later)
+        for m in initial[-1:]:
+            self._record_model(plant, m)
+        resume = self.store.resume(plant.id)
+        plant.resume_analysed = resume["last_analysed_seq"] if resume else -1
+        self._emit(
+            plant.id,
+            {
+                "event": "plant",
+                "model_version": initial[-1].version,
+                "backfill": None
+                if history is None
+                else {"from_seq": history.seq_from, "to_seq": history.seq_to},
+                "resume_analysed_seq": plant.resume_analysed,
+            },
+        )
+        if history is not None:
+            self._backfill(plant, history)
+        plant.replay_pending()
+        self.tokens[plant.id] = self.session.liveliness().declare_token(
+            keys(self.prefix, plant.id).alive_monitor
+        )
+
+    def _backfill(self, plant: LivePlant, history: HistoryReply) -> None:
+        rows = plant.history_rows(history)
+        assert plant.streams is not None
+        for a in range(0, rows.shape[0], BACKFILL_CHUNK):
+            with plant.lock:
+                plant.streams.write_rows(history.seq_from + a, rows[a : a + BACKFILL_CHUNK])
+            self._advance(plant)
+
+    def _refresh(self, plant: LivePlant, history: HistoryReply | None) -> None:
+        """The publisher came back: fill what was missed, or start over on a new run.
+
+        It is the same run (a controller resumed from its state, possibly a little behind
+        what was published) when its history agrees with the rows held; otherwise (a new
+        run from seq 0, other values) the plant is rebuilt from its history.
+        """
+        assert plant.streams is not None
+        if history is None:
+            return
+        rows = plant.history_rows(history)
+        streams = plant.streams
+        lo = max(history.seq_from, streams.head - streams.capacity + 1, streams.first)
+        hi = min(history.seq_to, streams.sealed + 1)
+        same = False
+        if hi > lo:
+            a = max(lo, hi - 100)
+            with plant.lock:
+                held = streams.rows(a, hi)
+            theirs = rows[a - history.seq_from : hi - history.seq_from]
+            full = ~np.isnan(held).any(axis=1)  # rows with a gap say nothing either way
+            same = bool(full.any()) and bool(np.array_equal(held[full], theirs[full]))
+        if not same and streams.sealed >= 0:
+            self._emit(plant.id, {"event": "publisher_restarted", "seq_to": history.seq_to})
+            with plant.lock:
+                plant.streams = None
+                plant.pending.clear()
+            plant.schedule = None
+            plant.model = None
+            plant.resume_analysed = -1
+            self.store.save_resume(plant.id, -1, -1)
+            self._apply_discovery(plant, None, history)
+            return
+        first = max(history.seq_from, streams.sealed + 1)
+        if first < history.seq_to:
+            with plant.lock:
+                streams.write_rows(first, rows[first - history.seq_from :])
+
+    def _first_pending_seq(self, plant: LivePlant) -> int | None:
+        from monitor.wire.payload import decode_sample
+
+        seqs = []
+        with plant.lock:
+            for _, payload in list(plant.pending)[:1000]:
+                try:
+                    seqs.append(decode_sample(payload).seq)
+                except PayloadError:
+                    continue
+        return min(seqs) if seqs else None

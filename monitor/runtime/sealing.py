@@ -1,0 +1,112 @@
+"""How the daemon moves a plant on: sealed rows to the sinks and the schedule, model
+versions followed at the sample they take effect, analyses handed to the worker.
+
+The main loop calls :meth:`Sealing._advance` for every ready plant on every pass; an
+analysis the store says was already run (a restarted daemon) is not run again.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Future
+from typing import TYPE_CHECKING, Any
+
+from monitor.analysis import Analysis
+from monitor.runtime.plant import LivePlant, in_force
+from monitor.runtime.scheduler import Decision
+from monitor.runtime.sinks import Sink
+from monitor.runtime.streams import RingOverrun
+from monitor.runtime.workers import Pool, Ring, Task, analyse
+from monitor.store.database import Store
+from monitor.window import Window
+from monitor.wire.payload import ModelMessage
+from monitor.wire.transport import keys
+from sim.model_messages import message_matrix
+
+__all__ = ["Sealing"]
+
+
+class Sealing:
+    """The :class:`~monitor.runtime.daemon.Daemon`'s sealing and scheduling (a mixin)."""
+
+    if TYPE_CHECKING:
+        prefix: str
+        store: Store
+        sinks: list[Sink]
+        analysis: Analysis
+        worker: Pool
+        running: list[tuple[Task, Future[Any]]]
+
+        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
+
+    def _record_model(self, plant: LivePlant, m: ModelMessage) -> None:
+        matrix = message_matrix(m)
+        if self.store.record_model(
+            plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id
+        ):
+            self._emit(
+                plant.id,
+                {
+                    "event": "model",
+                    "version": m.version,
+                    "active_from_seq": m.active_from_seq,
+                    "proposal_id": m.proposal_id,
+                },
+                keys(self.prefix, plant.id).monitor_event,
+            )
+
+    def _advance(self, plant: LivePlant) -> None:
+        assert plant.streams is not None and plant.schedule is not None
+        with plant.lock:
+            s0, s1 = plant.streams.seal()
+            models = sorted(plant.incoming_models, key=lambda m: m.version)
+            plant.incoming_models.clear()
+        current = plant.model.version if plant.model else 0
+        queue_ = [m for m in models if m.version > current]
+        ring = Ring(plant)
+        try:
+            while True:
+                if queue_ and queue_[0].active_from_seq <= s0:
+                    m = queue_.pop(0)
+                    plant.schedule.set_model(in_force(m))
+                    plant.model = m
+                    self._record_model(plant, m)
+                    continue
+                if s0 >= s1:
+                    break
+                stop = min(s1, queue_[0].active_from_seq) if queue_ else s1
+                try:
+                    rows = ring.rows(s0, stop)
+                    for sink in self.sinks:
+                        sink.samples(plant.id, s0, rows, plant.streams.signals)
+                    for decision, window in plant.schedule.feed(s0, rows, ring):
+                        self._decided(plant, decision, window)
+                except RingOverrun:  # the loop fell behind the callbacks: skip ahead
+                    first = plant.skip_ahead(s0, s1)
+                    self._emit(plant.id, {"event": "overrun", "from_seq": s0, "to_seq": first})
+                    s0 = first
+                    continue
+                s0 = stop
+        finally:
+            if queue_:
+                with plant.lock:
+                    plant.incoming_models[:0] = queue_
+
+    def _decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
+        if decision.analyse and window is not None:
+            if decision.to_seq <= plant.resume_analysed:
+                return
+            assert plant.model is not None
+            task = Task(plant.id, decision, window, plant.model)
+            self.running.append((task, self.worker.submit(analyse, self.analysis, task)))
+            return
+        if decision.reason != plant.last_skip:
+            plant.last_skip = decision.reason
+            self._emit(
+                plant.id,
+                {
+                    "event": "skip",
+                    "reason": decision.reason,
+                    "to_seq": decision.to_seq,
+                    "from_seq": decision.from_seq,
+                },
+            )

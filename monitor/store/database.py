@@ -1,0 +1,382 @@
+"""The monitor's SQLite store: proposals, evidence, decisions, verdicts, model versions.
+
+One file (``monitor.sqlite3``) under a state directory, shared by the daemon (one
+writer connection) and the CLI (``mpm proposals``, ``approve``, ...), in WAL mode with
+a busy timeout so readers and the writer do not block each other. The schema version
+is ``PRAGMA user_version``; an unknown version is refused rather than guessed at.
+
+Idempotency. A proposal's natural key is ``(plant, base model version, sorted flagged
+set)`` and its id is derived from that key, so replaying the same window after a
+restart refreshes the same row (``INSERT ... ON CONFLICT DO UPDATE``) instead of
+filing a second one; only a *pending* proposal takes the new evidence. Evidence and
+verdicts are keyed by the window they came from, so a replay adds nothing twice.
+Approval and rejection are guarded state transitions (``UPDATE ... WHERE state =
+'pending'``) written in one transaction with the decision row (who, when, note).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from monitor.errors import MpmError
+from monitor.store.schema import (
+    DB_NAME,
+    PROPOSAL_STATES,
+    SCHEMA,
+    SCHEMA_VERSION,
+    Proposal,
+    proposal_from_row,
+    proposal_id,
+)
+
+__all__ = [
+    "PROPOSAL_STATES",
+    "SCHEMA_VERSION",
+    "Proposal",
+    "Store",
+    "StoreError",
+    "default_state_dir",
+    "proposal_id",
+]
+
+
+class StoreError(MpmError):
+    """The store cannot do what was asked (unknown id, refused transition, bad file)."""
+
+
+def default_state_dir() -> Path:
+    """The user's data directory for mpm-monitor (``platformdirs``)."""
+    import platformdirs
+
+    return Path(platformdirs.user_data_dir("mpm-monitor", appauthor=False))
+
+
+class Store:
+    """A connection to the state directory's database (created on first use).
+
+    Each process opens its own; all writes go through short ``BEGIN IMMEDIATE``
+    transactions, so the daemon and the CLI can write the same file.
+    """
+
+    def __init__(self, state_dir: str | Path) -> None:
+        self.dir = Path(state_dir)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StoreError(f"{self.dir}: cannot create the state directory: {err}") from err
+        self.path = self.dir / DB_NAME
+        self.conn = sqlite3.connect(
+            self.path, timeout=10.0, isolation_level=None, check_same_thread=False
+        )
+        self.conn.row_factory = sqlite3.Row
+        self.conn.execute("PRAGMA journal_mode=WAL")
+        self.conn.execute("PRAGMA busy_timeout=10000")
+        self.conn.execute("PRAGMA foreign_keys=ON")
+        self.conn.execute("PRAGMA synchronous=NORMAL")
+        self._migrate()
+
+    def _migrate(self) -> None:
+        with self.transaction():
+            version = self.conn.execute("PRAGMA user_version").fetchone()[0]
+            if version == 0:
+                for stmt in SCHEMA.split(";"):
+                    if stmt.strip():
+                        self.conn.execute(stmt)
+                self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            elif version != SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {version}, this mpm-monitor knows "
+                    f"{SCHEMA_VERSION}; use a matching version or another --state-dir"
+                )
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on an exception)."""
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.conn
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        self.conn.execute("COMMIT")
+
+    # -- proposals ---------------------------------------------------------------
+
+    def upsert_proposal(
+        self,
+        *,
+        plant: str,
+        base_version: int,
+        flagged: Sequence[str],
+        window: tuple[int, int],
+        t_h: float,
+        elements: dict[str, Any],
+        base_model: dict[str, Any],
+        detection: dict[str, Any],
+        update: dict[str, Any],
+    ) -> tuple[Proposal, bool]:
+        """File a finding, or refresh the pending proposal with the same natural key.
+
+        Returns the proposal and whether it was created. A proposal that is no longer
+        pending (approved, rejected, stale, ...) keeps its parameters; the repeated
+        finding only counts in ``findings``.
+        """
+        pid = proposal_id(plant, base_version, flagged)
+        key = ",".join(sorted(flagged))
+        now = time.time()
+        with self.transaction() as c:
+            existed = c.execute("SELECT 1 FROM proposals WHERE id = ?", (pid,)).fetchone()
+            c.execute(
+                """INSERT INTO proposals (id, plant, base_version, flagged, state, created_at,
+                       updated_at, window_from_seq, window_to_seq, t_h, elements, base_model)
+                   VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?)
+                   ON CONFLICT (id) DO UPDATE SET
+                       findings = findings + (excluded.window_to_seq > window_to_seq),
+                       updated_at = CASE WHEN state = 'pending'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN excluded.updated_at ELSE updated_at END,
+                       elements = CASE WHEN state = 'pending'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN excluded.elements ELSE elements END,
+                       t_h = CASE WHEN state = 'pending' AND excluded.window_to_seq > window_to_seq
+                           THEN excluded.t_h ELSE t_h END,
+                       window_from_seq = CASE WHEN state = 'pending'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN excluded.window_from_seq ELSE window_from_seq END,
+                       window_to_seq = CASE WHEN state = 'pending'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN excluded.window_to_seq ELSE window_to_seq END""",
+                (
+                    pid,
+                    plant,
+                    base_version,
+                    key,
+                    now,
+                    now,
+                    window[0],
+                    window[1],
+                    t_h,
+                    json.dumps(elements),
+                    json.dumps(base_model),
+                ),
+            )
+            c.execute(
+                """INSERT INTO evidence (proposal_id, window_to_seq, created_at, detection,
+                       update_result) VALUES (?, ?, ?, ?, ?)
+                   ON CONFLICT DO NOTHING""",
+                (pid, window[1], now, json.dumps(detection), json.dumps(update)),
+            )
+            if not existed:
+                c.execute(
+                    "INSERT INTO decisions (proposal_id, action, who, at, note) "
+                    "VALUES (?, 'filed', 'monitor', ?, ?)",
+                    (pid, now, f"flagged {key} against model version {base_version}"),
+                )
+        return self.proposal(pid), not existed
+
+    def proposal(self, pid: str) -> Proposal:
+        row = self.conn.execute("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
+        if row is None:
+            raise StoreError(f"no proposal {pid!r} in {self.path}")
+        return proposal_from_row(row)
+
+    def proposals(self, *, plant: str | None = None, all_states: bool = False) -> list[Proposal]:
+        """Pending proposals (or every proposal with ``all_states``), newest first."""
+        sql = "SELECT * FROM proposals WHERE 1=1"
+        args: list[Any] = []
+        if plant is not None:
+            sql += " AND plant = ?"
+            args.append(plant)
+        if not all_states:
+            sql += " AND state = 'pending'"
+        sql += " ORDER BY created_at DESC, id"
+        return [proposal_from_row(r) for r in self.conn.execute(sql, args)]
+
+    def evidence(self, pid: str) -> list[dict[str, Any]]:
+        rows = self.conn.execute(
+            "SELECT * FROM evidence WHERE proposal_id = ? ORDER BY window_to_seq", (pid,)
+        )
+        return [
+            {
+                "window_to_seq": r["window_to_seq"],
+                "created_at": r["created_at"],
+                "detection": json.loads(r["detection"]),
+                "update": json.loads(r["update_result"]),
+            }
+            for r in rows
+        ]
+
+    def decisions(self, pid: str | None = None) -> list[dict[str, Any]]:
+        """The audit trail (one proposal's, or all), oldest first."""
+        sql = "SELECT * FROM decisions"
+        args: tuple[Any, ...] = ()
+        if pid is not None:
+            sql += " WHERE proposal_id = ?"
+            args = (pid,)
+        rows = self.conn.execute(sql + " ORDER BY id", args)
+        return [
+            {k: r[k] for k in ("id", "proposal_id", "action", "who", "at", "note")} for r in rows
+        ]
+
+    def transition(
+        self,
+        pid: str,
+        *,
+        to: str,
+        who: str,
+        note: str = "",
+        allowed_from: Sequence[str] = ("pending",),
+        action: str | None = None,
+        applied_version: int | None = None,
+    ) -> Proposal:
+        """Move a proposal to state ``to`` if it is in one of ``allowed_from``.
+
+        The guarded update and the decision row are one transaction; a refused
+        transition raises :class:`StoreError` saying what state the proposal is in.
+        """
+        if to not in PROPOSAL_STATES:
+            raise ValueError(f"unknown proposal state {to!r}")
+        marks = ",".join("?" for _ in allowed_from)
+        with self.transaction() as c:
+            cur = c.execute(
+                f"UPDATE proposals SET state = ?, updated_at = ?, "
+                f"applied_version = COALESCE(?, applied_version) "
+                f"WHERE id = ? AND state IN ({marks})",
+                (to, time.time(), applied_version, pid, *allowed_from),
+            )
+            if cur.rowcount != 1:
+                row = c.execute("SELECT state FROM proposals WHERE id = ?", (pid,)).fetchone()
+                if row is None:
+                    raise StoreError(f"no proposal {pid!r} in {self.path}")
+                raise StoreError(
+                    f"proposal {pid} is {row['state']}, not {' or '.join(allowed_from)}: "
+                    f"cannot {action or to} it"
+                )
+            c.execute(
+                "INSERT INTO decisions (proposal_id, action, who, at, note) VALUES (?,?,?,?,?)",
+                (pid, action or to, who, time.time(), note),
+            )
+        return self.proposal(pid)
+
+    # -- model versions ------------------------------------------------------------
+
+    def record_model(
+        self,
+        plant: str,
+        version: int,
+        active_from_seq: int,
+        model: dict[str, Any],
+        proposal: str | None = None,
+    ) -> bool:
+        """Record a controller model version (once); mark older pending proposals stale.
+
+        A version published with a proposal id marks that proposal applied. Returns
+        whether the version was new.
+        """
+        now = time.time()
+        with self.transaction() as c:
+            cur = c.execute(
+                "INSERT INTO model_versions (plant, version, active_from_seq, proposal_id, "
+                "model, seen_at) VALUES (?,?,?,?,?,?) ON CONFLICT DO NOTHING",
+                (plant, version, active_from_seq, proposal, json.dumps(model), now),
+            )
+            new = cur.rowcount == 1
+            if proposal is not None:
+                cur = c.execute(
+                    "UPDATE proposals SET state = 'applied', applied_version = ?, updated_at = ? "
+                    "WHERE id = ? AND state IN ('approved', 'pending')",
+                    (version, now, proposal),
+                )
+                if cur.rowcount == 1:
+                    c.execute(
+                        "INSERT INTO decisions (proposal_id, action, who, at, note) "
+                        "VALUES (?, 'applied', 'controller', ?, ?)",
+                        (proposal, now, f"controller model version {version}"),
+                    )
+            stale = c.execute(
+                "SELECT id FROM proposals WHERE plant = ? AND state = 'pending' "
+                "AND base_version < ?",
+                (plant, version),
+            ).fetchall()
+            for row in stale:
+                c.execute("UPDATE proposals SET state = 'stale' WHERE id = ?", (row["id"],))
+                c.execute(
+                    "INSERT INTO decisions (proposal_id, action, who, at, note) "
+                    "VALUES (?, 'stale', 'monitor', ?, ?)",
+                    (row["id"], now, f"controller model is now version {version}"),
+                )
+        return new
+
+    def current_version(self, plant: str) -> int | None:
+        row = self.conn.execute(
+            "SELECT MAX(version) AS v FROM model_versions WHERE plant = ?", (plant,)
+        ).fetchone()
+        return None if row["v"] is None else int(row["v"])
+
+    def model_versions(self, plant: str) -> list[dict[str, Any]]:
+        rows = self.conn.execute(
+            "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
+            "WHERE plant = ? ORDER BY version",
+            (plant,),
+        )
+        return [dict(r) for r in rows]
+
+    # -- verdicts and resume position ------------------------------------------------
+
+    def record_verdict(self, plant: str, verdict: dict[str, Any]) -> bool:
+        """Keep a published verdict (once per window); returns whether it was new."""
+        with self.transaction() as c:
+            cur = c.execute(
+                "INSERT INTO verdicts (plant, model_version, window_to_seq, window_from_seq, "
+                "t_h, status, flagged, body, created_at) VALUES (?,?,?,?,?,?,?,?,?) "
+                "ON CONFLICT DO NOTHING",
+                (
+                    plant,
+                    int(verdict["model_version"]),
+                    int(verdict["window"]["to_seq"]),
+                    int(verdict["window"]["from_seq"]),
+                    float(verdict["t_h"]),
+                    str(verdict["status"]),
+                    ",".join(verdict.get("flagged", [])),
+                    json.dumps(verdict),
+                    time.time(),
+                ),
+            )
+            return cur.rowcount == 1
+
+    def verdicts(self, plant: str) -> list[dict[str, Any]]:
+        rows = self.conn.execute(
+            "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",
+            (plant,),
+        )
+        return [json.loads(r["body"]) for r in rows]
+
+    def save_resume(self, plant: str, last_seq: int, last_analysed_seq: int) -> None:
+        with self.transaction() as c:
+            c.execute(
+                "INSERT INTO resume (plant, last_seq, last_analysed_seq, updated_at) "
+                "VALUES (?,?,?,?) ON CONFLICT (plant) DO UPDATE SET last_seq = excluded.last_seq,"
+                " last_analysed_seq = excluded.last_analysed_seq, updated_at = excluded.updated_at",
+                (plant, last_seq, last_analysed_seq, time.time()),
+            )
+
+    def resume(self, plant: str) -> dict[str, int] | None:
+        row = self.conn.execute(
+            "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ?", (plant,)
+        ).fetchone()
+        return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}
