@@ -42,7 +42,7 @@ SCRIPT = textwrap.dedent(
         while time.monotonic() < end:
             signal.fftconvolve(a, b, axes=0)
 
-    daemon.worker.submit(busy)
+    daemon.sealing.worker.submit(busy)
     started.wait(10)
     daemon.close()
     store.close()

@@ -51,7 +51,7 @@ def daemon(tmp_path: Path, config: Any) -> Iterator[Daemon]:
 
 
 def served(d: Daemon, plant_id: str) -> Any:
-    plant = d._plant(plant_id)
+    plant = d.registry.get(plant_id)
     assert plant is not None
     plant.build(model_message_from_matrix(paper_model(), OP, plant=plant_id), None, 0)
     plant.replay_pending()
@@ -66,8 +66,8 @@ def rows(n: int) -> np.ndarray:
 def test_a_stalled_loop_skips_ahead_restarts_the_warm_up_and_stays_up(daemon: Daemon) -> None:
     plant = served(daemon, "mill")
     decisions: list[Any] = []
-    decided = daemon._decided
-    daemon._decided = lambda p, dec, w: (decisions.append(dec), decided(p, dec, w))  # type: ignore[method-assign]
+    decided = daemon.sealing.decided
+    daemon.sealing.decided = lambda p, dec, w: (decisions.append(dec), decided(p, dec, w))  # type: ignore[method-assign]
     cap = plant.streams.capacity
     data = rows(4 * cap)
     plant.streams.write_rows(0, data[: 3 * cap])  # the loop did not run meanwhile

@@ -114,7 +114,7 @@ def test_stale_proposal_cannot_be_approved(tmp_path: Path) -> None:
 def test_approved_message_has_nine_elements_and_predicted_effect(
     tmp_path: Path, config: Any
 ) -> None:
-    from monitor.runtime.daemon import approved_message
+    from monitor.gate.approval import approved_message
 
     with Store(tmp_path) as store:
         p = file_finding(store, elements={"g21": {**G21["g21"], "k": 7.15e-4 * 1.5}})

@@ -137,7 +137,7 @@ def _ingest(
         if review is not None:
             review.attach(daemon)
         if rate > 0:  # paced: every value's latency; flat out: the daemon as deployed
-            daemon.timestamp_every = 1
+            daemon.ingest.timestamp_every = 1
         daemon.start()
         pub = subprocess.Popen(
             [sys.executable, "-c", PUBLISHER, endpoint, str(samples), str(rate)],

@@ -47,6 +47,7 @@ import zenoh
 from monitor.config import Config
 from monitor.demo.children import Child, ChildError, free_endpoint
 from monitor.runtime.daemon import Daemon
+from monitor.runtime.ingest import Ingest
 from monitor.store.database import Store
 from monitor.wire.transport import ZenohSettings, open_session
 from sim.model_messages import model_message_from_matrix
@@ -64,21 +65,20 @@ REAL_T_S = 10.0
 ANALYSIS_PERIOD_S = 600.0
 
 
-class _Measured(Daemon):
-    """The daemon with its ingest callback timed (counts, first/last, latencies)."""
+class _TimedIngest(Ingest):
+    """The daemon's ingest with its per-sample callback timed (counts, first/last, latencies)."""
 
-    def __init__(self, *args: Any, latency_every: int = 0, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, *args: Any, latency_every: int = 0) -> None:
+        super().__init__(*args)
         self.count = 0
         self.first = self.last = 0.0
         self.target = math.inf
         self.reached = threading.Event()
         self.latency_every = latency_every
         self.latencies: list[float] = []
-        self.analysis_s: list[float] = []
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        super()._on_sample(sample)
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        super().on_sample(sample)
         now = time.perf_counter()
         self.count += 1
         if self.count == 1:
@@ -91,9 +91,33 @@ class _Measured(Daemon):
         if self.count >= self.target:
             self.reached.set()
 
-    def _finished(self, task: Any, detection: Any, update: Any) -> None:
-        super()._finished(task, detection, update)
-        self.analysis_s.append(detection.seconds + (update.seconds if update else 0.0))
+
+class _AnalysisTimes:
+    """A sink keeping each verdict's analysis time (detection and update, s)."""
+
+    def __init__(self) -> None:
+        self.seconds: list[float] = []
+
+    def samples(self, *args: Any) -> None:
+        return None
+
+    def analysis(self, plant: str, verdict: dict[str, Any]) -> None:
+        self.seconds.append(verdict["analysis_s"])
+
+    def event(self, plant: str, event: dict[str, Any]) -> None:
+        return None
+
+
+class _Measured(Daemon):
+    """The daemon with its ingest timed (:attr:`timed`) and its analysis times kept."""
+
+    def __init__(self, *args: Any, latency_every: int = 0, **kwargs: Any) -> None:
+        times = _AnalysisTimes()
+        super().__init__(*args, sinks=[times], **kwargs)
+        self.analysis_s = times.seconds
+        self.ingest = self.timed = _TimedIngest(
+            self.prefix, self.registry, self.events, self.faults, latency_every=latency_every
+        )
 
 
 def _rss_mb() -> float:
@@ -165,15 +189,17 @@ def _ingest(
     ):
         done = pub.wait(lambda i: i.get("event") == "done", timeout, "the end of the blast")
         expected = int(done["published"])
-        daemon.target = expected
-        if not daemon.reached.wait(timeout):
-            raise ChildError(f"bench: the daemon ingested {daemon.count} of {expected} values")
+        daemon.timed.target = expected
+        if not daemon.timed.reached.wait(timeout):
+            raise ChildError(
+                f"bench: the daemon ingested {daemon.timed.count} of {expected} values"
+            )
         accepted = sum(p.streams.accepted for p in daemon.plants.values() if p.streams is not None)
         dropped: dict[str, int] = {}
         for p in daemon.plants.values():
             for reason, k in p.health()["dropped"].items():
                 dropped[reason] = dropped.get(reason, 0) + k
-        rate = (daemon.count - 1) / max(daemon.last - daemon.first, 1e-9)
+        rate = (daemon.timed.count - 1) / max(daemon.timed.last - daemon.timed.first, 1e-9)
         return {
             "values": expected,
             "rate": rate,
@@ -193,8 +219,8 @@ def _paced(config: Config, plants: int, speed: float, wall_s: float, timeout: fl
     ) as (daemon, pub):
         start_analyses = len(daemon.analysis_s)
         pub.wait(lambda i: i.get("event") == "done", wall_s + timeout, "the end of the run")
-        backlog = len(daemon.running)
-        lat = np.asarray(daemon.latencies) * 1e3
+        backlog = len(daemon.sealing.running)
+        lat = np.asarray(daemon.timed.latencies) * 1e3
         return {
             "plants": plants,
             "speed": speed,

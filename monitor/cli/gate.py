@@ -120,7 +120,7 @@ def _cmd_approve(args: argparse.Namespace) -> int:
     import zenoh
 
     from monitor.gate import approval as gate
-    from monitor.runtime.daemon import approved_message
+    from monitor.gate.approval import approved_message
     from monitor.store.database import Store, StoreError
     from monitor.wire.payload import encode_approved
     from monitor.wire.transport import keys, open_session

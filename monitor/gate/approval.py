@@ -23,12 +23,14 @@ from typing import Any
 import numpy as np
 
 from monitor.store.database import Proposal, Store, StoreError
+from monitor.wire.payload import ApprovedModel, ElementParams
 from sim.model import ELEMENT_NAMES, Element, ModelMatrix
 from sim.operating_point import OperatingPoint
 
 __all__ = [
     "approve",
     "approved_elements",
+    "approved_message",
     "approver_identity",
     "operating_point_from",
     "predicted_effect",
@@ -141,3 +143,16 @@ def predicted_effect(proposal: Proposal, controller_settings: Any) -> dict[str, 
             "redesigned with the proposed model"
         ),
     }
+
+
+def approved_message(proposal: Proposal, who: str, note: str) -> ApprovedModel:
+    """The ApprovedModel the controller receives for ``proposal`` (all nine elements)."""
+    return ApprovedModel(
+        schema=1,
+        plant=proposal.plant,
+        proposal_id=proposal.id,
+        approver=who,
+        base_version=proposal.base_version,
+        elements={n: ElementParams(**p) for n, p in approved_elements(proposal).items()},
+        note=note,
+    )

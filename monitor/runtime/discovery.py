@@ -9,13 +9,18 @@ late or restarts makes the decisions one that watched from the start made.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from typing import TYPE_CHECKING, Any
+from concurrent.futures import Future
+from typing import Any
 
 import numpy as np
 import zenoh
 
 from monitor.runtime.plant import LivePlant
+from monitor.runtime.registry import PlantRegistry
+from monitor.runtime.sealing import Sealing
+from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Pool
 from monitor.store.database import Store
 from monitor.wire.payload import (
@@ -33,24 +38,90 @@ BACKFILL_CHUNK = 720
 
 
 class Discovery:
-    """The :class:`~monitor.runtime.daemon.Daemon`'s discovery and backfill (a mixin)."""
+    """Takes up plants: queries in a small pool, the plant built on the main loop.
 
-    if TYPE_CHECKING:
-        session: zenoh.Session
-        prefix: str
-        store: Store
-        discovery: Pool
-        found: list[tuple[str, Any, bool]]
-        tokens: dict[str, Any]
+    Parameters
+    ----------
+    session : the daemon's Zenoh session (queries, the monitor's liveliness tokens).
+    prefix : first chunk of every key.
+    store : where resume positions are read and reset.
+    report : the sinks and the bus.
+    sealing : seals the backfilled rows and records the plant's first model.
 
-        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
-        def _advance(self, plant: LivePlant) -> None: ...
-        def _record_model(self, plant: LivePlant, m: ModelMessage) -> None: ...
+    Attributes
+    ----------
+    pool : the discovery threads.
+    tokens : the monitor's liveliness token per plant taken up.
+    """
 
-    def _discover(self, plant: LivePlant, *, refresh: bool) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        store: Store,
+        report: Reporter,
+        sealing: Sealing,
+    ) -> None:
+        self.session = session
+        self.prefix = prefix
+        self.store = store
+        self.report = report
+        self.sealing = sealing
+        self.pool = Pool(2, "mpm-discovery")
+        self.found: list[tuple[str, Future[Any], bool]] = []
+        self.tokens: dict[str, Any] = {}
+
+    def discover(self, plant: LivePlant, *, refresh: bool) -> None:
+        """Ask for the plant's model and history (``refresh``: its publisher came back)."""
         plant.discovering = True
-        fut = self.discovery.submit(self._fetch, plant.id)
+        fut = self.pool.submit(self._fetch, plant.id)
         self.found.append((plant.id, fut, refresh))
+
+    def collect(self, registry: PlantRegistry) -> None:
+        """Build (or refresh) the plants whose queries came back; retry failed ones later."""
+        still = []
+        for plant_id, fut, refresh in self.found:
+            if not fut.done():
+                still.append((plant_id, fut, refresh))
+                continue
+            plant = registry.plants.get(plant_id)
+            if plant is None:  # released to another monitor meanwhile
+                continue
+            plant.discovering = False
+            try:
+                model, history = fut.result()
+            except Exception as err:  # a failed query: try again later
+                plant.next_discovery = time.monotonic() + 1.0
+                self.report.event(plant_id, {"event": "discovery_failed", "error": str(err)})
+                continue
+            try:
+                if refresh and plant.ready:
+                    self._refresh(plant, history)
+                else:
+                    self._apply_discovery(plant, model, history)
+            except Exception as err:  # start the plant over: discovery again, later
+                plant.fault("discovery", err)
+                plant.unbuild()
+                plant.next_discovery = time.monotonic() + 1.0
+                self.report.event(plant_id, {"event": "plant_fault", "stage": "discovery"})
+        self.found = still
+
+    def release(self, plant_id: str) -> None:
+        """Withdraw the monitor's liveliness token of a plant handed over."""
+        token = self.tokens.pop(plant_id, None)
+        if token is not None:
+            with contextlib.suppress(zenoh.ZError):
+                token.undeclare()
+
+    def close(self) -> None:
+        """Stop the discovery threads once idle and withdraw every token."""
+        self.pool.shutdown()
+        for plant_id in list(self.tokens):
+            self.release(plant_id)
+
+    def join(self, deadline: float) -> bool:
+        """Wait until ``deadline`` (``time.monotonic()``) for the discovery threads."""
+        return self.pool.join(deadline)
 
     def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
         k = keys(self.prefix, plant_id)
@@ -97,10 +168,10 @@ class Discovery:
         with plant.lock:
             plant.incoming_models.extend(later)
         for m in initial[-1:]:
-            self._record_model(plant, m)
+            self.sealing.record_model(plant, m)
         resume = self.store.resume(plant.id)
         plant.resume_analysed = resume["last_analysed_seq"] if resume else -1
-        self._emit(
+        self.report.event(
             plant.id,
             {
                 "event": "plant",
@@ -124,7 +195,7 @@ class Discovery:
         for a in range(0, rows.shape[0], BACKFILL_CHUNK):
             with plant.lock:
                 plant.streams.write_rows(history.seq_from + a, rows[a : a + BACKFILL_CHUNK])
-            self._advance(plant)
+            self.sealing.advance(plant)
 
     def _refresh(self, plant: LivePlant, history: HistoryReply | None) -> None:
         """The publisher came back: fill what was missed, or start over on a new run.
@@ -149,7 +220,7 @@ class Discovery:
             full = ~np.isnan(held).any(axis=1)  # rows with a gap say nothing either way
             same = bool(full.any()) and bool(np.array_equal(held[full], theirs[full]))
         if not same and streams.sealed >= 0:
-            self._emit(plant.id, {"event": "publisher_restarted", "seq_to": history.seq_to})
+            self.report.event(plant.id, {"event": "publisher_restarted", "seq_to": history.seq_to})
             with plant.lock:
                 plant.streams = None
                 plant.pending.clear()

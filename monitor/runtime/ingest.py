@@ -1,6 +1,6 @@
 """What the daemon does on Zenoh's and its ingest thread: route samples to plants.
 
-The ingest thread (:meth:`Ingest._drain`) takes the samples from the subscriber's
+The ingest thread (:meth:`Ingest.drain`) takes the samples from the subscriber's
 FIFO; it and the Zenoh callback threads only decode samples and write them into a
 plant's ring (under the plant's lock), or hand a model message, controller event,
 liveliness change or health query to the main loop's queue. Nothing here calls Zenoh
@@ -9,55 +9,112 @@ liveliness change or health query to the main loop's queue. Nothing here calls Z
 
 from __future__ import annotations
 
-import json
 import queue
 import threading
-from typing import TYPE_CHECKING, Any
+import time
+from typing import Any
 
 import zenoh
 
-from monitor.config import MonitorSettings
-from monitor.runtime.membership import Membership
+from monitor.runtime.health import Faults
 from monitor.runtime.plant import LivePlant
+from monitor.runtime.registry import PlantRegistry
 from monitor.wire.payload import PayloadError, decode_event, decode_model
-from monitor.wire.transport import keys
 
 __all__ = ["Ingest"]
 
-MAX_PLANTS = 10_000
 IGNORED = ("monitor", "alive", "history")
 MAX_ROUTES = 100_000
+FIFO_DEPTH = 1024  # samples; a full FIFO blocks Zenoh (reliable, blocking: no loss)
 
 
 class Ingest:
-    """The :class:`~monitor.runtime.daemon.Daemon`'s sample routing and callbacks (a mixin)."""
+    """Routes every put under ``<prefix>/<plants>/**`` to its plant or to the main loop.
 
-    if TYPE_CHECKING:
-        prefix: str
-        membership: Membership | None
-        unserved: set[str]
-        settings: MonitorSettings
-        plants: dict[str, LivePlant]
-        plants_lock: threading.Lock
-        events: queue.Queue[tuple[Any, ...]]
-        unknown_plant_drops: int
-        timestamp_every: int
-        faults: int
-        ingest_faults: int
-        _routes: dict[str, tuple[LivePlant, str, str]]
-        _n: int
-        _draining: bool
-        _samples_sub: Any
+    Parameters
+    ----------
+    prefix : first chunk of every key.
+    registry : the served plants (a plant is added on its first key).
+    events : the main loop's queue (model messages, controller events, liveliness,
+        health queries).
+    faults : where an error in one sample's handling is counted (``faults.ingest``).
 
-    def _drain(self) -> None:
+    Attributes
+    ----------
+    fifo : samples through a FIFO drained by :meth:`drain` (else a Zenoh callback).
+    timestamp_every : the Zenoh timestamp of every n-th sample is read (lag).
+    unknown_plant_drops : samples of a served plant id that could not be added.
+    """
+
+    def __init__(
+        self,
+        prefix: str,
+        registry: PlantRegistry,
+        events: queue.Queue[tuple[Any, ...]],
+        faults: Faults,
+    ) -> None:
+        self.prefix = prefix
+        self.registry = registry
+        self.events = events
+        self.faults = faults
+        self.fifo = True
+        self.timestamp_every = 32
+        self.unknown_plant_drops = 0
+        # key -> (plant, "kind/name", name) of the signals seen: the per-sample callback
+        # skips parsing the key (cleared when plants are released to another monitor)
+        self._routes: dict[str, tuple[LivePlant, str, str]] = {}
+        self._n = 0
+        self._draining = True
+        self._samples_sub: Any = None
+        self._drainer: threading.Thread | None = None
+
+    def start(self, session: zenoh.Session, plants: str) -> list[Any]:
+        """Declare the samples subscriber (and its thread), the controllers' liveliness
+        subscriber and the health queryable for ``plants``; what to undeclare at close."""
+        p = self.prefix
+        if self.fifo:
+            self._samples_sub = session.declare_subscriber(
+                f"{p}/{plants}/**", zenoh.handlers.FifoChannel(FIFO_DEPTH)
+            )
+            self._drainer = threading.Thread(target=self.drain, name="mpm-ingest", daemon=True)
+            self._drainer.start()
+            first: list[Any] = []
+        else:
+            first = [session.declare_subscriber(f"{p}/{plants}/**", self.on_sample)]
+        return [
+            *first,
+            session.liveliness().declare_subscriber(
+                f"{p}/{plants}/alive/controller", self.on_alive, history=True
+            ),
+            session.declare_queryable(f"{p}/{plants}/monitor/health", self.on_health),
+        ]
+
+    def stop(self) -> None:
+        """From now on discard samples; the FIFO subscriber goes with the session
+        (undeclaring it while the thread waits in ``recv`` is refused)."""
+        self._draining = False
+
+    def join(self, deadline: float) -> bool:
+        """Wait until ``deadline`` (``time.monotonic()``) for the ingest thread (it ends
+        when the session closes its channel); whether it did."""
+        if self._drainer is None:
+            return True
+        self._drainer.join(max(deadline - time.monotonic(), 0.0))
+        return not self._drainer.is_alive()
+
+    def forget_routes(self) -> None:
+        """Forget the routed keys (after plants were released to another monitor)."""
+        self._routes.clear()
+
+    def drain(self) -> None:
         """The ingest thread: take samples from the subscriber's FIFO, write them.
 
         Measured faster than a Python callback per put (``mpm bench``; the README has
         the figures). It blocks in ``recv`` (the GIL released) and ends when the session
-        closes the channel; after :meth:`Daemon.close` it only discards. An error in one
-        sample's handling is counted (``ingest_faults``); the thread goes on.
+        closes the channel; after :meth:`stop` it only discards. An error in one
+        sample's handling is counted (``faults.ingest``); the thread goes on.
         """
-        sub, on = self._samples_sub, self._on_sample
+        sub, on = self._samples_sub, self.on_sample
         while True:
             try:
                 sample = sub.recv()
@@ -68,26 +125,9 @@ class Ingest:
             try:
                 on(sample)
             except Exception:
-                self.ingest_faults += 1
+                self.faults.ingest += 1
 
-    def _serves(self, plant_id: str) -> bool:
-        return self.membership is None or self.membership.owns(plant_id)
-
-    def _plant(self, plant_id: str) -> LivePlant | None:
-        p = self.plants.get(plant_id)
-        if p is None:
-            if not self._serves(plant_id):
-                self.unserved.add(plant_id)
-                return None
-            with self.plants_lock:
-                p = self.plants.get(plant_id)
-                if p is None:
-                    if len(self.plants) >= MAX_PLANTS:
-                        return None
-                    p = self.plants[plant_id] = LivePlant(plant_id, self.settings)
-        return p
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         route = self._routes.get(key)
         if route is None:
@@ -105,9 +145,9 @@ class Ingest:
         parts = key[len(self.prefix) + 1 :].split("/")
         if len(parts) < 2 or parts[1] in IGNORED:
             return
-        plant = self._plant(parts[0])
+        plant = self.registry.get(parts[0])
         if plant is None:
-            if self._serves(parts[0]):
+            if self.registry.serves(parts[0]):
                 self.unknown_plant_drops += 1
             return
         kind = parts[1:]
@@ -115,7 +155,7 @@ class Ingest:
             if len(self._routes) >= MAX_ROUTES:  # many distinct (hostile) keys: start over
                 self._routes.clear()
             self._routes[key] = (plant, f"{kind[0]}/{kind[1]}", kind[1])
-            self._on_sample(sample)
+            self.on_sample(sample)
         elif kind == ["model"]:
             try:
                 plant.add_model(decode_model(sample.payload.to_bytes()))
@@ -134,23 +174,9 @@ class Ingest:
             with plant.lock:
                 plant.early_drops["unknown_key"] += 1
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:
+    def on_alive(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr)[len(self.prefix) + 1 :].split("/")
         self.events.put(("alive", parts[0], sample.kind == zenoh.SampleKind.PUT))
 
-    def _on_health(self, query: zenoh.Query) -> None:
+    def on_health(self, query: zenoh.Query) -> None:
         self.events.put(("health", "", query))  # answered by the main loop
-
-    def _health(self, plant: LivePlant) -> dict[str, Any]:
-        """The plant's health, with the errors the daemon caught outside any plant."""
-        return {
-            **plant.health(),
-            "monitor_faults": {"loop": self.faults, "ingest": self.ingest_faults},
-        }
-
-    def _answer_health(self, query: zenoh.Query) -> None:
-        with query:  # finalised here, after the replies
-            for plant in list(self.plants.values()):
-                k = keys(self.prefix, plant.id).health
-                if zenoh.KeyExpr(k).intersects(query.key_expr):
-                    query.reply(k, json.dumps(self._health(plant)).encode())

@@ -9,7 +9,7 @@ files a proposal, or refreshes the pending one for the same flagged set; with
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import zenoh
 
@@ -17,35 +17,55 @@ from monitor.analysis import DetectionOutcome, UpdateOutcome
 from monitor.gate import approval as gate
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.scheduler import gate_verdicts
-from monitor.runtime.sinks import Sink
+from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
 from monitor.store.database import Proposal, Store, StoreError
-from monitor.wire.payload import ApprovedModel, ElementParams, encode_approved
+from monitor.wire.payload import encode_approved
 from monitor.wire.transport import keys
 from sim.model_messages import message_operating_point
 
-__all__ = ["Results", "approved_message", "put_approved"]
+__all__ = ["Results", "put_approved"]
 
 
 class Results:
-    """The :class:`~monitor.runtime.daemon.Daemon`'s handling of results (a mixin)."""
+    """Turns finished analyses into verdicts and proposals: stored, published, reported.
 
-    if TYPE_CHECKING:
-        session: zenoh.Session
-        prefix: str
-        store: Store
-        plants: dict[str, LivePlant]
-        sinks: list[Sink]
-        auto_approve: bool
-        auto_approved: bool
-        approver: str
+    Parameters
+    ----------
+    session : the daemon's Zenoh session (verdicts, proposals, approvals).
+    prefix : first chunk of every key.
+    store : where verdicts, proposals and resume positions are written.
+    report : the sinks and the bus.
+    approver : who the daemon approves as with ``auto_approve``.
+    auto_approve : approve the first proposal (the demo).
+    """
 
-        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
-
-    def _finished(
-        self, task: Task, detection: DetectionOutcome, update: UpdateOutcome | None
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        store: Store,
+        report: Reporter,
+        *,
+        approver: str,
+        auto_approve: bool = False,
     ) -> None:
-        plant = self.plants[task.plant]
+        self.session = session
+        self.prefix = prefix
+        self.store = store
+        self.report = report
+        self.approver = approver
+        self.auto_approve = auto_approve
+        self.auto_approved = False
+
+    def finished(
+        self,
+        plant: LivePlant,
+        task: Task,
+        detection: DetectionOutcome,
+        update: UpdateOutcome | None,
+    ) -> None:
+        """Store, publish and report the verdict of ``task``; file its proposal if any."""
         d = task.decision
         T = task.model.sample_time_h
         verdict: dict[str, Any] = {
@@ -82,11 +102,7 @@ class Results:
         assert plant.streams is not None
         self.store.save_resume(plant.id, plant.streams.sealed, plant.resume_analysed)
         self.session.put(keys(self.prefix, plant.id).verdict, json.dumps(verdict).encode())
-        for sink in self.sinks:
-            sink.analysis(plant.id, verdict)
-            detail = getattr(sink, "analysis_detail", None)  # the Rerun sink's richer view
-            if detail is not None:
-                detail(plant.id, verdict, task.window, detection, update)
+        self.report.analysis(plant.id, verdict, task.window, detection, update)
         if proposal is not None and self.auto_approve and not self.auto_approved:
             self._auto_approve(plant, proposal)
 
@@ -118,7 +134,7 @@ class Results:
             update=update.as_dict(),
         )
         body = {"event": "proposal", "created": created, **proposal.as_dict()}
-        self._emit(plant.id, body, keys(self.prefix, plant.id).proposal)
+        self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
         return proposal
 
     def _auto_approve(self, plant: LivePlant, proposal: Proposal) -> None:
@@ -131,33 +147,21 @@ class Results:
                 publish=self.publish_approved,
             )
         except StoreError as err:
-            self._emit(plant.id, {"event": "auto_approve_refused", "reason": str(err)})
+            self.report.event(plant.id, {"event": "auto_approve_refused", "reason": str(err)})
             return
         self.auto_approved = True
-        self._emit(plant.id, {"event": "approved", "proposal_id": proposal.id, "auto": True})
+        self.report.event(plant.id, {"event": "approved", "proposal_id": proposal.id, "auto": True})
 
     def publish_approved(self, proposal: Proposal, who: str, note: str) -> None:
         """Put the ApprovedModel of ``proposal`` on ``<prefix>/<plant>/model/approved``."""
         put_approved(self.session, self.prefix, proposal, who, note)
 
 
-def approved_message(proposal: Proposal, who: str, note: str) -> ApprovedModel:
-    """The ApprovedModel the controller receives for ``proposal`` (all nine elements)."""
-    return ApprovedModel(
-        schema=1,
-        plant=proposal.plant,
-        proposal_id=proposal.id,
-        approver=who,
-        base_version=proposal.base_version,
-        elements={n: ElementParams(**p) for n, p in gate.approved_elements(proposal).items()},
-        note=note,
-    )
-
-
 def put_approved(
     session: zenoh.Session, prefix: str, proposal: Proposal, who: str, note: str
 ) -> None:
+    """Put the ApprovedModel of ``proposal`` on ``<prefix>/<plant>/model/approved``."""
     session.put(
         keys(prefix, proposal.plant).approved,
-        encode_approved(approved_message(proposal, who, note)),
+        encode_approved(gate.approved_message(proposal, who, note)),
     )

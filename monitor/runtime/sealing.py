@@ -1,19 +1,21 @@
 """How the daemon moves a plant on: sealed rows to the sinks and the schedule, model
 versions followed at the sample they take effect, analyses handed to the worker.
 
-The main loop calls :meth:`Sealing._advance` for every ready plant on every pass; an
-analysis the store says was already run (a restarted daemon) is not run again.
+The main loop calls :meth:`Sealing.advance` for every ready plant on every pass and
+takes the analyses back from :meth:`Sealing.finished`; an analysis the store says was
+already run (a restarted daemon) is not run again.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from concurrent.futures import Future
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from monitor.analysis import Analysis
 from monitor.runtime.plant import LivePlant, in_force
 from monitor.runtime.scheduler import Decision
-from monitor.runtime.sinks import Sink
+from monitor.runtime.sinks import Reporter
 from monitor.runtime.streams import RingOverrun
 from monitor.runtime.workers import Pool, Ring, Task, analyse
 from monitor.store.database import Store
@@ -26,24 +28,36 @@ __all__ = ["Sealing"]
 
 
 class Sealing:
-    """The :class:`~monitor.runtime.daemon.Daemon`'s sealing and scheduling (a mixin)."""
+    """Seals each plant's rows, follows its model versions and schedules its analyses.
 
-    if TYPE_CHECKING:
-        prefix: str
-        store: Store
-        sinks: list[Sink]
-        analysis: Analysis
-        worker: Pool
-        running: list[tuple[Task, Future[Any]]]
+    Parameters
+    ----------
+    prefix : first chunk of every key.
+    store : where model versions are recorded.
+    report : the sinks and the bus.
+    analysis : the detector and updater run on every window worth analysing.
 
-        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
+    Attributes
+    ----------
+    worker : the analysis thread (one, BLAS capped at one thread).
+    running : the analyses handed to it, oldest first.
+    """
 
-    def _record_model(self, plant: LivePlant, m: ModelMessage) -> None:
+    def __init__(self, prefix: str, store: Store, report: Reporter, analysis: Analysis) -> None:
+        self.prefix = prefix
+        self.store = store
+        self.report = report
+        self.analysis = analysis
+        self.worker = Pool(1, "mpm-analysis")
+        self.running: list[tuple[Task, Future[Any]]] = []
+
+    def record_model(self, plant: LivePlant, m: ModelMessage) -> None:
+        """Store a model version the plant now runs and announce it (once per version)."""
         matrix = message_matrix(m)
         if self.store.record_model(
             plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id
         ):
-            self._emit(
+            self.report.event(
                 plant.id,
                 {
                     "event": "model",
@@ -54,7 +68,8 @@ class Sealing:
                 keys(self.prefix, plant.id).monitor_event,
             )
 
-    def _advance(self, plant: LivePlant) -> None:
+    def advance(self, plant: LivePlant) -> None:
+        """Seal the rows written since the last pass and feed them to the schedule."""
         assert plant.streams is not None and plant.schedule is not None
         with plant.lock:
             s0, s1 = plant.streams.seal()
@@ -69,20 +84,21 @@ class Sealing:
                     m = queue_.pop(0)
                     plant.schedule.set_model(in_force(m))
                     plant.model = m
-                    self._record_model(plant, m)
+                    self.record_model(plant, m)
                     continue
                 if s0 >= s1:
                     break
                 stop = min(s1, queue_[0].active_from_seq) if queue_ else s1
                 try:
                     rows = ring.rows(s0, stop)
-                    for sink in self.sinks:
-                        sink.samples(plant.id, s0, rows, plant.streams.signals)
+                    self.report.samples(plant.id, s0, rows, plant.streams.signals)
                     for decision, window in plant.schedule.feed(s0, rows, ring):
-                        self._decided(plant, decision, window)
+                        self.decided(plant, decision, window)
                 except RingOverrun:  # the loop fell behind the callbacks: skip ahead
                     first = plant.skip_ahead(s0, s1)
-                    self._emit(plant.id, {"event": "overrun", "from_seq": s0, "to_seq": first})
+                    self.report.event(
+                        plant.id, {"event": "overrun", "from_seq": s0, "to_seq": first}
+                    )
                     s0 = first
                     continue
                 s0 = stop
@@ -91,7 +107,8 @@ class Sealing:
                 with plant.lock:
                     plant.incoming_models[:0] = queue_
 
-    def _decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
+    def decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
+        """Hand an analysis to the worker, or report why the window is skipped."""
         if decision.analyse and window is not None:
             if decision.to_seq <= plant.resume_analysed:
                 return
@@ -101,7 +118,7 @@ class Sealing:
             return
         if decision.reason != plant.last_skip:
             plant.last_skip = decision.reason
-            self._emit(
+            self.report.event(
                 plant.id,
                 {
                     "event": "skip",
@@ -110,3 +127,16 @@ class Sealing:
                     "from_seq": decision.from_seq,
                 },
             )
+
+    def finished(self) -> Iterator[tuple[Task, Future[Any]]]:
+        """The analyses done since the last call, in the order they were handed over."""
+        while self.running and self.running[0][1].done():
+            yield self.running.pop(0)
+
+    def close(self) -> None:
+        """Stop the analysis thread once it is idle (a running analysis is abandoned)."""
+        self.worker.shutdown()
+
+    def join(self, deadline: float) -> bool:
+        """Wait until ``deadline`` (``time.monotonic()``) for the analysis thread to end."""
+        return self.worker.join(deadline)

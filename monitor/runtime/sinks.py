@@ -5,7 +5,9 @@ Zenoh callback) with the sealed sample rows of a plant, each analysis it publish
 and each event (plant discovered, publisher lost/back, skip reasons, proposals,
 approvals, model versions). :class:`JsonLinesSink` writes events and analyses as
 JSON lines (the daemon's stdout); a Rerun logger can implement the same three
-methods and be passed to :class:`~monitor.runtime.daemon.Daemon`.
+methods and be passed to :class:`~monitor.runtime.daemon.Daemon`. :class:`Reporter`
+is what the daemon's parts report through: every sink, and the bus where an event
+has a key.
 """
 
 from __future__ import annotations
@@ -14,12 +16,18 @@ import json
 import sys
 import threading
 from collections.abc import Sequence
-from typing import Any, Protocol, TextIO
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["JsonLinesSink", "Sink"]
+if TYPE_CHECKING:
+    import zenoh
+
+    from monitor.analysis import DetectionOutcome, UpdateOutcome
+    from monitor.window import Window
+
+__all__ = ["JsonLinesSink", "Reporter", "Sink"]
 
 
 class Sink(Protocol):
@@ -56,3 +64,46 @@ class JsonLinesSink:
 
     def event(self, plant: str, event: dict[str, Any]) -> None:
         self.write({"plant": plant, **event})
+
+
+class Reporter:
+    """The sinks and the bus, as the daemon's parts report to them (from the main loop).
+
+    Parameters
+    ----------
+    session : the daemon's Zenoh session (events with a key are also put there).
+    sinks : the registered sinks, called in order.
+    """
+
+    def __init__(self, session: zenoh.Session, sinks: Sequence[Sink] = ()) -> None:
+        self.session = session
+        self.sinks = list(sinks)
+
+    def event(self, plant: str, event: dict[str, Any], key: str | None = None) -> None:
+        """Hand ``event`` to every sink and, when ``key`` is given, put it on the bus."""
+        for sink in self.sinks:
+            sink.event(plant, event)
+        if key is not None:
+            self.session.put(key, json.dumps({"schema": 1, "plant": plant, **event}).encode())
+
+    def samples(
+        self, plant: str, first_seq: int, rows: NDArray[np.float64], signals: Sequence[str]
+    ) -> None:
+        """Hand sealed rows to every sink."""
+        for sink in self.sinks:
+            sink.samples(plant, first_seq, rows, signals)
+
+    def analysis(
+        self,
+        plant: str,
+        verdict: dict[str, Any],
+        window: Window,
+        detection: DetectionOutcome,
+        update: UpdateOutcome | None,
+    ) -> None:
+        """Hand a verdict to every sink, and what is behind it to those that show it."""
+        for sink in self.sinks:
+            sink.analysis(plant, verdict)
+            detail = getattr(sink, "analysis_detail", None)  # the Rerun sink's richer view
+            if detail is not None:
+                detail(plant, verdict, window, detection, update)

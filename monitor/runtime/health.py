@@ -1,0 +1,76 @@
+"""The health the daemon publishes per plant, and the faults it caught outside any plant.
+
+Health goes out once a second on ``<prefix>/<plant>/monitor/health`` and answers the
+queryable on the same key (``mpm status``); both run on the main loop.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from monitor.runtime.plant import LivePlant
+from monitor.runtime.registry import PlantRegistry
+from monitor.wire.transport import keys
+
+__all__ = ["Faults", "Health"]
+
+HEALTH_PERIOD_S = 1.0
+
+
+@dataclass
+class Faults:
+    """Errors caught outside any one plant's processing: the main loop's and ingest's."""
+
+    loop: int = 0
+    ingest: int = 0
+
+
+class Health:
+    """Publishes and answers the served plants' health.
+
+    Parameters
+    ----------
+    session : the daemon's Zenoh session.
+    prefix : first chunk of every key.
+    registry : the served plants.
+    faults : the daemon's fault counters, reported with every plant's health.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, prefix: str, registry: PlantRegistry, faults: Faults
+    ) -> None:
+        self.session = session
+        self.prefix = prefix
+        self.registry = registry
+        self.faults = faults
+        self._last = 0.0
+
+    def of(self, plant: LivePlant) -> dict[str, Any]:
+        """The plant's health, with the errors the daemon caught outside any plant."""
+        return {
+            **plant.health(),
+            "monitor_faults": {"loop": self.faults.loop, "ingest": self.faults.ingest},
+        }
+
+    def due(self, now: float) -> bool:
+        """Whether a second has passed since the last publication (``now`` monotonic, s)."""
+        if now - self._last > HEALTH_PERIOD_S:
+            self._last = now
+            return True
+        return False
+
+    def publish(self, plant: LivePlant) -> None:
+        """Put the plant's health on its health key."""
+        self.session.put(keys(self.prefix, plant.id).health, json.dumps(self.of(plant)).encode())
+
+    def answer(self, query: zenoh.Query) -> None:
+        """Reply to a health query with every served plant its key expression matches."""
+        with query:  # finalised here, after the replies
+            for plant in self.registry.served():
+                k = keys(self.prefix, plant.id).health
+                if zenoh.KeyExpr(k).intersects(query.key_expr):
+                    query.reply(k, json.dumps(self.of(plant)).encode())
