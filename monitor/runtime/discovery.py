@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
@@ -35,6 +36,8 @@ from monitor.wire.transport import keys
 __all__ = ["Discovery"]
 
 BACKFILL_CHUNK = 720
+
+_T = TypeVar("_T")
 
 
 class Discovery:
@@ -125,21 +128,20 @@ class Discovery:
 
     def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
         k = keys(self.prefix, plant_id)
-        model = None
-        for reply in self.session.get(k.model, timeout=2.0):
-            if reply.ok is not None:
-                try:
-                    model = decode_model(reply.ok.payload.to_bytes())
-                except PayloadError:
-                    continue
-        history = None
-        for reply in self.session.get(k.history, timeout=5.0):
-            if reply.ok is not None:
-                try:
-                    history = decode_history(reply.ok.payload.to_bytes())
-                except PayloadError:
-                    continue
+        model = self._last_reply(k.model, decode_model, 2.0)
+        history = self._last_reply(k.history, decode_history, 5.0)
         return model, history
+
+    def _last_reply(self, key: str, decode: Callable[[bytes], _T], timeout: float) -> _T | None:
+        """The last reply to a query on ``key`` that decodes (bad replies are passed over)."""
+        found = None
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    found = decode(reply.ok.payload.to_bytes())
+                except PayloadError:
+                    continue
+        return found
 
     def _apply_discovery(
         self, plant: LivePlant, model: ModelMessage | None, history: HistoryReply | None

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import msgspec
@@ -83,6 +84,7 @@ _APPROVED_DECODER = msgspec.json.Decoder(ApprovedModel)
 _EVENT_DECODER = msgspec.json.Decoder(ControllerEvent)
 _HISTORY_DECODER = msgspec.json.Decoder(HistoryReply)
 _isfinite = math.isfinite
+_M = TypeVar("_M")
 
 
 def encode_sample(seq: int, t_h: float, value: float) -> bytes:
@@ -92,28 +94,29 @@ def encode_sample(seq: int, t_h: float, value: float) -> bytes:
     return _ENCODER.encode(Sample(SCHEMA_VERSION, int(seq), float(t_h), float(value)))
 
 
+def _checked(check: Callable[[_M], None], msg: _M) -> bytes:
+    check(msg)
+    return _ENCODER.encode(msg)
+
+
 def encode_model(msg: ModelMessage) -> bytes:
     """JSON bytes of a model message (checked like :func:`decode_model` checks it)."""
-    check_model(msg)
-    return _ENCODER.encode(msg)
+    return _checked(check_model, msg)
 
 
 def encode_approved(msg: ApprovedModel) -> bytes:
     """JSON bytes of an approved model (structure checked; semantics are the controller's)."""
-    check_approved(msg)
-    return _ENCODER.encode(msg)
+    return _checked(check_approved, msg)
 
 
 def encode_event(msg: ControllerEvent) -> bytes:
     """JSON bytes of a controller event."""
-    check_event(msg)
-    return _ENCODER.encode(msg)
+    return _checked(check_event, msg)
 
 
 def encode_history(msg: HistoryReply) -> bytes:
     """JSON bytes of a history reply."""
-    check_history(msg)
-    return _ENCODER.encode(msg)
+    return _checked(check_history, msg)
 
 
 # -- decoding ------------------------------------------------------------------------------
@@ -182,6 +185,14 @@ def _decode(decoder: msgspec.json.Decoder[_T], payload: bytes, limit: int) -> _T
     return msg
 
 
+def _checked_decode(
+    decoder: msgspec.json.Decoder[_T], payload: bytes, limit: int, check: Callable[[_T], None]
+) -> _T:
+    msg = _decode(decoder, payload, limit)
+    check(msg)
+    return msg
+
+
 def decode_sample(payload: bytes, signal: str | None = None) -> Sample:
     """Decode and validate one sample.
 
@@ -232,9 +243,7 @@ def decode_sample(payload: bytes, signal: str | None = None) -> Sample:
 
 def decode_model(payload: bytes) -> ModelMessage:
     """Decode and validate a model message (all elements, finite, stable, delays >= 0)."""
-    msg = _decode(_MODEL_DECODER, payload, MAX_MESSAGE_BYTES)
-    check_model(msg)
-    return msg
+    return _checked_decode(_MODEL_DECODER, payload, MAX_MESSAGE_BYTES, check_model)
 
 
 def decode_approved(payload: bytes) -> ApprovedModel:
@@ -243,20 +252,14 @@ def decode_approved(payload: bytes) -> ApprovedModel:
     Whether the controller can use it (gain signs, poles, delays, base version) is
     decided by the controller against the model in force.
     """
-    msg = _decode(_APPROVED_DECODER, payload, MAX_MESSAGE_BYTES)
-    check_approved(msg)
-    return msg
+    return _checked_decode(_APPROVED_DECODER, payload, MAX_MESSAGE_BYTES, check_approved)
 
 
 def decode_event(payload: bytes) -> ControllerEvent:
     """Decode and validate a controller event."""
-    msg = _decode(_EVENT_DECODER, payload, MAX_MESSAGE_BYTES)
-    check_event(msg)
-    return msg
+    return _checked_decode(_EVENT_DECODER, payload, MAX_MESSAGE_BYTES, check_event)
 
 
 def decode_history(payload: bytes) -> HistoryReply:
     """Decode and validate a history reply (array lengths match the range)."""
-    msg = _decode(_HISTORY_DECODER, payload, MAX_HISTORY_BYTES)
-    check_history(msg)
-    return msg
+    return _checked_decode(_HISTORY_DECODER, payload, MAX_HISTORY_BYTES, check_history)
