@@ -9,16 +9,15 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from monitor.cli.zenoh_options import add_zenoh_arguments, settings_from_args
 from monitor.config import load_config
 from monitor.errors import ConfigError
 from monitor.wire import payload as pl
 from monitor.wire.transport import (
     ZenohSettings,
-    add_zenoh_arguments,
     keys,
     open_session,
     parse_signal_key,
-    settings_from_args,
     zenoh_config,
 )
 from tests.zenoh_helpers import free_endpoint, peer, wait_for

@@ -190,7 +190,7 @@ def _cmd_reject(args: argparse.Namespace) -> int:
 
 def add_gate_command(subparsers: Any) -> None:
     """``mpm proposals``, ``mpm show``, ``mpm approve``, ``mpm reject``."""
-    from monitor.wire.transport import add_zenoh_arguments
+    from monitor.cli.zenoh_options import add_zenoh_arguments
 
     p = subparsers.add_parser("proposals", help="proposals of the monitor (pending by default)")
     p.add_argument("--plant", help="only this plant")

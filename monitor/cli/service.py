@@ -36,8 +36,8 @@ def add_state_dir(p: argparse.ArgumentParser) -> None:
 
 def zenoh_config(args: argparse.Namespace) -> Any:
     """``(config, Zenoh settings)`` from ``--config`` and the Zenoh options."""
+    from monitor.cli.zenoh_options import settings_from_args
     from monitor.config import load_config
-    from monitor.wire.transport import settings_from_args
 
     config = load_config(args.config)
     return config, settings_from_args(config.zenoh, args)
@@ -170,8 +170,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def add_monitor_command(subparsers: Any) -> None:
     """``mpm monitor`` and ``mpm status``."""
+    from monitor.cli.zenoh_options import add_zenoh_arguments
     from monitor.review.options import add_review_arguments
-    from monitor.wire.transport import add_zenoh_arguments
 
     p = subparsers.add_parser("monitor", help="run the monitor daemon")
     p.add_argument("--config", help="mpm.toml overriding the bundled defaults")

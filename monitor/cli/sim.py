@@ -11,8 +11,9 @@ import argparse
 import math
 from pathlib import Path
 
+from monitor.cli.zenoh_options import add_zenoh_arguments
 from monitor.errors import ConfigError
-from monitor.wire.transport import DEFAULT_PLANT, add_zenoh_arguments
+from monitor.wire.transport import DEFAULT_PLANT
 
 __all__ = ["add_sim_command", "parse_setpoint", "parse_speed", "run_sim_command"]
 
@@ -134,8 +135,9 @@ def add_sim_command(
 
 def run_sim_command(args: argparse.Namespace) -> int:
     """Build the live loop from the scenario and configuration and publish until stopped."""
+    from monitor.cli.zenoh_options import settings_from_args
     from monitor.config import load_config
-    from monitor.wire.transport import keys, settings_from_args
+    from monitor.wire.transport import keys
     from sim.live import LiveLoop
     from sim.publisher import SimOptions, SimPublisher
     from sim.scenario import SetpointChange, load_scenario

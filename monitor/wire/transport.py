@@ -1,16 +1,15 @@
 """Zenoh configuration, sessions and the key expressions of the live service.
 
-The ``[zenoh]`` table of ``mpm.toml`` becomes a :class:`ZenohSettings`; every command
-that talks Zenoh accepts ``--connect`` / ``--listen`` (:func:`add_zenoh_arguments`).
+The ``[zenoh]`` table of ``mpm.toml`` becomes a :class:`ZenohSettings` (the command
+line's ``--connect`` / ``--listen`` are :mod:`monitor.cli.zenoh_options`).
 The default is loopback only: peer mode, no multicast scouting, no credentials. TLS
 and user/password fields are passed through to Zenoh when set.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -23,12 +22,11 @@ __all__ = [
     "DEFAULT_PREFIX",
     "Keys",
     "ZenohSettings",
-    "add_zenoh_arguments",
+    "check_endpoint",
     "keys",
     "open_session",
     "parse_signal_key",
     "parse_zenoh_table",
-    "settings_from_args",
     "zenoh_config",
 ]
 
@@ -71,11 +69,12 @@ def _endpoints(tab: TableReader, name: str) -> tuple[str, ...]:
     if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
         raise tab.error(name, "expected a list of endpoint strings such as 'tcp/127.0.0.1:7447'")
     for v in value:
-        _check_endpoint(v, lambda problem, n=name: tab.error(n, problem))
+        check_endpoint(v, lambda problem, n=name: tab.error(n, problem))
     return tuple(value)
 
 
-def _check_endpoint(endpoint: str, error: Any) -> None:
+def check_endpoint(endpoint: str, error: Any) -> None:
+    """Raise ``error(problem)`` unless ``endpoint`` reads ``PROTOCOL/ADDRESS``."""
     proto, sep, rest = endpoint.partition("/")
     if not sep or not proto or not rest:
         raise error(f"endpoint {endpoint!r} is not PROTOCOL/ADDRESS (e.g. tcp/127.0.0.1:7447)")
@@ -126,38 +125,6 @@ def parse_zenoh_table(tab: TableReader) -> ZenohSettings:
         )
     tab.done()
     return settings
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--connect`` / ``--listen`` (repeatable) overriding the ``[zenoh]`` endpoints."""
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    parser.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-
-
-def settings_from_args(settings: ZenohSettings, args: argparse.Namespace) -> ZenohSettings:
-    """``settings`` with the endpoints given on the command line (if any) replacing them."""
-    found: dict[str, tuple[str, ...]] = {}
-    for name in ("connect", "listen"):
-        values = getattr(args, name, None)
-        if values:
-            for v in values:
-                _check_endpoint(v, lambda problem, n=name: ConfigError(f"--{n}: {problem}"))
-            found[name] = tuple(values)
-    return replace(
-        settings,
-        connect=found.get("connect", settings.connect),
-        listen=found.get("listen", settings.listen),
-    )
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
