@@ -1,10 +1,12 @@
 """The monitor daemon's runtime: from samples on the bus to verdicts and proposals.
 
-``daemon`` is the lifecycle (start, loop, stop) over its parts: ``ingest`` (samples
-into each plant's rings), ``discovery`` (a plant's model and history), ``sealing``
-(rows sealed, model versions followed, analyses scheduled) and ``results`` (verdicts,
-proposals, events). Per plant: ``plant`` (what the daemon holds), ``streams`` (rings,
-alignment, payload hygiene), ``state`` (the model's element state), ``scheduler``
-(when a window is worth analysing and how its verdict is gated); ``workers`` runs the
-analyses, ``membership`` shares plants between monitors, ``sinks`` reports.
+``daemon`` is the lifecycle (start, loop, stop) over its parts, each an object with
+its own constructor: ``ingest`` (samples into each plant's rings), ``sealing`` (rows
+sealed, model versions followed, analyses scheduled on the ``workers``),
+``discovery`` (a plant's model and history, the backfill), ``results`` (verdicts,
+proposals, auto-approval) and ``health``. They share ``registry`` (the served plants;
+``membership`` when several monitors share them) and ``sinks`` (the Reporter: sinks
+and bus). Per plant: ``plant`` (what the daemon holds), ``streams`` (rings, alignment,
+payload hygiene), ``state`` (the model's element state) and ``scheduler`` (when a
+window is worth analysing and how its verdict is gated).
 """
