@@ -52,18 +52,25 @@ def test_the_guides_detector_fits_in_forty_lines() -> None:
     assert len(lines) <= MAX_DETECTOR_LINES, len(lines)
 
 
-def test_the_installed_detector_runs_in_a_study(installed: Path, tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(installed), "RERUN": "off"}
-    mpm = Path(sys.executable).parent / "mpm"
-    proc = subprocess.run(
-        [str(mpm), "study", "gain-g21", "--detector", "gainfit", "--json", "-q"],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        check=False,
-        timeout=300,
+def mpm(site: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``PYTHONPATH=site mpm ARGS`` in a real process, as the guide runs it."""
+    env = {**os.environ, "PYTHONPATH": str(site), "RERUN": "off"}
+    command = [str(Path(sys.executable).parent / "mpm"), *args]
+    return subprocess.run(
+        command, capture_output=True, text=True, env=env, cwd=cwd, check=False, timeout=300
     )
+
+
+def test_mpm_plugins_lists_the_installed_detector(installed: Path, tmp_path: Path) -> None:
+    proc = mpm(installed, tmp_path, "plugins", "--json")
+    assert proc.returncode == 0, proc.stderr
+    [row] = [p for p in json.loads(proc.stdout)["plugins"] if p["name"] == "gainfit"]
+    assert row["loaded"] and row["distribution"] == "mpm-gainfit"
+    assert row["detectors"] == ["gainfit"]
+
+
+def test_the_installed_detector_runs_in_a_study(installed: Path, tmp_path: Path) -> None:
+    proc = mpm(installed, tmp_path, "study", "gain-g21", "--detector", "gainfit", "--json", "-q")
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     validate_report(report)
