@@ -74,7 +74,7 @@ def plugin_options() -> str:
     out: list[str] = []
     for label, table, specs, build in kinds:
         for name, spec in sorted(specs.items()):
-            options = dict(getattr(build(name).wrapped, "options", {}))
+            options = _options_of(build(name).wrapped, f"{label} {name}")
             out.append(f"### `[analysis.{table}.{name}]`\n")
             source = host.source_of(label.replace(" ", "_"), name)  # type: ignore[arg-type]
             out.append(f"The {label} `{name}` (module `{source.module}`): {spec.description}.\n")
@@ -82,6 +82,26 @@ def plugin_options() -> str:
             out.extend(f"| `{key}` | {_cell(value)} |" for key, value in sorted(options.items()))
             out.append("")
     return "\n".join(out)
+
+
+def _options_of(plugin: object, what: str) -> dict[str, Any]:
+    """A built plugin's options with their defaults, as a plain dict.
+
+    Plugins keep them as ``self.options``: a mapping, a dataclass or a msgspec struct.
+    Anything else fails the build, so a plugin that changes the convention is noticed.
+    """
+    import dataclasses
+
+    import msgspec
+
+    options = getattr(plugin, "options", None)
+    if isinstance(options, Mapping):
+        return dict(options)
+    if dataclasses.is_dataclass(options) and not isinstance(options, type):
+        return dataclasses.asdict(options)
+    if isinstance(options, msgspec.Struct):
+        return msgspec.structs.asdict(options)
+    raise TypeError(f"{what}: no `options` mapping, dataclass or struct to document")
 
 
 def _documented_constants(module: ModuleType) -> Iterator[tuple[str, object, str]]:
