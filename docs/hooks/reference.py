@@ -41,7 +41,7 @@ def _rst(text: str) -> str:
 
 
 def _cell(value: object) -> str:
-    text = json.dumps(value) if not isinstance(value, str) else f'"{value}"'
+    text = json.dumps(value, default=repr) if not isinstance(value, str) else f'"{value}"'
     return "`" + text.replace("|", "\\|") + "`"
 
 
