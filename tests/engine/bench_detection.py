@@ -1,0 +1,79 @@
+"""Time the ``sensitivity`` detector on the benchmark's windows, one checkout per process.
+
+Run as ``python tests/engine/bench_detection.py --repeats 5`` with ``PYTHONPATH`` set to the
+checkout to time; ``--compare OLD NEW`` runs both checkouts in turn (A B A B ...) in fresh
+processes and prints each one's median per window and the ratio of the medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+
+def _windows(seed: int) -> dict[str, object]:
+    from monitor.config import load_config
+    from monitor.window import Window
+    from monitor.study import run_streams, simulate_run
+    from sim.model import paper_model
+    from sim.operating_point import PAPER_OPERATING_POINT
+    from sim.scenario import load_scenario
+
+    model, config, out = paper_model(), load_config(), {}
+    for name in ("gain-g21", "g11-multi", "tau-g21-g23", "nominal-disturbed"):
+        scenario = load_scenario(name)
+        plant = scenario.plant_model(model)
+        traj = simulate_run(scenario, plant, model, config, run_streams(seed)[1])
+        out[name] = Window.from_trajectory(traj, model, PAPER_OPERATING_POINT)
+    return out
+
+
+def time_here(repeats: int, seed: int) -> dict[str, float]:
+    """Median seconds of one detection (excitation check included) per window."""
+    from monitor.plugin_manager import get_plugin_manager
+
+    host = get_plugin_manager()
+    check = host.build_excitation_check("setpoint_energy", {})
+    detector = host.build_detector("sensitivity", {})
+    result = {}
+    for name, window in _windows(seed).items():
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            detector.detect(window, check.check(window))
+            times.append(time.perf_counter() - t0)
+        result[name] = statistics.median(times)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=101)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"))
+    args = parser.parse_args()
+    if not args.compare:
+        print(json.dumps(time_here(args.repeats, args.seed)))
+        return
+    runs: dict[str, list[dict[str, float]]] = {p: [] for p in args.compare}
+    for _ in range(args.rounds):
+        for path in args.compare:
+            env = dict(os.environ, PYTHONPATH=path, OMP_NUM_THREADS="1")
+            cmd = [sys.executable, __file__, "--repeats", str(args.repeats), "--seed", str(args.seed)]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            runs[path].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    old, new = args.compare
+    for name in runs[old][0]:
+        a = statistics.median(r[name] for r in runs[old])
+        b = statistics.median(r[name] for r in runs[new])
+        print(f"{name:20s} old {a:.4f} s  new {b:.4f} s  ratio {a / b:.2f}")
+
+
+if __name__ == "__main__":
+    main()
