@@ -54,10 +54,10 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy import signal
 
 from plugins.hac import hac_covariance, sandwich
 from plugins.least_squares import lsq
+from plugins.prefilter import apply_prefilter
 
 if TYPE_CHECKING:
     from plugins.row_fit import FloatArray, RowFit
@@ -76,22 +76,6 @@ __all__ = [
 
 C_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 1.0)
 """Candidate MA coefficients ``c`` of the integrated noise model (1 = white)."""
-
-
-def apply_prefilter(
-    prefilter: tuple[FloatArray, FloatArray], z: FloatArray, drop: int
-) -> FloatArray:
-    """``z`` (N, ...) through the filter ``b(q)/a(q)`` (the inverse noise model) along
-    axis 0; the first ``drop`` samples go. Backs :meth:`plugins.row_fit.RowFit.whiten`.
-    """
-    b, a = prefilter
-    if len(b) == 1 and len(a) == 1:
-        return z[drop:] * b[0]
-    zt = np.ascontiguousarray(z.T)  # filter along the contiguous axis
-    out = signal.lfilter(b, [1.0], zt)[..., drop:]
-    if len(a) > 1:
-        out = signal.lfilter([1.0], a, out)
-    return np.asarray(out.T, dtype=np.float64)
 
 
 def gauss_newton(fit: RowFit, x: FloatArray, max_iter: int = 30, rtol: float = 0.0) -> FloatArray:

@@ -10,8 +10,8 @@ material gain error added to its residual (:mod:`plugins.correlation_power`). Th
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,16 +28,32 @@ from plugins.correlation_stats import (
 )
 from plugins.oe_fit import fit_oe
 
-if TYPE_CHECKING:
-    from plugins.partial_correlation import PartialCorrelation
-
-__all__ = ["OETest", "oe_elements"]
+__all__ = ["OEHost", "OETest", "oe_elements"]
 
 FloatArray = NDArray[np.float64]
 
 
+class OEHost(Protocol):
+    """What the ``"oe"`` test reads of its detector (:mod:`plugins.partial_correlation`)."""
+
+    @property
+    def options(self) -> Mapping[str, Any]: ...
+
+    @property
+    def prefilter_h(self) -> float: ...
+
+    @property
+    def oe_orders(self) -> dict[str, int]: ...
+
+    def drift_columns(self, window: Window) -> FloatArray: ...
+
+    def null_bound(
+        self, window: Window, n: int
+    ) -> Callable[[FloatArray, FloatArray, FloatArray], float] | None: ...
+
+
 def oe_elements(
-    detector: PartialCorrelation,
+    detector: OEHost,
     window: Window,
     ur: FloatArray,
     e: FloatArray,
@@ -100,7 +116,7 @@ class OETest:
 
     def __init__(
         self,
-        detector: PartialCorrelation,
+        detector: OEHost,
         inputs: list[FloatArray],
         side_u: FloatArray,
         drift: FloatArray,

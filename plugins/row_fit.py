@@ -2,8 +2,8 @@
 
 Used by both element updaters through :mod:`plugins.element_fit`:
 
-* :func:`element_response`: a candidate ``k/(s+a) exp(-th s)`` simulated with the exact
-  zero-order hold with a fractional delay, and its exact derivatives (``lfilter``).
+* :func:`element_response` (from :mod:`sim.lti`, re-exported): a candidate
+  ``k/(s+a) exp(-th s)`` simulated from the window's state with its exact derivatives.
 * :class:`RowFit`: the residual ``e = y_j - y0_j - sum_l g_jl u_l`` of one row
   (unflagged elements at the model, flagged ones at the candidate, from the window's
   initial state), its Jacobian, the scaled free parameters and bounds, and the noise
@@ -14,85 +14,22 @@ Used by both element updaters through :mod:`plugins.element_fit`:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from monitor.window import Window
-from plugins.noise_model import apply_prefilter, lsq
+from plugins.least_squares import lsq
+from plugins.prefilter import apply_prefilter
+from sim.lti import element_response
 from sim.model import Element, element_index
 
 __all__ = ["FloatArray", "Param", "RowFit", "element_response"]
 
 FloatArray = NDArray[np.float64]
-
-
-def element_response(
-    k: float,
-    a: float,
-    th: float,
-    u: FloatArray,
-    y_init: float,
-    past: FloatArray,
-    T: float,
-    derivs: Sequence[str] = (),
-) -> tuple[FloatArray, FloatArray]:
-    """Exact ZOH response of ``k/(s+a) exp(-th s)`` and its parameter derivatives.
-
-    Parameters
-    ----------
-    k, a, th : element parameters (CV unit/(MV unit h), 1/h, h).
-    u : (N,) input deviations (MV units).
-    y_init : the element's output at sample 0 (CV units).
-    past : inputs before the window, ``past[m] = u[-1-m]``; older ones repeat the last.
-    T : sample time, h.
-    derivs : names among ``"k", "a", "th"`` to differentiate by.
-
-    Returns
-    -------
-    y : (N,) element output (CV units).
-    D : (N, len(derivs)) ``dy/dparam`` (at a fixed integer delay part ``floor(th/T)``).
-    """
-    N = len(u)
-    d = math.floor(th / T + 1e-12)
-    tau = max(th - d * T, 0.0)
-    s = T - tau
-    hist = np.full(d + 1, past[-1] if len(past) else 0.0)
-    m = min(d + 1, len(past))
-    hist[d + 1 - m :] = past[:m][::-1]
-    u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
-    um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
-    p = math.exp(-a * T)
-    if a * T > 1e-6:
-        e_s = math.exp(-a * s)
-        c1 = -math.expm1(-a * s) / a
-        c2 = -e_s * math.expm1(-a * tau) / a
-        dc1 = (s * e_s - c1) / a
-        dc2 = (T * p - s * e_s - c2) / a
-    else:  # series in a: exact enough below a T = 1e-6 (near-integrators)
-        e_s = math.exp(-a * s)
-        c1, c2 = s - a * s * s / 2, tau - a * (T * T - s * s) / 2
-        dc1, dc2 = -s * s / 2, -(T * T - s * s) / 2
-    unit = c1 * um + c2 * um1
-    y = np.empty(N)
-    y[0] = y_init
-    if N > 1:
-        y[1:] = signal.lfilter([1.0], [1.0, -p], k * unit, zi=[p * y_init])[0]
-    D = np.zeros((N, len(derivs)))
-    if derivs and N > 1:
-        forcing = {
-            "k": lambda: unit,
-            "a": lambda: k * (dc1 * um + dc2 * um1) - T * p * y[:-1],
-            "th": lambda: k * e_s * (um1 - um),
-        }
-        F = np.vstack([forcing[name]() for name in derivs])
-        D[1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1).T
-    return y, D
 
 
 @dataclass(frozen=True)

@@ -6,14 +6,21 @@ Two forms of the same exact ZOH discretisation:
   values long enough for the longest delay. The MPC builds its predictions from it
   and the closed-loop plant steps it; :meth:`StateSpace.to_control` hands it to
   python-control.
-* :func:`simulate_elements`, a vectorised open-loop simulation (one ``lfilter`` per
-  element) from an explicit initial condition, used for residuals over a window.
+* :func:`element_response`, one element's exact response from an explicit initial
+  state (its output at sample 0 and the inputs before it, in the manner of
+  python-control's ``forced_response(sys, T, U, X0)``) with its analytic derivatives
+  by gain, pole and fractional delay: the one element simulator of the plant's
+  residuals, the detector's sensitivities and the updaters' Jacobians.
+* :func:`simulate_elements`, every element of a model through
+  :func:`element_response`, used for residuals over a window.
 
 All signals are deviations from the operating point.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +29,7 @@ from scipy import signal
 
 from sim.model import ModelMatrix
 
-__all__ = ["ElementState", "StateSpace", "simulate_elements"]
+__all__ = ["ElementState", "StateSpace", "element_response", "simulate_elements"]
 
 FloatArray = NDArray[np.float64]
 
@@ -128,6 +135,81 @@ class StateSpace:
         )
 
 
+def element_response(
+    k: float,
+    a: float,
+    th: float,
+    u: FloatArray,
+    y_init: float,
+    past: FloatArray,
+    T: float,
+    derivs: Sequence[str] = (),
+    d_init: Sequence[float] | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Exact ZOH response of ``k/(s+a) exp(-th s)`` from a given state, and its derivatives.
+
+    ``y[n+1] = p y[n] + k (c1 u[n-d] + c2 u[n-d-1])`` with ``d = floor(th/T)`` and the
+    fractional part of the delay in ``c1, c2``; the derivatives obey the same recursion
+    driven by the forcing's derivative (one ``lfilter`` for all of them).
+
+    Parameters
+    ----------
+    k, a, th : element parameters (CV unit/(MV unit h), 1/h, h).
+    u : (N,) input deviations (MV units).
+    y_init : the element's output at sample 0 (CV units).
+    past : inputs before sample 0, ``past[m] = u[-1-m]``; older ones repeat the last
+        (zeros when ``past`` is empty: at rest).
+    T : sample time, h.
+    derivs : names among ``"k", "a", "th"`` to differentiate by.
+    d_init : derivatives of ``y_init`` by ``derivs`` (zeros if omitted: the state at
+        sample 0 taken as given).
+
+    Returns
+    -------
+    y : (N,) element output (CV units).
+    D : (N, len(derivs)) ``dy/dparam``; by ``th`` the derivative within the delay's
+        sample interval (the right derivative at a whole number of samples).
+    """
+    N = len(u)
+    d = math.floor(th / T + 1e-12)
+    tau = max(th - d * T, 0.0)
+    s = T - tau
+    hist = np.full(d + 1, past[-1] if len(past) else 0.0)
+    m = min(d + 1, len(past))
+    hist[d + 1 - m :] = past[:m][::-1]
+    u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
+    um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
+    p = math.exp(-a * T)
+    e_s = math.exp(-a * s)
+    if a * T > 1e-6:
+        c1 = -math.expm1(-a * s) / a
+        c2 = -e_s * math.expm1(-a * tau) / a
+        dc1 = (s * e_s - c1) / a
+        dc2 = (T * p - s * e_s - c2) / a
+    else:  # series in a: exact enough below a T = 1e-6 (near-integrators)
+        c1, c2 = s - a * s * s / 2, tau - a * (T * T - s * s) / 2
+        dc1, dc2 = -s * s / 2, -(T * T - s * s) / 2
+    unit = c1 * um + c2 * um1
+    y = np.empty(N)
+    if N:
+        y[0] = y_init
+    if N > 1:
+        y[1:] = signal.lfilter([1.0], [1.0, -p], k * unit, zi=[p * y_init])[0]
+    D = np.zeros((N, len(derivs)))
+    if derivs and N:
+        start = np.zeros(len(derivs)) if d_init is None else np.asarray(d_init, dtype=float)
+        D[0] = start
+    if derivs and N > 1:
+        forcing = {
+            "k": lambda: unit,
+            "a": lambda: k * (dc1 * um + dc2 * um1) - T * p * y[:-1],
+            "th": lambda: k * e_s * (um1 - um),
+        }
+        F = np.vstack([forcing[name]() for name in derivs])
+        D[1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1, zi=p * start[:, None])[0].T
+    return y, D
+
+
 def simulate_elements(
     model: ModelMatrix, u: FloatArray, initial: ElementState | None = None
 ) -> FloatArray:
@@ -152,23 +234,17 @@ def simulate_elements(
     if u.ndim != 2 or u.shape[1] != n_mv:
         raise ValueError(f"u must have shape (N, {n_mv}), got {u.shape}")
     initial = initial or ElementState.zeros(model)
-    N = u.shape[0]
-    out = np.empty((N, n_cv, n_mv))
-    if N == 0:
-        return out
+    out = np.empty((u.shape[0], n_cv, n_mv))
+    T = model.sample_time_h
     n_past = initial.past_inputs.shape[1]
-    for i, row in enumerate(model.discretised()):
-        for j, el in enumerate(row):
-            need = el.d + 1
-            past = np.zeros(need)  # oldest first: u[-need], ..., u[-1]
-            m = min(need, n_past)
-            past[need - m :] = initial.past_inputs[j, :m][::-1]
-            u_ext = np.concatenate([past, u[:, j]])  # u_ext[n + need] = u[n]
-            # v[n] = b1 u[n-d] + b2 u[n-d-1] for n = 0..N-2, so y[n+1] = p y[n] + v[n].
-            n = np.arange(N - 1)
-            v = el.b1 * u_ext[n - el.d + need] + el.b2 * u_ext[n - el.d - 1 + need]
-            y0 = initial.outputs[i, j]
-            out[0, i, j] = y0
-            if N > 1:
-                out[1:, i, j] = signal.lfilter([1.0], [1.0, -el.p], v, zi=[el.p * y0])[0]
+    past = np.zeros((n_mv, max(history_length(model), n_past)))  # older inputs: zero
+    past[:, :n_past] = initial.past_inputs
+    for i in range(n_cv):
+        for j in range(n_mv):
+            el = model.elements[i][j]
+            y, _ = element_response(
+                el.k, el.a, el.th, u[:, j], float(initial.outputs[i, j]),
+                past[j], T,
+            )  # fmt: skip
+            out[:, i, j] = y
     return out
