@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
+from scipy import special
 
 from plugins.row_noise import nuisance_columns, ols
 
@@ -132,9 +132,12 @@ MAX_ADDED_DELAY = 20.0
 
 def shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
     """Bounds of the shifts in the relinearised fit: ``k`` keeps its sign, ``a > 0``,
-    ``th >= 0``; a delay added to an element without one (``dth``, samples) is >= 0."""
-    lo = np.array([0.0 if p == "dth" else -0.9 for p in parameters])
-    hi = np.array([MAX_ADDED_DELAY if p == "dth" else MAX_SHIFT for p in parameters])
+    ``th >= 0``; a delay added to an element without one (``dth``, samples) is >= 0;
+    the initial output's free response (``y0``) is unbounded."""
+    lo = np.array([0.0 if p == "dth" else -np.inf if p == "y0" else -0.9 for p in parameters])
+    hi = np.array(
+        [MAX_ADDED_DELAY if p == "dth" else np.inf if p == "y0" else MAX_SHIFT for p in parameters]
+    )
     return lo, hi
 
 
@@ -155,8 +158,8 @@ def stats_in_fit(
     q, dof = len(d), fit.dof
     if dof > 0:
         wald = float(d @ np.linalg.pinv(C) @ d)
-        p_value = float(stats.f.sf(wald / q, q, dof))
-        crit = q * float(stats.f.isf(alpha, q, dof))
+        p_value = float(special.fdtrc(q, dof, wald / q))  # scipy.stats.f.sf
+        crit = q * float(special.fdtri(q, dof, 1.0 - alpha))  # scipy.stats.f.isf
     else:  # the fit interpolates: no noise estimate, no power
         wald, p_value, crit = 0.0, 1.0, float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]

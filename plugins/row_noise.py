@@ -15,8 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
+from plugins.least_squares import ols
+
 __all__ = [
     "THETA_GRID",
+    "CachedFilter",
     "best_column",
     "best_shifted_column",
     "compose",
@@ -34,16 +37,6 @@ Filter = Callable[[FloatArray], FloatArray]
 
 THETA_GRID = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995, 1.0)
 """MA coefficients tried for the drift model; 1.0 is "no drift"."""
-
-
-def ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Least squares with the classical covariance ``s^2 (X'X)^-1``."""
-    solution = np.linalg.lstsq(X, e, rcond=None)
-    coef: FloatArray = np.asarray(solution[0], dtype=np.float64)
-    resid = e - X @ coef
-    dof = max(len(e) - X.shape[1], 1)
-    cov: FloatArray = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
-    return coef, cov
 
 
 def loglik(rss: float, n: int) -> float:
@@ -69,7 +62,7 @@ def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
     for theta in THETA_GRID:
         f = _drift_filter(theta)
         ew, Xw = f(e), f(X)
-        coef, *_ = np.linalg.lstsq(Xw, ew, rcond=None)
+        coef, _ = ols(ew, Xw)
         ll = loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))
         if ll > best_ll:
             best_theta, best_ll = theta, ll
@@ -89,7 +82,10 @@ def _ar_filter(resid: FloatArray, order: int) -> tuple[FloatArray, Filter]:
     a = np.real(np.poly(roots))
 
     def whiten(x: FloatArray) -> FloatArray:
-        out: FloatArray = signal.lfilter(a, [1.0], x, axis=0)[order:]
+        n = len(x)  # the FIR filter a(q) on whole samples: lfilter(a, [1], x)[order:]
+        out: FloatArray = a[0] * x[order:]
+        for lag in range(1, order + 1):
+            out = out + a[lag] * x[order - lag : n - lag]
         return out
 
     return -a[1:], whiten
@@ -122,6 +118,32 @@ def nuisance_columns(n: int, trend: bool) -> FloatArray:
     if trend:
         cols.append(np.arange(n, dtype=np.float64) / max(n - 1, 1))
     return np.column_stack(cols)
+
+
+class CachedFilter:
+    """A whitening filter that filters each of a fixed set of arrays once.
+
+    The row's design columns (each block's sensitivities, the nuisance columns, the
+    residual) are whitened by every fit under a noise model; this filters them once
+    and passes anything else (columns rebuilt at shifted parameters) through.
+    """
+
+    def __init__(self, whiten: Filter, arrays: list[FloatArray]) -> None:
+        self._whiten = whiten
+        self._arrays = {id(a): a for a in arrays}
+        self._done: dict[int, FloatArray] = {}
+
+    def keep(self, *arrays: FloatArray) -> None:
+        """Add ``arrays`` to the set filtered once."""
+        self._arrays.update((id(a), a) for a in arrays)
+
+    def __call__(self, x: FloatArray) -> FloatArray:
+        key = id(x)
+        if self._arrays.get(key) is not x:
+            return self._whiten(x)
+        if key not in self._done:
+            self._done[key] = self._whiten(x)
+        return self._done[key]
 
 
 def compose(outer: Filter, inner: Filter) -> Filter:

@@ -65,16 +65,22 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from monitor import hookimpl
 from monitor.plugin_options import read_options
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
+from plugins.element_sensitivity import (
+    AT_REST,
+    ElementStart,
+    element_output,
+    element_sensitivities,
+    rebuilder,
+)
 from plugins.excitation import numeric_checks
 from plugins.row_regression import Block, RowSelection, select_row
 from plugins.setpoint_driven import project_on_setpoints
-from sim.model import Element, ModelMatrix, element_index
+from sim.model import ModelMatrix
 
 __all__ = ["SensitivityDetector", "element_output", "element_sensitivities"]
 
@@ -99,90 +105,6 @@ DEFAULTS: dict[str, float] = {
 }
 
 
-def element_output(model: ModelMatrix, name: str, element: Element, u: FloatArray) -> FloatArray:
-    """Output of ``element`` in position ``name`` driven from rest by MV deviations ``u``.
-
-    Exact ZOH with the fractional delay: ``y[n+1] = p y[n] + b1 u[n-d] + b2 u[n-d-1]``.
-    """
-    _, j = element_index(name)
-    d = element.discretise(model.sample_time_h)
-    x = np.concatenate([np.zeros(d.d + 2), u[:, j]])  # x[n + d + 2] = u[n]
-    n = np.arange(len(u) - 1)
-    v = d.b1 * x[n + 2] + d.b2 * x[n + 1]
-    out = np.zeros(len(u))
-    out[1:] = signal.lfilter([1.0], [1.0, -d.p], v)
-    return out
-
-
-def element_sensitivities(
-    model: ModelMatrix,
-    name: str,
-    u: FloatArray,
-    *,
-    pole: bool,
-    delay: bool,
-    at: Element | None = None,
-    zero_delay: bool = False,
-) -> dict[str, FloatArray]:
-    """Sensitivities of element ``name``'s output to relative shifts of ``k``, ``a``, ``th``.
-
-    Derivatives with respect to ``dk/k0``, ``da/a0`` and ``dth/th0`` (``p0`` the model's
-    parameters), evaluated at ``at`` (default the model's element); with ``zero_delay``
-    an element whose model has no delay gets ``dth``, the derivative with respect to
-    a delay added to it, in samples. Gain: exact, the
-    output is linear in ``k``. Pole and delay: central differences of the exact
-    discretisation (1% of ``a``; 0.05 sample of ``th``, fractional delays included).
-    """
-    base = model[name]
-    el = at or base
-    y = element_output(model, name, el, u)
-    out = {"k": y * (base.k / el.k)}
-    if pole:
-        h = 0.01 * el.a
-        up = element_output(model, name, Element(el.k, el.a + h, el.th), u)
-        dn = element_output(model, name, Element(el.k, el.a - h, el.th), u)
-        out["a"] = (up - dn) / (2 * h) * base.a
-    if delay and (base.th > 0 or zero_delay):
-        h = 0.05 * model.sample_time_h
-        up = element_output(model, name, Element(el.k, el.a, el.th + h), u)
-        dn = element_output(model, name, Element(el.k, el.a, max(el.th - h, 0.0)), u)
-        slope = (up - dn) / (h + min(h, el.th))  # one-sided at a zero delay
-        if base.th > 0:
-            out["th"] = slope * base.th
-        else:
-            out["dth"] = slope * model.sample_time_h
-    return out
-
-
-def _rebuilder(
-    model: ModelMatrix, name: str, u: FloatArray, params: tuple[str, ...], warm: int
-) -> Any:
-    """Columns and exact output change of element ``name`` at relative shifts ``params``."""
-    base = model[name]
-    y0 = element_output(model, name, base, u)
-
-    def rebuild(shift: FloatArray) -> tuple[FloatArray, FloatArray]:
-        rel = dict(zip(params, shift, strict=True))
-        el = Element(
-            base.k * (1 + rel.get("k", 0.0)),
-            base.a * (1 + rel.get("a", 0.0)),
-            base.th * (1 + rel.get("th", 0.0)) + model.sample_time_h * rel.get("dth", 0.0),
-        )
-        sens = element_sensitivities(
-            model,
-            name,
-            u,
-            pole="a" in params,
-            delay="th" in params or "dth" in params,
-            at=el,
-            zero_delay="dth" in params,
-        )
-        X = np.column_stack([sens[p][warm:] for p in params])
-        return X, (element_output(model, name, el, u) - y0)[warm:]
-
-    return rebuild
-
-
 class SensitivityDetector:
     """Regression of each CV's residual on the elements' parameter sensitivities."""
 
@@ -200,6 +122,7 @@ class SensitivityDetector:
         o = self.options
         model = window.model
         warm = int(o["warmup_samples"])
+        state = window.initial_state
         if o["setpoint_driven_regressors"]:
             u = project_on_setpoints(window, n_time_constants=int(o["n_time_constants"])).ur
         else:
@@ -208,6 +131,11 @@ class SensitivityDetector:
         for i in sorted(usable_mv):
             name = f"g{row + 1}{i + 1}"
             el = model[name]
+            start: ElementStart = (
+                AT_REST
+                if o["setpoint_driven_regressors"]
+                else (float(state.outputs[row, i]), state.past_inputs[i])
+            )
             sens = element_sensitivities(
                 model,
                 name,
@@ -215,6 +143,7 @@ class SensitivityDetector:
                 pole=el.a >= o["near_integrator_pole"],
                 delay=bool(o["delay_regressors"]) or zero_delay,
                 zero_delay=zero_delay,
+                start=start,
             )
             if zero_delay and "dth" not in sens:
                 continue
@@ -228,7 +157,7 @@ class SensitivityDetector:
                     params,
                     tuple(1.0 for _ in params),
                     np.column_stack([sens[p] for p in params]),
-                    _rebuilder(model, name, u, params, warm),
+                    rebuilder(model, name, u, params, warm, start),
                 )
             )
         return blocks
