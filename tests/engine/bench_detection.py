@@ -18,8 +18,8 @@ import time
 
 def _windows(seed: int) -> dict[str, object]:
     from monitor.config import load_config
-    from monitor.window import Window
     from monitor.study import run_streams, simulate_run
+    from monitor.window import Window
     from sim.model import paper_model
     from sim.operating_point import PAPER_OPERATING_POINT
     from sim.scenario import load_scenario
@@ -65,7 +65,8 @@ def main() -> None:
     for _ in range(args.rounds):
         for path in args.compare:
             env = dict(os.environ, PYTHONPATH=path, OMP_NUM_THREADS="1")
-            cmd = [sys.executable, __file__, "--repeats", str(args.repeats), "--seed", str(args.seed)]
+            cmd = [sys.executable, __file__, "--repeats", str(args.repeats)]
+            cmd += ["--seed", str(args.seed)]
             out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
             runs[path].append(json.loads(out.stdout.strip().splitlines()[-1]))
     old, new = args.compare

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -31,12 +32,14 @@ def differences(ref: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 def main() -> int:
-    ref, new = (json.load(open(path)) for path in sys.argv[1:3])
+    ref, new = (json.loads(Path(path).read_text()) for path in sys.argv[1:3])
     lines = differences(ref, new)
     print("\n".join(lines))
     hard = [ln for ln in lines if " reasons:" not in ln]
-    print(f"{len(ref['records'])} draws: {len(hard)} flag/verdict differences, "
-          f"{len(lines) - len(hard)} reason differences")
+    print(
+        f"{len(ref['records'])} draws: {len(hard)} flag/verdict differences, "
+        f"{len(lines) - len(hard)} reason differences"
+    )
     return 1 if hard else 0
 
 
