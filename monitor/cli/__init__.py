@@ -3,5 +3,6 @@
 ``main`` builds the parser and maps errors to exit codes; ``study``, ``compare``,
 ``bench``, ``sim``, ``service`` (``monitor``, ``status``), ``gate`` (``proposals``,
 ``show``, ``approve``, ``reject``), ``demo``, ``deploy`` (``router``, ``router-config``,
-``certs``) and ``plugins`` add their subcommands.
+``certs``) and ``plugins`` add their subcommands; ``zenoh_options`` holds the
+``--connect`` / ``--listen`` flags they share. ``python -m monitor.cli`` runs ``mpm``.
 """
