@@ -154,9 +154,9 @@ def ambiguities(
             if not options.get(option, 1):
                 continue
             for rival in generator(x, chosen, design):
-                score = design.best(list(rival.hypotheses))
-                against = max([chosen.score, *(design.score(h) for h in rival.baseline)])
-                close = against - score < SWAP_MARGIN
+                score = float(design.best(list(rival.hypotheses)))
+                against = float(max([chosen.score, *(design.score(h) for h in rival.baseline)]))
+                close = bool(against - score < SWAP_MARGIN)
                 table.append(
                     {"element": x, "rival": rival.label, "score": score, "chosen": against}
                     | {"ambiguous": close}

@@ -29,23 +29,20 @@ details); significant but immaterial shifts are marked ``significant_immaterial`
 Elements of an MV without excitation get ``insufficient_excitation``. Estimated
 parameters go to the updaters as hints.
 
-Rival explanations: an element is "inconclusive" ("fits about as well with ...")
-when swapping it for another element of its row, or for two of them together, fits
-about as well, and also when a delay added to an element the model has without one
-does (``delay_rivals``): in the integrating LOAD and SLEV rows such a delay changes
-the output by about ``-k dth u``, proportional to the MV, which a sibling's gain
-change can mimic. These wider blocks
-only ever serve as rivals, so the tests of the plain ones keep their power. And it is
-"inconclusive" ("fits about as well with a drift instead") when the row without it
-fits about as well under a drifting disturbance (``drift_rivals``), or when an
-element whose MV moved too little for a verdict of its own fits about as well in its
-place (``unexcited_rivals``; "too weakly excited to judge"), or when the row without
-it fits about as well with a step disturbance whose onset is fitted to the sample
-(``step_rivals``; "a step disturbance instead"; one or two steps, or a step and a
-late drift, weighed against the chosen elements given the same): a load or feed
-step just after a set-point move looks like a gain change of the MVs that moved,
-and a delay change of an integrating element after one MV step is a step in its
-residual.
+Rival explanations (:mod:`plugins.row_rivals`): a chosen element is "inconclusive"
+("fits about as well with ...") when any rival explanation without it scores within
+the margin: another element of its row or two (``swap_rivals``), a drifting
+disturbance (``drift_rivals``), one or two steps or a step and a late drift
+(``step_rivals``: a load step just after a set-point move looks like a gain change
+of the MVs that moved), an element whose MV moved too little for a verdict of its
+own (``unexcited_rivals``) or a delay added to an element the model has without one
+(``delay_rivals``: in the integrating rows such a delay changes the output by about
+``-k dth u``, which a sibling's gain change can mimic). The scored rivals are in the
+row's figures.
+
+Columns from the window's start: every element's columns are simulated from its
+state at the window's first sample (:mod:`plugins.element_sensitivity`), so a window
+that starts mid-transient is judged on the right columns.
 
 Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
 ``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
@@ -54,8 +51,8 @@ poles are not estimated: not identifiable from hours of data), ``delay_regressor
 windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
 ``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
 ``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``, ``delay_rivals = 1``, ``drift_rivals = 1``, ``unexcited_rivals = 1``,
-``step_rivals = 1``.
+= 0.1``, ``swap_rivals = 1``, ``delay_rivals = 1``, ``drift_rivals = 1``,
+``unexcited_rivals = 1``, ``step_rivals = 1``.
 """
 
 from __future__ import annotations
@@ -98,6 +95,7 @@ DEFAULTS: dict[str, float] = {
     "drift_term": 1,
     "movement_fraction": 0.1,
     "onset_drift": 1,
+    "swap_rivals": 1,
     "delay_rivals": 1,
     "drift_rivals": 1,
     "unexcited_rivals": 1,
@@ -229,6 +227,7 @@ def _row_figures(row: RowSelection | None, blocks: list[Block]) -> dict[str, Any
         "drift_onset_fraction": row.drift_onset,
         "score_reference": row.reference,
         "ambiguous": {k: list(v) for k, v in row.ambiguous.items()},
+        "rivals": [dict(r) for r in row.rivals],
     }
 
 
