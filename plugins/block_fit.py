@@ -40,7 +40,8 @@ class Block:
 
     ``rebuild(shift)``, if given, returns the columns and the exact output change
     ``y(p) - y(p0)`` at shifted parameters, so the fit can be relinearised
-    (Gauss-Newton) when a shift is too large for the first-order model.
+    (Gauss-Newton) when a shift is too large for the first-order model; without it
+    the block is linear in its shifts (a gain alone).
     """
 
     element: str
@@ -123,6 +124,8 @@ def fit_blocks(
                 lo, hi = shift_range(b.parameters)
                 shifts[n] = np.clip(shifts[n], lo, hi)
                 columns[n], offsets[n] = b.rebuild(shifts[n])
+            else:  # a linear block: its output change is its columns times its shifts
+                offsets[n] = b.X @ shifts[n]
     return Fit(shifts, columns, offsets, coef, cov, rss, m, len(target) - X.shape[1])
 
 

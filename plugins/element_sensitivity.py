@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.lti import element_response
+from sim.lti import element_response, element_responses_at_delays
 from sim.model import Element, ModelMatrix, element_index
 
 __all__ = ["ElementStart", "element_output", "element_sensitivities", "rebuilder"]
@@ -128,8 +128,8 @@ def _columns(
         # a few thousandths of one): the column is its mean slope over DELAY_STEP either
         # side, the central difference of the exact discretisation (one-sided at zero).
         h = DELAY_STEP * T
-        up, _ = element_response(el.k, el.a, el.th + h, u[:, j], y_init, past, T)
-        dn, _ = element_response(el.k, el.a, max(el.th - h, 0.0), u[:, j], y_init, past, T)
+        delays = (el.th + h, max(el.th - h, 0.0))
+        up, dn = element_responses_at_delays(el.k, el.a, delays, u[:, j], y_init, past, T)
         slope = (up - dn) / (h + min(h, el.th))
         out["th" if base.th > 0 else "dth"] = slope * (base.th if base.th > 0 else T)
     if pole and y_start != 0.0:

@@ -52,8 +52,10 @@ class SetpointEnergyCheck:
 
     name = "setpoint_energy"
 
-    def __init__(self, **options: float) -> None:
-        self.options: dict[str, float] = read_options(self.name, options, numeric_checks(DEFAULTS))
+    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
+        self.options: dict[str, float] = read_options(
+            self.name, options or {}, numeric_checks(DEFAULTS)
+        )
 
     def check(self, window: Window) -> ExcitationResult:
         o = self.options
@@ -111,7 +113,7 @@ def mpm_register_excitation_checks(register: Any) -> None:
     register(
         ExcitationCheckSpec(
             "setpoint_energy",
-            lambda options: SetpointEnergyCheck(**options),
+            SetpointEnergyCheck,
             "per-MV set-point-driven energy and collinearity",
         )
     )

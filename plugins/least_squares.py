@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
+from scipy.linalg import lapack
 
 __all__ = ["lsq", "ols"]
 
@@ -38,21 +38,36 @@ def ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
     """
     n, p = X.shape
     d = _column_norms(X)
-    keep = np.flatnonzero(d > 0)
+    keep = d > 0
+    k = int(np.count_nonzero(keep))
     coef, cov = np.zeros(p), np.zeros((p, p))
-    if len(keep):
-        # One Householder QR of [X e]: its R holds R_X and Q'e (geqrf, no Q formed).
-        k = len(keep)
-        R = linalg.qr(np.column_stack([X[:, keep] / d[keep], e]), mode="r", check_finite=False)[0][
-            : k + 1, : k + 1
-        ]
-        b = linalg.solve_triangular(R[:k, :k], R[:k, k], check_finite=False)
+    if n <= k:  # fewer samples than columns: the minimum-norm solution
+        return _pinv_ols(e, X)
+    if k:
+        # One Householder QR of [X e] (LAPACK geqrf, Q never formed): its R holds R_X
+        # and Q'e; R_X^-1 (trtri) gives the coefficients and the covariance.
+        A = np.empty((n, k + 1), order="F")
+        A[:, :k] = X[:, keep] / d[keep]
+        A[:, k] = e
+        qr, _, _, _ = lapack.dgeqrf(A, overwrite_a=1)
+        Rinv, info = lapack.dtrtri(np.triu(qr[:k, :k]))
+        if info != 0:  # exactly collinear columns: as the pseudo-inverse has it
+            return _pinv_ols(e, X)
+        b = Rinv @ qr[:k, k]
         coef[keep] = b / d[keep]
         resid = e - X @ coef
         s2 = float(resid @ resid) / max(n - p, 1)
-        Rinv = linalg.solve_triangular(R[:k, :k], np.eye(k), check_finite=False)
         Rinv /= d[keep][:, None]
-        cov[np.ix_(keep, keep)] = (Rinv @ Rinv.T) * s2
+        cov[np.outer(keep, keep)] = ((Rinv @ Rinv.T) * s2).ravel()
+    return coef, cov
+
+
+def _pinv_ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`ols` by the SVD, for fewer samples than columns or collinear columns."""
+    coef = np.asarray(np.linalg.lstsq(X, e, rcond=None)[0], dtype=np.float64)
+    resid = e - X @ coef
+    s2 = float(resid @ resid) / max(len(e) - X.shape[1], 1)
+    cov = np.asarray(np.linalg.pinv(X.T @ X) * s2, dtype=np.float64)
     return coef, cov
 
 

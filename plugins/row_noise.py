@@ -50,7 +50,8 @@ def _drift_filter(theta: float) -> Filter:
         return lambda x: x[1:]  # no drift: the data as they are (first sample dropped)
 
     def whiten(x: FloatArray) -> FloatArray:
-        out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], x - x[0], axis=0)[1:]
+        z = np.ascontiguousarray((x - x[0]).T)  # filter along the contiguous axis
+        out: FloatArray = signal.lfilter([1.0, -1.0], [1.0, -theta], z)[..., 1:].T
         return out
 
     return whiten

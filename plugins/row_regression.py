@@ -93,12 +93,12 @@ def select_row(
     alpha = (1.0 - options["confidence"]) / max(len(blocks), 1)
     thr = options["threshold"]
     ident: Filter = lambda x: x  # noqa: E731
-    use_trend = bool(options.get("drift_term", 1))
+    use_trend = bool(options["drift_term"])
     nuisances = {"level": nuisance_columns(n, False)}
     if use_trend:
         nuisances["line"] = nuisance_columns(n, True)
     line = nuisances["line" if use_trend else "level"]
-    late_drift = bool(use_trend and options.get("onset_drift", 1))
+    late_drift = bool(use_trend and options["onset_drift"])
     # Candidate noise models: one from the full row fit (with the drift column),
     # relinearised so that a large shift's first-order misfit is not mistaken for a
     # drifting disturbance; one from the residual alone, so that a drift is not

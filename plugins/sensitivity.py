@@ -108,8 +108,10 @@ class SensitivityDetector:
 
     name = "sensitivity"
 
-    def __init__(self, **options: float) -> None:
-        self.options: dict[str, float] = read_options(self.name, options, numeric_checks(DEFAULTS))
+    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
+        self.options: dict[str, float] = read_options(
+            self.name, options or {}, numeric_checks(DEFAULTS)
+        )
 
     def row_blocks(
         self, window: Window, row: int, usable_mv: set[int], *, zero_delay: bool = False
@@ -155,7 +157,8 @@ class SensitivityDetector:
                     params,
                     tuple(1.0 for _ in params),
                     np.column_stack([sens[p] for p in params]),
-                    rebuilder(model, name, u, params, warm, start),
+                    # a gain alone is linear: nothing to relinearise
+                    None if params == ("k",) else rebuilder(model, name, u, params, warm, start),
                 )
             )
         return blocks
@@ -274,16 +277,12 @@ def _verdict(
     return ElementVerdict(verdict, st.score, st.bound, threshold, None, details=details), estimate
 
 
-def _factory(options: Mapping[str, Any]) -> SensitivityDetector:
-    return SensitivityDetector(**options)
-
-
 @hookimpl
 def mpm_register_detectors(register: Any) -> None:
     register(
         DetectorSpec(
             "sensitivity",
-            _factory,
+            SensitivityDetector,
             "regression of residuals on parameter sensitivities, with a drift model (GLS)",
         )
     )

@@ -29,7 +29,13 @@ from scipy import signal
 
 from sim.model import ModelMatrix
 
-__all__ = ["ElementState", "StateSpace", "element_response", "simulate_elements"]
+__all__ = [
+    "ElementState",
+    "StateSpace",
+    "element_response",
+    "element_responses_at_delays",
+    "simulate_elements",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -135,6 +141,69 @@ class StateSpace:
         )
 
 
+@dataclass(frozen=True, init=False)
+class _Forcing:
+    """One element's forcing ``c1 u[n-d] + c2 u[n-d-1]`` (per unit gain) and the pieces
+    its derivatives need, for delay ``th`` from the state ``past``."""
+
+    p: float
+    e_s: float
+    dc1: float
+    dc2: float
+    um: FloatArray
+    um1: FloatArray
+    unit: FloatArray
+
+    def __init__(self, a: float, th: float, u: FloatArray, past: FloatArray, T: float) -> None:
+        N = len(u)
+        d = math.floor(th / T + 1e-12)
+        tau = max(th - d * T, 0.0)
+        s = T - tau
+        hist = np.full(d + 1, past[-1] if len(past) else 0.0)
+        m = min(d + 1, len(past))
+        hist[d + 1 - m :] = past[:m][::-1]
+        u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
+        um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
+        p = math.exp(-a * T)
+        e_s = math.exp(-a * s)
+        if a * T > 1e-6:
+            c1 = -math.expm1(-a * s) / a
+            c2 = -e_s * math.expm1(-a * tau) / a
+            dc1 = (s * e_s - c1) / a
+            dc2 = (T * p - s * e_s - c2) / a
+        else:  # series in a: exact enough below a T = 1e-6 (near-integrators)
+            c1, c2 = s - a * s * s / 2, tau - a * (T * T - s * s) / 2
+            dc1, dc2 = -s * s / 2, -(T * T - s * s) / 2
+        for name, value in (("p", p), ("e_s", e_s), ("dc1", dc1), ("dc2", dc2)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "um", um)
+        object.__setattr__(self, "um1", um1)
+        object.__setattr__(self, "unit", c1 * um + c2 * um1)
+
+
+def element_responses_at_delays(
+    k: float,
+    a: float,
+    delays: Sequence[float],
+    u: FloatArray,
+    y_init: float,
+    past: FloatArray,
+    T: float,
+) -> FloatArray:
+    """(len(delays), N) outputs of :func:`element_response` at each delay (h), in one
+    ``lfilter`` (the pole is shared)."""
+    N = len(u)
+    out = np.empty((len(delays), N))
+    if N:
+        out[:, 0] = y_init
+    if N > 1:
+        p = math.exp(-a * T)
+        F = np.vstack([_Forcing(a, th, u, past, T).unit for th in delays]) * k
+        zi = np.full((len(delays), 1), p * y_init)
+        out[:, 1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1, zi=zi)[0]
+    return out
+
+
 def element_response(
     k: float,
     a: float,
@@ -171,25 +240,8 @@ def element_response(
         sample interval (the right derivative at a whole number of samples).
     """
     N = len(u)
-    d = math.floor(th / T + 1e-12)
-    tau = max(th - d * T, 0.0)
-    s = T - tau
-    hist = np.full(d + 1, past[-1] if len(past) else 0.0)
-    m = min(d + 1, len(past))
-    hist[d + 1 - m :] = past[:m][::-1]
-    u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
-    um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
-    p = math.exp(-a * T)
-    e_s = math.exp(-a * s)
-    if a * T > 1e-6:
-        c1 = -math.expm1(-a * s) / a
-        c2 = -e_s * math.expm1(-a * tau) / a
-        dc1 = (s * e_s - c1) / a
-        dc2 = (T * p - s * e_s - c2) / a
-    else:  # series in a: exact enough below a T = 1e-6 (near-integrators)
-        c1, c2 = s - a * s * s / 2, tau - a * (T * T - s * s) / 2
-        dc1, dc2 = -s * s / 2, -(T * T - s * s) / 2
-    unit = c1 * um + c2 * um1
+    f = _Forcing(a, th, u, past, T)
+    p, um, um1, unit = f.p, f.um, f.um1, f.unit
     y = np.empty(N)
     if N:
         y[0] = y_init
@@ -202,8 +254,8 @@ def element_response(
     if derivs and N > 1:
         forcing = {
             "k": lambda: unit,
-            "a": lambda: k * (dc1 * um + dc2 * um1) - T * p * y[:-1],
-            "th": lambda: k * e_s * (um1 - um),
+            "a": lambda: k * (f.dc1 * um + f.dc2 * um1) - T * p * y[:-1],
+            "th": lambda: k * f.e_s * (um1 - um),
         }
         F = np.vstack([forcing[name]() for name in derivs])
         D[1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1, zi=p * start[:, None])[0].T
