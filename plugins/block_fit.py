@@ -1,6 +1,6 @@
 """The fit of one CV row on its elements' blocks, and each block's test.
 
-Used by :mod:`plugins.row_regression`, which chooses among such fits. A *block* is
+Used by :mod:`plugins.row_design`, which scores hypotheses by such fits. A *block* is
 one element's columns (its parameter sensitivities); the fit regresses the residual
 on nuisance columns and blocks after a noise model's whitening filter, relinearising
 large shifts (Gauss-Newton), and :func:`block_stats` gives a block's joint Wald test
@@ -16,7 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import special
 
-from plugins.row_noise import nuisance_columns, ols
+from plugins.least_squares import ols
+from plugins.materiality import measured_against, rms
+from plugins.row_noise import nuisance_columns
 
 __all__ = ["Block", "BlockStats", "Fit", "block_stats", "fit_blocks", "shift_range", "stats_in_fit"]
 
@@ -55,8 +57,9 @@ class Block:
 class BlockStats:
     """How one block fares in a fit.
 
-    ``score``: rms of the implied change of the element's output over the rms of its
-    output (0.5 = the element's contribution is 50% off). ``bound``: the score at which
+    ``score``: rms of the implied change of the element's output over the scale it is
+    measured against (:func:`plugins.materiality.measured_against`: the larger of
+    the output's rms and the row's reference; 0.5 = the contribution is 50% off). ``bound``: the score at which
     the block's joint Wald test would just reach the test level. ``shifts``: each
     parameter's estimate and standard error in its unit.
     """
@@ -167,7 +170,7 @@ def stats_in_fit(
         wald, p_value, crit = 0.0, 1.0, float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
     change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
-    scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
+    scale = measured_against(rms(output), reference)
     score = float(np.sqrt(np.mean(change**2)) / scale)
     bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
     se = np.sqrt(np.maximum(np.diag(C), 0.0))

@@ -16,7 +16,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MATERIALITY", "MOVEMENT_FRACTION", "material_gain_error", "materiality_scale", "rms"]
+__all__ = [
+    "MATERIALITY",
+    "MOVEMENT_FRACTION",
+    "material_gain_error",
+    "materiality_scale",
+    "measured_against",
+    "rms",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -29,6 +36,12 @@ def rms(x: FloatArray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+def measured_against(contribution_rms: float, reference: float) -> float:
+    """The scale an element's output change is measured against (CV units): the larger
+    of its contribution's rms and ``reference``, the floor set by the CV's movement."""
+    return max(contribution_rms, reference, 1e-300)
+
+
 def materiality_scale(contribution_rms: float, movement_rms: float) -> float:
     """What an element's output change is measured against (CV units).
 
@@ -37,7 +50,7 @@ def materiality_scale(contribution_rms: float, movement_rms: float) -> float:
     contribution_rms : rms of the element's contribution to its CV's prediction (CV units).
     movement_rms : rms of the CV's predicted movement over the window (CV units).
     """
-    return max(contribution_rms, MOVEMENT_FRACTION * movement_rms, 1e-300)
+    return measured_against(contribution_rms, MOVEMENT_FRACTION * movement_rms)
 
 
 def material_gain_error(contribution_rms: float, movement_rms: float) -> float:

@@ -4,47 +4,38 @@ Split out of :mod:`plugins.element_fit` (which uses it and re-exports
 :func:`select_noise_model`) for both element updaters, :mod:`plugins.sqp` and
 :mod:`plugins.closed_loop_id`. :func:`select_noise_model` chooses the residual's noise
 model; its inverse prefilters residual and Jacobian (a prediction-error criterion,
-:func:`apply_prefilter`), and its deterministic columns are projected out after the
+:func:`plugins.prefilter.apply_prefilter`), and its deterministic columns are projected out after the
 prefilter (:meth:`plugins.row_fit.RowFit.whiten`). It fits by :func:`gauss_newton` on
 the prefiltered sum of squares. The HAC covariance of the scores, re-exported here,
 is in :mod:`plugins.hac`.
 
 Noise model (``noise_model = "auto"``). The residual at the true parameters is
-whatever the model leaves out: white measurement noise, but on a real plant also
-random-walk-like load disturbances and level shifts that the controller feeds back.
-A least-squares fit of an integrating element's gain against a random-walk residual
-is a spurious regression: badly off, with standard errors far too small (a 20-seed
-trial with a LOAD random walk of 0.005/sqrt(h): rms z-score about 20). The model
-``e = (1 - c q^-1) / ((1 - q^-1) A(q)) w`` -- the IMC/Kalman disturbance model of
-the MPC itself (random walk seen through white noise), times an AR part -- nests
-white noise (``c = 1``, ``A = 1``) and integrated noise (``c < 1``). ``c`` is chosen
-on a grid by the profile likelihood (a Gauss-Newton fit of the parameters for each
-``c``; one BIC parameter for ``c < 1``), then ``A`` (order by BIC) on the whitened
-residual. White residuals (the bundled scenarios) get ``c = 1``: plain least squares.
+whatever the model leaves out: white measurement noise, and on a real plant also
+random-walk-like load disturbances that the controller feeds back; a least-squares
+fit of an integrating element against a random-walk residual is a spurious
+regression (badly off, with standard errors far too small). The model is
+``e = (1 - c q^-1) / ((1 - q^-1) A(q)) w``, the MPC's own disturbance model (a random
+walk seen through white noise) times an AR part; it nests white noise (``c = 1``,
+``A = 1``) and integrated noise (``c < 1``). ``c`` is chosen on :data:`C_GRID` by the
+profile likelihood (one BIC parameter for ``c < 1``), then ``A`` (order by BIC) on the
+whitened residual.
 
-Level and drift (``drift_model = "auto"``). A ramp disturbance (a slowly drifting
-product size or sump level) is neither white nor a random walk: without a term for it
-the element fitted to the window absorbs the ramp through the MV the controller moves
-against it, confidently wrong (perfect model, PSE ramp 0.005/h: g11's pole 3-5
-standard errors off, and a hold-out "improvement" of 55-78 %). The residual model
-therefore also has a deterministic part, ``e = beta_0 + beta_1 t + v`` with ``v`` the
-ARIMA noise above; the candidates none, level, and level plus drift are each given
-their own ``c`` and AR part, and the smallest BIC wins (one parameter per column
-the prefilter leaves, one for ``c < 1``, one per AR coefficient; differencing
-annihilates a level, and charging it anyway cost the drift of a random walk with
-drift a BIC unit of ``log n`` it does not have: left out in 42 of 140 windows of a
-g21 test case, where g21's gain then had an rms z of 1.55). Under the integrated model the drift
-column becomes a constant after differencing, so a random walk with drift is covered
-too. A drift that starts inside the window (a ramp from 2 h) is a fourth candidate,
-a broken line: level, drift from the start, and a step there, the step being the
-drift's derivative by its start, so that the start's local uncertainty reaches the
-standard errors (its profile, :mod:`plugins.start_profile`, the rest); the start is
-scanned with the elements at the model and again at the fit (:func:`_drift_start`)
-and costs one more BIC parameter. The columns are
-prefiltered like the residual and projected out of residual,
-Jacobian and instruments (:meth:`plugins.row_fit.RowFit.whiten`), which is the joint
-least-squares (or IV, with the columns as their own instruments) fit of elements and
-nuisance coefficients (Frisch-Waugh-Lovell), so the standard errors account for them.
+Level and drift (``drift_model = "auto"``). A ramp disturbance is neither white nor a
+random walk, and without a term for it the element fitted to the window absorbs it
+through the MV the controller moves against it. The residual model therefore has a
+deterministic part, ``e = beta_0 + beta_1 t + v`` with ``v`` the ARIMA noise above;
+the candidates none, level, level plus drift, and a drift that starts inside the
+window (a broken line: level, drift from the start, and a step there, the step being
+the drift's derivative by its start, so that the start's uncertainty reaches the
+standard errors; :mod:`plugins.start_profile`) each get their own ``c`` and AR part,
+and the smallest BIC wins. The BIC charges one parameter per column the prefilter
+leaves (differencing annihilates a level, which is then not charged), one for
+``c < 1``, one per AR coefficient and one for a fitted start. The columns are
+prefiltered like the residual and projected out of residual, Jacobian and
+instruments (:meth:`plugins.row_fit.RowFit.whiten`): the joint least-squares (or IV)
+fit of elements and nuisance coefficients (Frisch-Waugh-Lovell), so the standard
+errors account for them. The trials behind these choices are in
+``tests/test_updaters_drift.py``.
 """
 
 from __future__ import annotations

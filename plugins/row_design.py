@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plugins.block_fit import Block, BlockStats, Fit, fit_blocks, stats_in_fit
+from plugins.materiality import measured_against, rms
 from plugins.row_noise import CachedFilter, best_column, best_shifted_column, late_ramps, loglik
 
 __all__ = [
@@ -180,8 +181,8 @@ class RowDesign:
             start += b.X.shape[1]
             total += fit.offsets[k] + fit.columns[k] @ fit.coef[sl]
             output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
-            scale = min(scale, max(float(np.sqrt(np.mean(output**2))), reference))
-        return float(np.sqrt(np.mean(total**2))) > threshold * max(scale, 1e-300)
+            scale = min(scale, measured_against(rms(output), reference))
+        return rms(total) > threshold * scale
 
     def _best_onset(self, shape: str, k: int, basis: FloatArray) -> FloatArray:
         """The ramp (or step) column that, added to ``basis`` (whitened), fits ``e`` best

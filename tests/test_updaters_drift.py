@@ -8,7 +8,12 @@ delay's standard error must come from its profile, not the local curvature). Eac
 updater is forced onto the element a detector without a drift model flagged (g11 for
 a PSE ramp, g32 for a SLEV ramp). Without a drift term in the residual model the fit
 lets the element absorb the ramp: g11's pole 3-5 standard errors off and a hold-out
-"improvement" of 55-78 %.
+"improvement" of 55-78 %. Two more findings behind the updaters' noise model: a
+least-squares fit of an integrating gain against a random-walk residual (20 seeds, a
+LOAD random walk of 0.005/sqrt(h)) had an rms z-score of about 20 without the
+integrated noise model; and charging a BIC parameter for a level that differencing
+annihilates left the drift out in 42 of 140 windows of a g21 case (g21's gain then
+had an rms z of 1.55).
 
 Seeds and ramp rates are drawn per run from a printed seed (``MPM_TEST_SEED=<seed>
 pytest ...`` reproduces a failure).
