@@ -59,8 +59,9 @@ class BlockStats:
 
     ``score``: rms of the implied change of the element's output over the scale it is
     measured against (:func:`plugins.materiality.measured_against`: the larger of
-    the output's rms and the row's reference; 0.5 = the contribution is 50% off). ``bound``: the score at which
-    the block's joint Wald test would just reach the test level. ``shifts``: each
+    the output's rms and the row's reference; 0.5 = the contribution is 50% off).
+    ``bound``: the score at which the block's joint Wald test would just reach the
+    test level. ``shifts``: each
     parameter's estimate and standard error in its unit.
     """
 

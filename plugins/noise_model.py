@@ -4,10 +4,10 @@ Split out of :mod:`plugins.element_fit` (which uses it and re-exports
 :func:`select_noise_model`) for both element updaters, :mod:`plugins.sqp` and
 :mod:`plugins.closed_loop_id`. :func:`select_noise_model` chooses the residual's noise
 model; its inverse prefilters residual and Jacobian (a prediction-error criterion,
-:func:`plugins.prefilter.apply_prefilter`), and its deterministic columns are projected out after the
-prefilter (:meth:`plugins.row_fit.RowFit.whiten`). It fits by :func:`gauss_newton` on
-the prefiltered sum of squares. The HAC covariance of the scores, re-exported here,
-is in :mod:`plugins.hac`.
+:func:`plugins.prefilter.apply_prefilter`), and its deterministic columns are
+projected out after the prefilter (:meth:`plugins.row_fit.RowFit.whiten`). It fits
+by :func:`gauss_newton` on the prefiltered sum of squares. The HAC covariance of the
+scores, re-exported here, is in :mod:`plugins.hac`.
 
 Noise model (``noise_model = "auto"``). The residual at the true parameters is
 whatever the model leaves out: white measurement noise, and on a real plant also
