@@ -1,6 +1,6 @@
 """The fit of one CV row on its elements' blocks, and each block's test.
 
-Used by :mod:`plugins.row_regression`, which chooses among such fits. A *block* is
+Used by :mod:`plugins.row_design`, which scores hypotheses by such fits. A *block* is
 one element's columns (its parameter sensitivities); the fit regresses the residual
 on nuisance columns and blocks after a noise model's whitening filter, relinearising
 large shifts (Gauss-Newton), and :func:`block_stats` gives a block's joint Wald test
@@ -16,7 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import special
 
-from plugins.row_noise import nuisance_columns, ols
+from plugins.least_squares import ols
+from plugins.materiality import measured_against, rms
+from plugins.row_noise import nuisance_columns
 
 __all__ = ["Block", "BlockStats", "Fit", "block_stats", "fit_blocks", "shift_range", "stats_in_fit"]
 
@@ -40,7 +42,8 @@ class Block:
 
     ``rebuild(shift)``, if given, returns the columns and the exact output change
     ``y(p) - y(p0)`` at shifted parameters, so the fit can be relinearised
-    (Gauss-Newton) when a shift is too large for the first-order model.
+    (Gauss-Newton) when a shift is too large for the first-order model; without it
+    the block is linear in its shifts (a gain alone).
     """
 
     element: str
@@ -54,9 +57,11 @@ class Block:
 class BlockStats:
     """How one block fares in a fit.
 
-    ``score``: rms of the implied change of the element's output over the rms of its
-    output (0.5 = the element's contribution is 50% off). ``bound``: the score at which
-    the block's joint Wald test would just reach the test level. ``shifts``: each
+    ``score``: rms of the implied change of the element's output over the scale it is
+    measured against (:func:`plugins.materiality.measured_against`: the larger of
+    the output's rms and the row's reference; 0.5 = the contribution is 50% off).
+    ``bound``: the score at which the block's joint Wald test would just reach the
+    test level. ``shifts``: each
     parameter's estimate and standard error in its unit.
     """
 
@@ -123,6 +128,8 @@ def fit_blocks(
                 lo, hi = shift_range(b.parameters)
                 shifts[n] = np.clip(shifts[n], lo, hi)
                 columns[n], offsets[n] = b.rebuild(shifts[n])
+            else:  # a linear block: its output change is its columns times its shifts
+                offsets[n] = b.X @ shifts[n]
     return Fit(shifts, columns, offsets, coef, cov, rss, m, len(target) - X.shape[1])
 
 
@@ -164,7 +171,7 @@ def stats_in_fit(
         wald, p_value, crit = 0.0, 1.0, float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
     change = fit.offsets[index] + fit.columns[index] @ fit.coef[sl]
-    scale = max(float(np.sqrt(np.mean(output**2))), reference, 1e-300)
+    scale = measured_against(rms(output), reference)
     score = float(np.sqrt(np.mean(change**2)) / scale)
     bound = score * float(np.sqrt(crit / wald)) if wald > 0 else float("inf")
     se = np.sqrt(np.maximum(np.diag(C), 0.0))
