@@ -54,6 +54,7 @@ nav:
       - Writing a plugin: plugin-guide.md
   - Methods:
       - Detection and re-identification: detection.md
+      - The detection engine: detection-engine.md
       - The plant and the controller: plant-and-controller.md
   - Reference:
       - Configuration and scenarios: reference.md

@@ -24,16 +24,6 @@ MARKER = re.compile(r"^<!-- mpm:reference ([a-z-]+) -->$", re.MULTILINE)
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _module(*names: str) -> ModuleType:
-    """The first of ``names`` that imports (the wire contract has moved between rooms)."""
-    for name in names:
-        try:
-            return importlib.import_module(name)
-        except ModuleNotFoundError:
-            continue
-    raise ModuleNotFoundError(f"none of {names} imports")
-
-
 def _rst(text: str) -> str:
     """Docstring markup (``x``, :func:`x`) as markdown code, on one line."""
     text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", " ".join(text.split()))
@@ -187,7 +177,7 @@ def payloads() -> str:
     """Every stream payload's fields, from the msgspec structs the decoder uses."""
     import msgspec
 
-    schema = _module("monitor.wire.schema", "monitor.service.schema")
+    schema = importlib.import_module("monitor.wire.schema")
     names = ("Sample", "ModelMessage", "ApprovedModel", "ControllerEvent", "HistoryReply")
     out: list[str] = []
     for name in names:
