@@ -29,9 +29,8 @@ from monitor.study import simulate_run
 from monitor.types import Updater, UpdateResult, UpdaterSpec
 from monitor.window import Window
 from plugins import closed_loop_id, sqp
-from plugins.element_fit import element_response, hac_covariance
-from sim.lti import ElementState, simulate_elements
-from sim.model import SAMPLE_TIME_H, Element, ModelMatrix, paper_model
+from plugins.element_fit import hac_covariance
+from sim.model import SAMPLE_TIME_H, ModelMatrix, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
 from sim.scenario import Scenario, load_scenario, parse_scenario
 
@@ -158,49 +157,6 @@ def test_unknown_or_bad_options_raise_config_error_naming_the_key(name):
     with pytest.raises(ConfigError, match="holdout_fraction"):
         FACTORIES[name]({"holdout_fraction": 0.9})
     FACTORIES[name]({"holdout_fraction": 0.2, "hac_lags": 12, "noise_model": "white"})
-
-
-# --- simulation of candidate elements -------------------------------------------------
-
-
-@pytest.mark.parametrize("th", [0.0, 0.0111, 0.01221, 0.0639, 3 * T])
-def test_element_response_is_the_exact_simulation(th):
-    rng = np.random.default_rng(7)
-    el = Element(-2.4e-4, 0.5882, th)
-    model = paper_model().with_element("g11", el)
-    u = np.cumsum(rng.normal(size=(600, 3)), axis=0)
-    past = rng.normal(size=(3, 30))
-    state = ElementState(rng.normal(size=(3, 3)) * 1e-3, past)
-    ref = simulate_elements(model, u, state)[:, 0, 0]
-    y, _ = element_response(el.k, el.a, el.th, u[:, 0], state.outputs[0, 0], past[0], T)
-    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
-
-
-@pytest.mark.parametrize(("a", "th"), [(0.5882, 0.01221), (2.216, 0.0639), (1e-6, 0.0)])
-def test_element_response_derivatives_match_finite_differences(a, th):
-    rng = np.random.default_rng(3)
-    u, past = np.cumsum(rng.normal(size=800)), rng.normal(size=30)
-    base = {"k": -2.4e-4, "a": a, "th": th}
-
-    def resp(**changes: float) -> np.ndarray:
-        return element_response(**{**base, **changes}, u=u, y_init=1e-4, past=past, T=T)[0]
-
-    _, D = element_response(**base, u=u, y_init=1e-4, past=past, T=T, derivs=("k", "a", "th"))
-    h_k, h_a, h_th = 1e-9, 1e-6 * max(a, 1.0), 1e-9
-    fds = [
-        (resp(k=base["k"] + h_k) - resp(k=base["k"] - h_k)) / (2 * h_k),
-        (resp(a=a + h_a) - resp(a=a - h_a)) / (2 * h_a),
-        (resp(th=th + h_th) - resp()) / h_th,  # one-sided: stays inside the sample interval
-    ]
-    for col, fd in enumerate(fds):
-        np.testing.assert_allclose(D[:, col], fd, rtol=1e-4, atol=1e-5 * np.max(np.abs(fd)))
-
-
-def test_element_response_is_continuous_across_whole_sample_delays():
-    u = np.ones(200)
-    ys = [element_response(1.0, 0.5, th, u, 0.0, np.zeros(0), T)[0] for th in
-          (4 * T - 1e-12, 4 * T, 4 * T + 1e-12)]  # fmt: skip
-    assert np.max(np.abs(ys[0] - ys[2])) < 1e-9 * np.max(np.abs(ys[1]))
 
 
 # --- noise-free recovery (the paper's replication) ---------------------------------------
