@@ -32,7 +32,8 @@ from sim.closed_loop import Trajectory, run_closed_loop, sample_times, step_test
 from sim.model import CV_NAMES, Element, ModelMatrix, paper_model
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
-from sim.plant import LinearPlant
+from sim.plant_spec import build_plant, circuit_step_test, truth_model
+from sim.plant_spec import controller_model as scenario_controller_model
 from sim.scenario import Scenario, check_delays
 
 __all__ = [
@@ -86,12 +87,17 @@ def simulate_run(
     *,
     noise_scale: float = 1.0,
     op: OperatingPoint = PAPER_OPERATING_POINT,
+    changed: bool = True,
 ) -> Trajectory:
-    """One closed-loop detection run of ``scenario.duration_h`` with explicit randomness."""
+    """One closed-loop detection run of ``scenario.duration_h`` with explicit randomness.
+
+    On the circuit plant, ``changed`` says whether the scenario's parameter changes
+    happen (the nominal run has none).
+    """
     t_h = sample_times(scenario.duration_h, controller_model.sample_time_h)
     noise = rng.normal(size=(len(t_h), 3)) * scenario.noise_std(noise_scale)
     disturbance = scenario.disturbance_signal(t_h, rng, noise_scale)
-    plant = LinearPlant(plant_model, op, noise, disturbance)
+    plant = build_plant(scenario.plant, plant_model, op, noise, disturbance, changed=changed)
     controller = MPC(controller_model, config.controller, op)
     trajectory = run_closed_loop(plant, controller, scenario.setpoint_schedule(op.y0, t_h), t_h)
     check_finite(trajectory, scenario.source)
@@ -140,8 +146,9 @@ def run_study(
     )
     analysis = analysis or build_analysis(config.analysis, source=config.source)
     tell = progress or (lambda _stage: None)
-    model = paper_model()
-    plant = scenario.plant_model(model)
+    spec = scenario.plant
+    model = scenario_controller_model(spec, paper_model())
+    plant = truth_model(spec, scenario.duration_h) if spec.is_circuit else scenario.plant_model(model)
     streams = run_streams(seed)
 
     records: dict[str, RunRecord] = {}
@@ -166,12 +173,19 @@ def run_study(
             streams[index],
             noise_scale=noise_scale,
             op=op,
+            changed=name != "nominal",
         )
         tell(f"{name} run: closed loop")
         window = Window.from_trajectory(trajectory, controller_model, op)
         detection = analysis.detect(window)
         tell(f"{name} run: detection")
-        step = step_test(plant_model, controller_model, config.controller, op)
+        if spec.is_circuit:
+            at_h = None if name == "nominal" else scenario.duration_h
+            step = circuit_step_test(
+                spec, controller_model, config.controller, op, changes_at_h=at_h
+            )
+        else:
+            step = step_test(plant_model, controller_model, config.controller, op)
         check_finite(step, scenario.source)
         tell(f"{name} run: step test")
         records[name] = RunRecord(

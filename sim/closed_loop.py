@@ -7,6 +7,7 @@ controller objects, sample by sample, recorded into a :class:`Trajectory`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,6 +16,9 @@ from sim.model import ModelMatrix
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import OperatingPoint
 from sim.plant import LinearPlant
+
+if TYPE_CHECKING:
+    from sim.circuit_plant import CircuitPlant
 
 __all__ = ["Trajectory", "run_closed_loop", "sample_times", "step_test"]
 
@@ -55,7 +59,7 @@ class Trajectory:
 
 
 def run_closed_loop(
-    plant: LinearPlant,
+    plant: LinearPlant | CircuitPlant,
     controller: MPC,
     setpoints: FloatArray,
     t_h: FloatArray,

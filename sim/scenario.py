@@ -23,6 +23,7 @@ from monitor.tomlcheck import TableReader, read_toml
 from sim import limits
 from sim.model import CV_NAMES, CV_UNITS, ELEMENT_NAMES, Element, ModelMatrix, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
+from sim.plant_spec import PlantSpec, parse_plant
 
 __all__ = [
     "Disturbance",
@@ -112,6 +113,7 @@ class Scenario:
     mismatches: tuple[Mismatch, ...] = ()
     disturbances: tuple[Disturbance, ...] = ()
     source: str = field(default="<memory>", compare=False)
+    plant: PlantSpec = PlantSpec()
 
     @property
     def mismatched_elements(self) -> list[str]:
@@ -318,6 +320,7 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
         size = tab.number("size", minimum=low, maximum=10 * span[cv])
         tab.done()
         disturbances.append(Disturbance(cv=cv, kind=kind, at_h=at_h, size=size))
+    plant = parse_plant(top, duration_h, source)
     top.done()
 
     scenario = Scenario(
@@ -330,6 +333,7 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
         mismatches=tuple(mismatches),
         disturbances=tuple(disturbances),
         source=source,
+        plant=plant,
     )
     check_delays(scenario, limits.MAX_PREDICTION_HORIZON)
     return scenario

@@ -1,0 +1,183 @@
+"""Which plant a scenario runs on: the ``[plant]`` table of a scenario file.
+
+``kind = "linear"`` (the default) is the perturbed copy of the controller's model;
+``kind = "circuit"`` is the nonlinear milling circuit of :mod:`sim.circuit` with
+its parameters changed over time by ``[[plant.change]]`` entries (a step to
+``factor`` x nominal, or a drift of ``rate_per_h``). On the circuit the controller's
+model is the one identified by step tests on the unchanged circuit, or the file named
+by ``model`` (a path relative to the scenario file, as written by ``mpm identify
+--json``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from monitor.errors import ConfigError
+from monitor.tomlcheck import TableReader
+from sim.circuit import PAPER_POINT_DERIVED, PARAMETER_NAMES, CircuitParameters
+from sim.circuit_plant import CircuitPlant, ParameterChange
+from sim.closed_loop import Trajectory, run_closed_loop, sample_times
+from sim.model import ModelMatrix
+from sim.mpc import MPC, ControllerSettings
+from sim.operating_point import OperatingPoint
+from sim.plant import LinearPlant
+
+__all__ = [
+    "PLANT_KINDS",
+    "PlantSpec",
+    "build_plant",
+    "circuit_step_test",
+    "controller_model",
+    "parse_plant",
+    "read_model_file",
+    "truth_model",
+]
+
+PLANT_KINDS = ("linear", "circuit")
+FloatArray = NDArray[np.float64]
+MAX_RATE_PER_H = 1.0
+FACTOR_RANGE = (0.2, 5.0)
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """The ``[plant]`` table: its kind, the circuit's changes and the model file."""
+
+    kind: str = "linear"
+    changes: tuple[ParameterChange, ...] = ()
+    model_file: str = ""
+
+    @property
+    def is_circuit(self) -> bool:
+        return self.kind == "circuit"
+
+    def circuit(self) -> CircuitParameters:
+        """The circuit's nominal parameters."""
+        return PAPER_POINT_DERIVED
+
+
+def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
+    """Read ``[plant]`` from the scenario's top table (absent: the linear plant)."""
+    if not top.has("plant"):
+        return PlantSpec()
+    tab = top.table("plant")
+    kind = tab.string("kind", "linear", choices=PLANT_KINDS)
+    model_file = tab.string("model", "")
+    changes = []
+    for entry in tab.array_of_tables("change"):
+        at_h = entry.number("at_h", 0.0, minimum=0.0)
+        if at_h >= duration_h:
+            raise entry.error(
+                "at_h", f"{at_h:g} h is not within the run (expected 0 <= at_h < {duration_h:g})"
+            )
+        parameter = entry.string("parameter", choices=PARAMETER_NAMES)
+        if entry.has("factor") and entry.has("rate_per_h"):
+            raise entry.error("rate_per_h", "give either factor (a step) or rate_per_h (a drift)")
+        if not (entry.has("factor") or entry.has("rate_per_h")):
+            raise entry.missing("factor")
+        factor = entry.number("factor", 1.0, minimum=FACTOR_RANGE[0], maximum=FACTOR_RANGE[1])
+        rate = entry.number("rate_per_h", 0.0, minimum=-MAX_RATE_PER_H, maximum=MAX_RATE_PER_H)
+        entry.done()
+        changes.append(ParameterChange(at_h, parameter, factor, rate))
+    tab.done()
+    if changes and kind != "circuit":
+        raise ConfigError(f"{source}: plant.change: needs plant.kind = \"circuit\"")
+    if model_file and kind != "circuit":
+        raise ConfigError(f"{source}: plant.model: needs plant.kind = \"circuit\"")
+    if model_file and not source.startswith("<"):
+        model_file = str((Path(source).parent / model_file).resolve())
+    if model_file:
+        read_model_file(model_file, f"{source}: plant.model")
+    return PlantSpec(kind=kind, changes=tuple(changes), model_file=model_file)
+
+
+def read_model_file(path: str, where: str) -> ModelMatrix:
+    """A model written by ``mpm identify --json`` (or any model JSON), checked."""
+    try:
+        data: Any = json.loads(Path(path).read_text())
+        elements = {n: {p: e[p] for p in ("k", "a", "th")} for n, e in data["elements"].items()}
+        return ModelMatrix.from_dict({**data, "elements": elements})
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read {path}: {exc.strerror}") from exc
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{where}: {path} is not a model file: {exc}") from exc
+
+
+@lru_cache(maxsize=16)
+def _identified(params: CircuitParameters) -> ModelMatrix:
+    from sim.identify import identify
+
+    return identify(params).model
+
+
+def controller_model(spec: PlantSpec, default: ModelMatrix) -> ModelMatrix:
+    """The controller's model for a scenario: ``default`` on the linear plant; on the
+    circuit the ``model`` file, or the noise-free identification of the circuit."""
+    if not spec.is_circuit:
+        return default
+    if spec.model_file:
+        return read_model_file(spec.model_file, "plant.model")
+    return _identified(spec.circuit())
+
+
+def build_plant(
+    spec: PlantSpec,
+    plant_model: ModelMatrix,
+    op: OperatingPoint,
+    noise: FloatArray,
+    disturbance: FloatArray,
+    *,
+    changed: bool = True,
+) -> LinearPlant | CircuitPlant:
+    """The plant of a run: ``plant_model`` on the linear plant; on the circuit, the
+    circuit with the scenario's changes (``changed``) or without them."""
+    if not spec.is_circuit:
+        return LinearPlant(plant_model, op, noise, disturbance)
+    changes = spec.changes if changed else ()
+    return CircuitPlant(spec.circuit(), op, noise, disturbance, changes, plant_model.sample_time_h)
+
+
+def truth_model(spec: PlantSpec, at_h: float) -> ModelMatrix:
+    """The circuit's local linear model with the changes in force at ``at_h``,
+    identified noise-free by the same step tests at its new operating point."""
+    from sim.circuit_plant import parameters_at
+
+    return _identified(parameters_at(spec.circuit(), spec.changes, at_h))
+
+
+def circuit_step_test(
+    spec: PlantSpec,
+    controller_model: ModelMatrix,
+    settings: ControllerSettings,
+    op: OperatingPoint,
+    *,
+    changes_at_h: float | None,
+    duration_h: float = 10.0,
+) -> Trajectory:
+    """The study's noise-free closed-loop LOAD step (45% to 50% at 1 h) on the circuit.
+
+    The circuit starts at rest with the changes in force at ``changes_at_h`` (none if
+    ``None``) and the controller works around that rest point's MVs, so the test
+    measures the response to the set-point step, not the move to a new operating point.
+    """
+    from sim.circuit_plant import parameters_at, rest_point
+
+    params = spec.circuit()
+    if changes_at_h is not None:
+        params = parameters_at(params, spec.changes, changes_at_h)
+    rest = rest_point(params, op)
+    local = replace(op, u0=rest.u)
+    t_h = sample_times(duration_h, controller_model.sample_time_h)
+    zeros = np.zeros((len(t_h), 3))
+    plant = CircuitPlant(params, local, zeros, zeros, (), controller_model.sample_time_h)
+    r = np.tile(op.y0, (len(t_h), 1))
+    r[t_h >= 1.0 - 1e-12, 1] = 0.50
+    return run_closed_loop(plant, MPC(controller_model, settings, local), r, t_h)
