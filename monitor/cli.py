@@ -15,6 +15,7 @@ from monitor import __version__
 from monitor.compare_cli import add_compare_command
 from monitor.deploy_cli import add_certs_command, add_router_command, add_router_config_command
 from monitor.errors import MpmError
+from monitor.identify_cli import add_parser as add_identify_command
 from monitor.plugins_cli import add_plugins_command
 from monitor.review.options import add_review_arguments, review_sinks, review_study
 from monitor.service.commands import add_monitor_command
@@ -265,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_gate_command(sub)
     add_demo_command(sub)
     add_sim_command(sub)
+    add_identify_command(sub)
     add_router_command(sub)
     add_router_config_command(sub)
     add_certs_command(sub)

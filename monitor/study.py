@@ -148,7 +148,9 @@ def run_study(
     tell = progress or (lambda _stage: None)
     spec = scenario.plant
     model = scenario_controller_model(spec, paper_model())
-    plant = truth_model(spec, scenario.duration_h) if spec.is_circuit else scenario.plant_model(model)
+    plant = (
+        truth_model(spec, scenario.duration_h) if spec.is_circuit else scenario.plant_model(model)
+    )
     streams = run_streams(seed)
 
     records: dict[str, RunRecord] = {}

@@ -96,8 +96,9 @@ class CircuitParameters:
 
     def scaled(self, name: str, factor: float) -> CircuitParameters:
         """A copy with parameter ``name`` multiplied by ``factor``."""
-        value = getattr(self, name)
-        return replace(self, **{name: float(value) * factor})
+        value = float(getattr(self, name)) * factor
+        changes: dict[str, Any] = {name: value}
+        return replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -101,9 +101,7 @@ def rest_point(p: CircuitParameters, op: OperatingPoint = PAPER_OPERATING_POINT)
 
 
 @lru_cache(maxsize=256)
-def _rest_point(
-    p: CircuitParameters, u0: tuple[float, ...], y0: tuple[float, ...]
-) -> RestPoint:
+def _rest_point(p: CircuitParameters, u0: tuple[float, ...], y0: tuple[float, ...]) -> RestPoint:
     scale = np.array(u0)
     guess = np.r_[8.53, 9.47, 3.54, 20.25, 6.75, 23.75, 6.25, 2.34, 1.0, 1.0, 1.0]
 

@@ -99,7 +99,8 @@ def step_responses(
             noise = np.zeros((n, 3)) if rng is None else rng.normal(size=(n, 3)) * std
             runs.append(_run(params, op, u, n, noise))
         r[:, j, :] = ((runs[0] - runs[1]) / (2.0 * STEP_SIZES[j])).T
-    return StepResponses(t_h=np.arange(n) * sample_time_h, r=r, noise_std=std)
+    t_h: FloatArray = np.arange(n, dtype=np.float64) * sample_time_h
+    return StepResponses(t_h=t_h, r=r, noise_std=std)
 
 
 def element_step(t_h: FloatArray, k: float, a: float, th: float) -> FloatArray:
@@ -136,7 +137,9 @@ class Identified:
         }
 
 
-def _fit_element(t: FloatArray, y: FloatArray, integrating: bool) -> tuple[Element, dict[str, float], float]:
+def _fit_element(
+    t: FloatArray, y: FloatArray, integrating: bool
+) -> tuple[Element, dict[str, float], float]:
     late = t[-1] / 2
     slope = (y[-1] - y[np.searchsorted(t, late)]) / (t[-1] - late)
     if integrating:
@@ -158,8 +161,13 @@ def _fit_element(t: FloatArray, y: FloatArray, integrating: bool) -> tuple[Eleme
         lower, upper = np.array([-np.inf, 1e-3, 0.0]), np.array([np.inf, 100.0, 1.0])
     scale = float(np.max(np.abs(y))) or 1.0
     fit = least_squares(
-        lambda z: (model(z) - y) / scale, z0, bounds=(lower, upper), x_scale="jac",
-        xtol=1e-12, ftol=1e-12, gtol=1e-12,
+        lambda z: (model(z) - y) / scale,
+        z0,
+        bounds=(lower, upper),
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
     )
     resid = fit.fun * scale
     dof = max(len(y) - len(z0), 1)
@@ -173,7 +181,11 @@ def _fit_element(t: FloatArray, y: FloatArray, integrating: bool) -> tuple[Eleme
     rms = math.sqrt(float(resid @ resid) / len(y))
     if integrating:
         k, th = (float(v) for v in fit.x)
-        return Element(k, NEAR_INTEGRATOR, th), {"k": float(se[0]), "a": 0.0, "th": float(se[1])}, rms
+        return (
+            Element(k, NEAR_INTEGRATOR, th),
+            {"k": float(se[0]), "a": 0.0, "th": float(se[1])},
+            rms,
+        )
     k, a, th = (float(v) for v in fit.x)
     return Element(k, a, th), {"k": float(se[0]), "a": float(se[1]), "th": float(se[2])}, rms
 

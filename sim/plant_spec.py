@@ -89,9 +89,9 @@ def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
         changes.append(ParameterChange(at_h, parameter, factor, rate))
     tab.done()
     if changes and kind != "circuit":
-        raise ConfigError(f"{source}: plant.change: needs plant.kind = \"circuit\"")
+        raise ConfigError(f'{source}: plant.change: needs plant.kind = "circuit"')
     if model_file and kind != "circuit":
-        raise ConfigError(f"{source}: plant.model: needs plant.kind = \"circuit\"")
+        raise ConfigError(f'{source}: plant.model: needs plant.kind = "circuit"')
     if model_file and not source.startswith("<"):
         model_file = str((Path(source).parent / model_file).resolve())
     if model_file:

@@ -113,7 +113,7 @@ class Scenario:
     mismatches: tuple[Mismatch, ...] = ()
     disturbances: tuple[Disturbance, ...] = ()
     source: str = field(default="<memory>", compare=False)
-    plant: PlantSpec = PlantSpec()
+    plant: PlantSpec = field(default_factory=PlantSpec)
 
     @property
     def mismatched_elements(self) -> list[str]:

@@ -25,6 +25,11 @@ BUNDLED_TRUTH = {
     "g11-multi": ["g11"],
     "no-excitation": ["g21"],
     "nominal-disturbed": [],
+    # The circuit's changes are parameters, not elements (tests/test_circuit_scenarios.py).
+    "circuit-nominal": [],
+    "circuit-hardness": [],
+    "circuit-rocks": [],
+    "circuit-hardness-drift": [],
 }
 
 VALID = """\
