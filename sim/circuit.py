@@ -38,6 +38,10 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
+SUMP_SUCTION_M3 = 1.0
+"""Below this sump volume (m3) the pump's flow falls in proportion (it runs dry at 0);
+not in the Le Roux model, whose sump never empties at its operating points."""
+
 STATE_NAMES: tuple[str, ...] = ("X_mw", "X_ms", "X_mf", "X_mr", "X_mb", "X_sw", "X_ss", "X_sf")
 
 
@@ -225,16 +229,17 @@ def _evaluate(
         BC = power * phi / p.phi_b * Xmb / (Xmr + Xms + Xmb) / p.D_B
     q = p.V_V * phi * Xmw / (Xmw + Xms)
     Vmwo, Vmso, Vmfo = q * Xmw, q * Xms, q * Xmf
-    # Sump (the pump draws the mixed contents).
+    # Sump: the pump draws the mixed contents, and loses suction as the sump empties.
     svol = Xsw + Xss
-    Vswo, Vsso, Vsfo = u.CFF * Xsw / svol, u.CFF * Xss / svol, u.CFF * Xsf / svol
+    cff = u.CFF * min(svol / SUMP_SUCTION_M3, 1.0)
+    Vswo, Vsso, Vsfo = cff * Xsw / svol, cff * Xss / svol, cff * Xsf / svol
     # Hydrocyclone.
     Vcci = Vsso - Vsfo
-    Fi = Vsso / u.CFF
+    Fi = Vsso / cff
     Pi = Vsfo / Vsso
     Vccu = (
         Vcci
-        * (1.0 - p.C1 * math.exp(-u.CFF / p.eps_c))
+        * (1.0 - p.C1 * math.exp(-cff / p.eps_c))
         * (1.0 - (Fi / p.C2) ** p.C3)
         * (1.0 - Pi**p.C4)
     )

@@ -217,10 +217,12 @@ class CircuitPlant:
             fed = float(u[1])
         p = self._params
         held = inputs(u, fed)
-        x = rk4_sample(self.x, held, p, self.T)
-        if not all(math.isfinite(v) for v in x):
-            x = np.full_like(x, math.nan)
-        out = outputs(x, held, p)
+        try:
+            x = rk4_sample(self.x, held, p, self.T)
+            out = outputs(x, held, p)
+        except (ArithmeticError, ValueError):  # the circuit left its physical range
+            x = np.full_like(self.x, math.nan)
+            out = {"PSE": math.nan, "LOAD": math.nan, "SLEV": math.nan}
         self._pse.append(out["PSE"])
         self._pse.pop(0)
         self.x = x
