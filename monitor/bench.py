@@ -169,6 +169,33 @@ def _recorded_study(scenario: Scenario, config: Config) -> tuple[float, float]:
     return t2 - t0, t2 - t1
 
 
+def _circuit_closed_loop(config: Config, repeats: int, seed: int) -> dict[str, float]:
+    """Wall time of 5 plant-hours of the circuit under the MPC (circuit-hardness's
+    changed circuit, its identified model, noise and LOAD step), and the plant's share."""
+    from sim.circuit_plant import CircuitPlant
+    from sim.plant_spec import controller_model
+
+    scenario = load_scenario("circuit-hardness")
+    model = controller_model(scenario.plant, paper_model())  # identified once, not timed
+    walls, plant_s = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        traj = simulate_run(scenario, model, model, config, run_streams(seed)[1])
+        walls.append(time.perf_counter() - t0)
+        plant = CircuitPlant(
+            scenario.plant.circuit(), PAPER_OPERATING_POINT, np.zeros((len(traj.u) + 1, 3)),
+            np.zeros((len(traj.u) + 1, 3)), scenario.plant.changes,
+        )  # fmt: skip
+        t0 = time.perf_counter()
+        for u in traj.u:
+            plant.apply(u)
+        plant_s.append(time.perf_counter() - t0)
+    return {
+        "circuit_5h_wall_s": statistics.median(walls),
+        "circuit_plant_ms_per_sample": 1e3 * statistics.median(plant_s) / len(traj.u),
+    }
+
+
 MONITOR_KEYS = (
     "ingest_samples_per_s",
     "latency_ms_p50",
@@ -215,6 +242,7 @@ def run_bench(
         recorded.append(wall)
         logging.append(log_s)
     tell(f"{study_repeats} studies, with and without a recording")
+    circuit = _circuit_closed_loop(config, study_repeats, seed)
     publish = sim_publish_rate()
     tell("mpm sim publish rate")
     daemon = monitor_bench(config)
@@ -236,6 +264,7 @@ def run_bench(
         "update_s_by_scenario": analysis["update_s"],
         "study_wall_s": statistics.median(walls),
         "study_repeats": study_repeats,
+        **circuit,
         **publish,
         "study_rrd_wall_s": statistics.median(recorded),
         "review_logging_s": statistics.median(logging),

@@ -166,6 +166,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"over {result['study_repeats']} runs"
     )
     print(
+        f"circuit under the MPC, 5 plant-hours: median wall {result['circuit_5h_wall_s']:.2f} s "
+        f"(plant {result['circuit_plant_ms_per_sample']:.3f} ms per sample)"
+    )
+    print(
         f"mpm sim --speed max to one subscriber (loopback, another process): median "
         f"{result['sim_publish_samples_per_s']:.0f} samples/s "
         f"({result['sim_publish_values_per_s']:.0f} values/s)"

@@ -68,6 +68,10 @@ def truth_for(scenario: Scenario, run: str) -> Truth:
     """The truth of ``run`` ("nominal" or "mismatch") of ``scenario`` (module docstring)."""
     excited = bool(scenario.setpoints)
     flagged = tuple(scenario.mismatched_elements) if run == "mismatch" and excited else ()
+    if scenario.plant.is_circuit and run == "mismatch" and excited:
+        from sim.circuit_truth import scenario_truth
+
+        flagged = scenario_truth(scenario).material
     return Truth(flagged, excited)
 
 
@@ -246,6 +250,7 @@ def compare_detectors(
     from monitor.window import Window
     from sim.model import paper_model
     from sim.operating_point import PAPER_OPERATING_POINT
+    from sim.plant_spec import controller_model
     from sim.scenario import load_scenario
 
     t_start = time.perf_counter()
@@ -268,17 +273,18 @@ def compare_detectors(
             built[name] = str(err)  # its factory failed: recorded in its rows
 
     op = op or PAPER_OPERATING_POINT
-    model = paper_model()
     records: list[ComparisonRecord] = []
     for scenario in loaded.values():
         t0 = time.perf_counter()
+        model = controller_model(scenario.plant, paper_model())
         plants = {"nominal": model, "mismatch": scenario.plant_model(model)}
         for seed in seeds:
             streams = run_streams(seed)
             for index, run in enumerate(COMPARED_RUNS):
                 trajectory = simulate_run(
-                    scenario, plants[run], model, config, streams[index], op=op
-                )
+                    scenario, plants[run], model, config, streams[index], op=op,
+                    changed=run != "nominal",
+                )  # fmt: skip
                 window = Window.from_trajectory(trajectory, model, op)
                 truth = truth_for(scenario, run)
                 blank = ComparisonRecord(scenario.name, seed, run, "", (), truth, False, 0.0)

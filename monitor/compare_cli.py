@@ -68,6 +68,12 @@ def add_compare_command(
     )
     parser.add_argument("--random-seed", type=int, default=None, help="seed of the draws")
     parser.add_argument(
+        "--plant",
+        choices=("linear", "circuit"),
+        default="linear",
+        help="with --random: draw element mismatches (linear) or circuit changes (circuit)",
+    )
+    parser.add_argument(
         "--out-dir", default=None, help="where the drawn scenario files go (default: a new dir)"
     )
     out = parser.add_mutually_exclusive_group()
@@ -112,6 +118,10 @@ def _run_random_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from monitor.compare_random import run_random, to_markdown
+
+    if args.plant == "circuit":
+        from monitor.compare_circuit import run_random_circuit as run_random
+        from monitor.compare_circuit import to_markdown
 
     def progress(line: str) -> None:
         sys.stderr.write(line + "\n")

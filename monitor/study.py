@@ -207,6 +207,11 @@ def run_study(
             if update is not None:
                 runs[name]["update"] = update.as_dict()
 
+    truth = scenario.mismatched_elements
+    if spec.is_circuit:  # the elements material in the circuit's local model after the change
+        from sim.circuit_truth import scenario_truth
+
+        truth = list(scenario_truth(scenario, config.controller).material)
     solve_ms = 1e3 * np.concatenate(
         [np.concatenate([r.trajectory.solve_s, r.step.solve_s]) for r in records.values()]
     )
@@ -225,8 +230,8 @@ def run_study(
         "seed": seed,
         "noise_scale": noise_scale,
         "truth": {
-            "mismatched": scenario.mismatched_elements,
-            "elements": {n: plant[n].as_dict() for n in scenario.mismatched_elements},
+            "mismatched": list(truth),
+            "elements": {n: plant[n].as_dict() for n in truth},
         },
         "analysis": {
             "excitation": analysis.config.excitation,

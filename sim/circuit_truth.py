@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,7 +25,17 @@ from sim.model import ELEMENT_NAMES, ModelMatrix
 from sim.mpc import ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 
-__all__ = ["DEGRADATION_THRESHOLD", "CircuitTruth", "circuit_truth", "tracking_cost"]
+if TYPE_CHECKING:
+    from sim.plant_spec import PlantSpec
+    from sim.scenario import Scenario
+
+__all__ = [
+    "DEGRADATION_THRESHOLD",
+    "CircuitTruth",
+    "circuit_truth",
+    "scenario_truth",
+    "tracking_cost",
+]
 
 DEGRADATION_THRESHOLD = 0.2
 """Relative rise of the step test's tracking cost that makes an element material."""
@@ -73,3 +85,18 @@ def circuit_truth(
             cost = math.inf
         degradation[name] = cost / base - 1.0 if math.isfinite(cost) else math.inf
     return CircuitTruth(local_model=local_model, degradation=degradation)
+
+
+@lru_cache(maxsize=32)
+def _truth_of(spec: PlantSpec, duration_h: float, settings: ControllerSettings) -> CircuitTruth:
+    from sim.model import paper_model
+    from sim.plant_spec import controller_model, truth_model
+
+    model = controller_model(spec, paper_model())
+    return circuit_truth(truth_model(spec, duration_h), model, settings)
+
+
+def scenario_truth(scenario: Scenario, settings: ControllerSettings | None = None) -> CircuitTruth:
+    """The truth of a circuit scenario at the end of its run (default: the packaged
+    controller settings)."""
+    return _truth_of(scenario.plant, scenario.duration_h, settings or ControllerSettings())

@@ -41,6 +41,10 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
+MAX_DELAY_H = 0.1
+"""Upper bound of a fitted dead time, h (36 samples; the paper's largest is 0.064 h).
+A longer fitted delay would stand for a lag or an inverse response, and makes the MPC's
+prediction model grow with it."""
 TEST_DURATION_H = 4.0
 """Length of each step test, h (over twice the slowest PSE-row time constant)."""
 STEP_SIZES = np.array([2.0, 1.0, 2.0])
@@ -148,8 +152,8 @@ def _fit_element(
         def model(z: FloatArray) -> FloatArray:
             return element_step(t, z[0], NEAR_INTEGRATOR, z[1])
 
-        z0 = np.array([slope or 1e-6, min(th0, 0.5)])
-        lower, upper = np.array([-np.inf, 0.0]), np.array([np.inf, 1.0])
+        z0 = np.array([slope or 1e-6, min(th0, MAX_DELAY_H)])
+        lower, upper = np.array([-np.inf, 0.0]), np.array([np.inf, MAX_DELAY_H])
     else:
         gain = float(y[-1]) or 1e-6
         a0 = 1.0
@@ -158,7 +162,7 @@ def _fit_element(
             return element_step(t, z[0], z[1], z[2])
 
         z0 = np.array([gain * a0, a0, 0.01])
-        lower, upper = np.array([-np.inf, 1e-3, 0.0]), np.array([np.inf, 100.0, 1.0])
+        lower, upper = np.array([-np.inf, 1e-3, 0.0]), np.array([np.inf, 100.0, MAX_DELAY_H])
     scale = float(np.max(np.abs(y))) or 1.0
     fit = least_squares(
         lambda z: (model(z) - y) / scale,

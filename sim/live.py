@@ -29,7 +29,7 @@ from monitor.service.payload import (
 from sim.model import ModelMatrix, paper_model
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
-from sim.plant import LinearPlant
+from sim.plant_spec import build_plant, controller_model
 from sim.scenario import Scenario, ScenarioSignals, SetpointChange
 
 __all__ = ["LiveLoop", "ModelVersion", "SignalRecord", "check_approved"]
@@ -140,7 +140,7 @@ class LiveLoop:
     ) -> None:
         if chunk < 1:
             raise ValueError("chunk must be >= 1")
-        model = paper_model()
+        model = controller_model(scenario.plant, paper_model())
         self.plant_id = plant
         self.settings = settings
         self.op = operating_point
@@ -152,7 +152,9 @@ class LiveLoop:
         self.signals = ScenarioSignals(self.scenario, self.seed, self.sample_time_h, noise_scale)
         n_cv, n_mv = model.shape
         empty = np.empty((0, n_cv))
-        self.plant = LinearPlant(scenario.plant_model(model), operating_point, empty, empty)
+        self.plant = build_plant(
+            scenario.plant, scenario.plant_model(model), operating_point, empty, empty
+        )
         self.controller = MPC(model, settings, operating_point)
         self.versions: list[ModelVersion] = [ModelVersion(model, 0)]
         self.record = SignalRecord(n_mv, n_cv)

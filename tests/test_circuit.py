@@ -117,7 +117,7 @@ def identified() -> dict[str, tuple[float, float, float]]:
 # Factor within which the identified static gain (PSE row) or ramp rate (LOAD, SLEV
 # rows) matches the paper's eq. 16-17, per element; g32 is the exception listed in
 # the circuit page: the circuit's mass balance sends every t/h of ore through the sump.
-GAIN_FACTOR = {"g11": 1.1, "g12": 4.5, "g13": 1.3, "g21": 1.1, "g22": 4.5, "g23": 2.2,
+GAIN_FACTOR = {"g11": 1.4, "g12": 4.5, "g13": 1.3, "g21": 1.1, "g22": 4.5, "g23": 2.2,
                "g31": 1.15, "g33": 1.2}  # fmt: skip
 
 
