@@ -170,29 +170,37 @@ def _recorded_study(scenario: Scenario, config: Config) -> tuple[float, float]:
 
 
 def _circuit_closed_loop(config: Config, repeats: int, seed: int) -> dict[str, float]:
-    """Wall time of 5 plant-hours of the circuit under the MPC (circuit-hardness's
-    changed circuit, its identified model, noise and LOAD step), and the plant's share."""
-    from sim.circuit_plant import CircuitPlant
-    from sim.plant_spec import controller_model
+    """5 plant-hours of the circuit under the MPC: circuit-hardness's changed circuit, its
+    identified model, noise and LOAD step. The loop is timed (controller and plant
+    stepped 1,800 times); the controller's one-off design from the model apart."""
+    from sim.closed_loop import run_closed_loop, sample_times
+    from sim.plant_spec import build_plant, controller_model
 
+    op = PAPER_OPERATING_POINT
     scenario = load_scenario("circuit-hardness")
     model = controller_model(scenario.plant, paper_model())  # identified once, not timed
-    walls, plant_s = [], []
+    t_h = sample_times(scenario.duration_h, model.sample_time_h)
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(len(t_h), 3)) * scenario.noise_std()
+    r = scenario.setpoint_schedule(op.y0, t_h)
+    walls, builds, plant_s = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        traj = simulate_run(scenario, model, model, config, run_streams(seed)[1])
+        controller = MPC(model, config.controller, op)
+        builds.append(time.perf_counter() - t0)
+        plant = build_plant(scenario.plant, model, op, noise, np.zeros_like(noise))
+        t0 = time.perf_counter()
+        traj = run_closed_loop(plant, controller, r, t_h)
         walls.append(time.perf_counter() - t0)
-        plant = CircuitPlant(
-            scenario.plant.circuit(), PAPER_OPERATING_POINT, np.zeros((len(traj.u) + 1, 3)),
-            np.zeros((len(traj.u) + 1, 3)), scenario.plant.changes,
-        )  # fmt: skip
+        plant = build_plant(scenario.plant, model, op, noise, np.zeros_like(noise))
         t0 = time.perf_counter()
         for u in traj.u:
             plant.apply(u)
         plant_s.append(time.perf_counter() - t0)
     return {
         "circuit_5h_wall_s": statistics.median(walls),
-        "circuit_plant_ms_per_sample": 1e3 * statistics.median(plant_s) / len(traj.u),
+        "circuit_mpc_build_s": statistics.median(builds),
+        "circuit_plant_ms_per_sample": 1e3 * statistics.median(plant_s) / len(t_h),
     }
 
 

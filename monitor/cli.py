@@ -167,7 +167,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     print(
         f"circuit under the MPC, 5 plant-hours: median wall {result['circuit_5h_wall_s']:.2f} s "
-        f"(plant {result['circuit_plant_ms_per_sample']:.3f} ms per sample)"
+        f"(plant {result['circuit_plant_ms_per_sample']:.3f} ms per sample; the MPC's design "
+        f"from the identified model {result['circuit_mpc_build_s']:.2f} s once)"
     )
     print(
         f"mpm sim --speed max to one subscriber (loopback, another process): median "
