@@ -75,7 +75,9 @@ def test_bad_plant_keys_name_the_file_and_key(tmp_path: Path, plant: str, key: s
     assert str(path) in message and key in message and "\n" not in message
 
 
-def test_identify_json_is_a_controller_model(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_identify_json_is_a_controller_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["identify", "circuit-nominal", "--noise-free", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert set(data["elements"]) == set(data["paper"]) and len(data["elements"]) == 9
@@ -121,3 +123,16 @@ def test_hardness_changes_the_load_row_of_the_local_model() -> None:
     assert PAPER_POINT_DERIVED.phi_f * 0.9 == pytest.approx(
         PAPER_POINT_DERIVED.scaled("phi_f", 0.9).phi_f
     )
+
+
+def test_bench_times_the_circuit_loop_and_its_parts() -> None:
+    from monitor.bench import _circuit_closed_loop
+    from monitor.config import load_config
+
+    figures = _circuit_closed_loop(load_config(None), repeats=1, seed=5)
+    assert set(figures) == {
+        "circuit_5h_wall_s",
+        "circuit_mpc_build_s",
+        "circuit_plant_ms_per_sample",
+    }
+    assert all(v > 0 for v in figures.values())  # figures only: speed is not asserted
