@@ -90,6 +90,11 @@ def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
     tab.done()
     if changes and kind != "circuit":
         raise ConfigError(f'{source}: plant.change: needs plant.kind = "circuit"')
+    if kind == "circuit" and top.has("mismatch"):
+        raise ConfigError(
+            f'{source}: mismatch: element mismatches need plant.kind = "linear"; '
+            "on the circuit, change its parameters with [[plant.change]]"
+        )
     if model_file and kind != "circuit":
         raise ConfigError(f'{source}: plant.model: needs plant.kind = "circuit"')
     if model_file and not source.startswith("<"):

@@ -65,6 +65,7 @@ def test_circuit_keys_are_read(tmp_path: Path) -> None:
          "factor = 1.1\n", "plant.change[0].at_h"),
         ('[plant]\n[[plant.change]]\nparameter = "phi_f"\nfactor = 1.1\n', "plant.change"),
         ('[plant]\nkind = "circuit"\nmodel = "missing.json"\n', "plant.model"),
+        ('[plant]\nkind = "circuit"\n[[mismatch]]\nelement = "g21"\ngain = 2.0\n', "mismatch"),
     ],
 )  # fmt: skip
 def test_bad_plant_keys_name_the_file_and_key(tmp_path: Path, plant: str, key: str) -> None:
