@@ -103,7 +103,7 @@ def _run_one(task: tuple[int, str]) -> linear.RandomRecord:
         seconds[name] = time.perf_counter() - t0
     return linear.RandomRecord(
         index, path, material, dict(truth.degradation), excited, flagged, insufficient,
-        errors, seconds, verdicts, reasons,
+        errors, seconds, verdicts, reasons, {e: 0.0 for e in material},
     )  # fmt: skip
 
 
@@ -163,7 +163,11 @@ def run_random_circuit(
 
 
 def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
-    """The linear benchmark's table with this distribution in place of its own."""
+    """The linear benchmark's table with this distribution in place of its own (the
+    linear plant's localisability oracle does not apply: every count of it is 0)."""
     from monitor.random_draws import DISTRIBUTION as LINEAR
 
+    for figures in summary.values():
+        for miss in figures["misses"]:
+            miss["localisable"] = {e: v or 0.0 for e, v in miss["localisable"].items()}
     return linear.to_markdown(summary, meta).replace(LINEAR, DISTRIBUTION)
