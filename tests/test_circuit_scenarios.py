@@ -137,3 +137,23 @@ def test_bench_times_the_circuit_loop_and_its_parts() -> None:
         "circuit_plant_ms_per_sample",
     }
     assert all(v > 0 for v in figures.values())  # figures only: speed is not asserted
+
+
+def test_circuit_draws_are_valid_scenarios_within_the_stated_ranges(tmp_path: Path) -> None:
+    from monitor.compare_circuit import FACTOR, KINDS, draw_circuit_scenario
+    from monitor.random_draws import scenario_toml
+
+    rng = np.random.default_rng(11)
+    changed = 0
+    for index in range(60):
+        path = tmp_path / f"d{index}.toml"
+        path.write_text(scenario_toml(draw_circuit_scenario(rng, index)))
+        sc = load_scenario(path)
+        assert sc.plant.is_circuit and not sc.mismatches
+        changed += bool(sc.plant.changes)
+        for c in sc.plant.changes:
+            assert c.parameter in KINDS and c.at_h == 0.0
+            assert FACTOR[0] - 1e-9 <= max(c.factor, 1 / c.factor) <= FACTOR[1] + 1e-9
+    # Two thirds of the draws change the circuit: 40 expected; a binomial(60, 2/3)
+    # lies outside 23..54 with probability 2e-5 (scipy.stats.binom).
+    assert 23 <= changed <= 54
