@@ -155,5 +155,5 @@ def test_circuit_draws_are_valid_scenarios_within_the_stated_ranges(tmp_path: Pa
             assert c.parameter in KINDS and c.at_h == 0.0
             assert FACTOR[0] - 1e-9 <= max(c.factor, 1 / c.factor) <= FACTOR[1] + 1e-9
     # Two thirds of the draws change the circuit: 40 expected; a binomial(60, 2/3)
-    # lies outside 23..54 with probability 2e-5 (scipy.stats.binom).
+    # lies outside 23..54 with probability 8e-6 (scipy.stats.binom).
     assert 23 <= changed <= 54
