@@ -56,6 +56,7 @@ nav:
       - Detection and re-identification: detection.md
       - The detection engine: detection-engine.md
       - The plant and the controller: plant-and-controller.md
+      - The nonlinear circuit plant: circuit.md
   - Reference:
       - Configuration and scenarios: reference.md
       - Streams and payloads: streams.md

@@ -169,6 +169,41 @@ def _recorded_study(scenario: Scenario, config: Config) -> tuple[float, float]:
     return t2 - t0, t2 - t1
 
 
+def _circuit_closed_loop(config: Config, repeats: int, seed: int) -> dict[str, float]:
+    """5 plant-hours of the circuit under the MPC: circuit-hardness's changed circuit, its
+    identified model, noise and LOAD step. The loop is timed (controller and plant
+    stepped 1,800 times); the controller's one-off design from the model apart."""
+    from sim.closed_loop import run_closed_loop, sample_times
+    from sim.plant_spec import build_plant, controller_model
+
+    op = PAPER_OPERATING_POINT
+    scenario = load_scenario("circuit-hardness")
+    model = controller_model(scenario.plant, paper_model())  # identified once, not timed
+    t_h = sample_times(scenario.duration_h, model.sample_time_h)
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(len(t_h), 3)) * scenario.noise_std()
+    r = scenario.setpoint_schedule(op.y0, t_h)
+    walls, builds, plant_s = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        controller = MPC(model, config.controller, op)
+        builds.append(time.perf_counter() - t0)
+        plant = build_plant(scenario.plant, model, op, noise, np.zeros_like(noise))
+        t0 = time.perf_counter()
+        traj = run_closed_loop(plant, controller, r, t_h)
+        walls.append(time.perf_counter() - t0)
+        plant = build_plant(scenario.plant, model, op, noise, np.zeros_like(noise))
+        t0 = time.perf_counter()
+        for u in traj.u:
+            plant.apply(u)
+        plant_s.append(time.perf_counter() - t0)
+    return {
+        "circuit_5h_wall_s": statistics.median(walls),
+        "circuit_mpc_build_s": statistics.median(builds),
+        "circuit_plant_ms_per_sample": 1e3 * statistics.median(plant_s) / len(t_h),
+    }
+
+
 MONITOR_KEYS = (
     "ingest_samples_per_s",
     "latency_ms_p50",
@@ -215,6 +250,7 @@ def run_bench(
         recorded.append(wall)
         logging.append(log_s)
     tell(f"{study_repeats} studies, with and without a recording")
+    circuit = _circuit_closed_loop(config, study_repeats, seed)
     publish = sim_publish_rate()
     tell("mpm sim publish rate")
     daemon = monitor_bench(config)
@@ -236,6 +272,7 @@ def run_bench(
         "update_s_by_scenario": analysis["update_s"],
         "study_wall_s": statistics.median(walls),
         "study_repeats": study_repeats,
+        **circuit,
         **publish,
         "study_rrd_wall_s": statistics.median(recorded),
         "review_logging_s": statistics.median(logging),

@@ -57,7 +57,9 @@ def add_compare_command(
     default = ",".join(DEFAULT_DETECTORS)
     names = f"comma- or space-separated; NAME:key=value for a variant; default: {default}"
     parser.add_argument("--detectors", nargs="+", metavar="NAME", default=[default], help=names)
-    parser.add_argument("--scenarios", nargs="+", metavar="NAME", help="default: all bundled")
+    parser.add_argument(
+        "--scenarios", nargs="+", metavar="NAME", help="default: the bundled scenarios of --plant"
+    )
     parser.add_argument("--seeds", type=parse_seeds, default=DEFAULT_SEEDS, help="default: 101-105")
     parser.add_argument("--config", help="mpm.toml with [controller] / [analysis] overrides")
     parser.add_argument(
@@ -67,6 +69,15 @@ def add_compare_command(
         help="instead of the bundled scenarios, N scenarios drawn at random (each saved)",
     )
     parser.add_argument("--random-seed", type=int, default=None, help="seed of the draws")
+    parser.add_argument(
+        "--plant",
+        choices=("linear", "circuit"),
+        default="linear",
+        help=(
+            "the plant: the bundled scenarios compared by default, and with --random "
+            "element mismatches (linear) or circuit changes (circuit) drawn"
+        ),
+    )
     parser.add_argument(
         "--out-dir", default=None, help="where the drawn scenario files go (default: a new dir)"
     )
@@ -85,11 +96,16 @@ def run_compare_command(args: argparse.Namespace) -> int:
     from monitor.output import dumps
     from monitor.progress import Progress
     from monitor.review.options import review_compare, review_sinks
-    from sim.scenario import bundled_scenarios
+    from sim.scenario import bundled_scenarios, load_scenario
 
     if args.random is not None:
         return _run_random_command(args)
-    scenarios = _names(args.scenarios) if args.scenarios else bundled_scenarios()
+    circuit = args.plant == "circuit"
+    scenarios = (
+        _names(args.scenarios)
+        if args.scenarios
+        else [n for n in bundled_scenarios() if load_scenario(n).plant.is_circuit == circuit]
+    )
     config = load_config(args.config)
     check_plugin_tables(config.analysis, source=config.source)
     total = len(scenarios) * len(args.seeds)
@@ -112,6 +128,10 @@ def _run_random_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from monitor.compare_random import run_random, to_markdown
+
+    if args.plant == "circuit":
+        from monitor.compare_circuit import run_random_circuit as run_random
+        from monitor.compare_circuit import to_markdown
 
     def progress(line: str) -> None:
         sys.stderr.write(line + "\n")
