@@ -79,6 +79,9 @@ class Config:
     source: str
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     monitor: MonitorSettings = field(default_factory=MonitorSettings)
+    max_change_factor: float = 10.0
+    """``[controller] max_change_factor``: the largest factor an approved gain, pole or
+    delay may move by from the model in force unless the approval says ``large``."""
 
 
 def default_config_text() -> str:
@@ -103,7 +106,7 @@ def _per_name(tab: TableReader, key: str, names: tuple[str, ...]) -> tuple[float
     return values
 
 
-def _controller(tab: TableReader) -> ControllerSettings:
+def _controller(tab: TableReader) -> tuple[ControllerSettings, float]:
     units = tab.string("cv_weight_units", choices=("fraction", "percent"))
     wy = list(_per_name(tab, "cv_weights", CV_NAMES))
     if units == "percent":
@@ -137,6 +140,7 @@ def _controller(tab: TableReader) -> ControllerSettings:
         )
     steps = _constraint_steps(tab, horizon)
     gain = tab.number("offset_gain", minimum=0.0, maximum=1.0)
+    max_change = tab.number("max_change_factor", 10.0, exclusive_minimum=1.0, maximum=1e6)
     settings = ControllerSettings(
         prediction_horizon=horizon,
         control_horizon=control_horizon,
@@ -155,7 +159,7 @@ def _controller(tab: TableReader) -> ControllerSettings:
         osqp_tolerance=tab.number("osqp_tolerance", exclusive_minimum=0.0, maximum=1e-2),
     )
     tab.done()
-    return settings
+    return settings, max_change
 
 
 def _constraint_steps(tab: TableReader, horizon: int) -> tuple[int, ...]:
@@ -238,7 +242,7 @@ def load_config(path: str | Path | None = None) -> Config:
         data = _merge(data, user)
     top = TableReader(data, source)
     controller_tab = top.table("controller")
-    controller = _controller(controller_tab)
+    controller, max_change = _controller(controller_tab)
     analysis = _analysis(top.table("analysis"))
     zenoh = parse_zenoh_table(top.table("zenoh"))
     monitor = _monitor(top.table("monitor"))
@@ -249,4 +253,5 @@ def load_config(path: str | Path | None = None) -> Config:
         source=source,
         zenoh=zenoh,
         monitor=monitor,
+        max_change_factor=max_change,
     )

@@ -5,7 +5,9 @@ congestion control, timestamped), the active model on ``.../model`` (put on star
 on every change, and answered as a queryable), a bounded ``.../history`` queryable
 standing in for the site historian, a liveliness token ``.../alive/controller``, and
 approved models taken from ``.../model/approved`` and applied at a sample boundary
-(events on ``.../model/events``).
+when the controller's gate admits them (:mod:`sim.approval_gate`; events on
+``.../model/events``). Model announcements and replies, history replies and events are
+signed with the controller's key (:mod:`monitor.wire.signing`).
 
 Zenoh callbacks only put what they receive on one queue; the main loop answers
 queries, checks approvals and steps the plant. Signals only set a flag, so SIGINT and
@@ -32,16 +34,15 @@ import zenoh
 
 from monitor.wire.payload import (
     SCHEMA_VERSION,
-    ApprovedModel,
     ControllerEvent,
-    PayloadError,
-    decode_approved,
     encode_event,
     encode_history,
     encode_model,
     encode_sample,
 )
+from monitor.wire.signing import Signer, seal
 from monitor.wire.transport import Keys, ZenohSettings, keys, open_session
+from sim.approval_gate import ControllerGate
 from sim.live import LiveLoop
 from sim.resume import RunState, load_state, replay, run_identity, save_state
 
@@ -99,9 +100,13 @@ class SimPublisher:
         options: SimOptions,
         zenoh_settings: ZenohSettings,
         *,
+        gate: ControllerGate,
+        signer: Signer,
         out: TextIO = sys.stdout,
     ) -> None:
         self.loop = loop
+        self.gate = gate
+        self.signer = signer
         self.options = options
         self.zenoh_settings = zenoh_settings
         self.keys: Keys = keys(zenoh_settings.prefix, options.plant)
@@ -164,6 +169,8 @@ class SimPublisher:
         if saved is not None:
             replay(self.loop, saved)
             self.resumed_from = self.loop.n
+            for _, approved in saved.approvals:
+                self.gate.applied_now(approved.proposal_id)
         self.state = saved or RunState(identity=identity)
 
     def _save(self) -> None:
@@ -194,9 +201,10 @@ class SimPublisher:
         session.declare_queryable(k.history, lambda q: put(("history", q)), complete=True)
         session.declare_subscriber(k.approved, lambda s: put(("approved", s.payload.to_bytes())))
         token = session.liveliness().declare_token(k.alive_controller)
-        model_pub.put(encode_model(loop.model_message()), timestamp=session.new_timestamp())
+        model_pub.put(self._model_payload(), timestamp=session.new_timestamp())
         self.emit(
             "ready",
+            controller_key=self.signer.key_id,
             plant=self.options.plant,
             prefix=self.zenoh_settings.prefix,
             scenario=loop.scenario.name,
@@ -297,7 +305,7 @@ class SimPublisher:
 
     def _answer_model(self, query: zenoh.Query) -> None:
         with query:
-            query.reply(self.keys.model, encode_model(self.loop.model_message()), encoding=JSON)
+            query.reply(self.keys.model, self._model_payload(), encoding=JSON)
 
     def _answer_history(self, query: zenoh.Query) -> None:
         with query:
@@ -308,7 +316,12 @@ class SimPublisher:
                 return
             cap = max(1, round(self.options.history_h / self.loop.sample_time_h))
             reply = self.loop.history(lo, hi, cap)
-            query.reply(self.keys.history, encode_history(reply), encoding=JSON)
+            body = seal("history", encode_history(reply), self.signer)
+            query.reply(self.keys.history, body, encoding=JSON)
+
+    def _model_payload(self) -> bytes:
+        """The model in force, signed (announcements and query replies alike)."""
+        return seal("model", encode_model(self.loop.model_message()), self.signer)
 
     def _on_approved(
         self,
@@ -318,41 +331,36 @@ class SimPublisher:
         event_pub: zenoh.Publisher,
     ) -> None:
         loop = self.loop
-        proposal_id: str | None = None
-        approved: ApprovedModel | None
-        reason: str | None
-        try:
-            approved = decode_approved(raw)
-            proposal_id = approved.proposal_id
-            reason = loop.check(approved)
-        except PayloadError as err:
-            approved = None
-            proposal_id = _proposal_id_of(raw)
-            reason = f"{err.reason}: {err.detail}"
+        admission = self.gate.admit(raw, loop)
+        approved, proposal_id = admission.approved, admission.proposal_id
         kind: Literal["applied", "refused"]
-        if approved is None or reason is not None:
+        if approved is None:
             kind = "refused"
             version = loop.version
-            reason = reason or "refused"
+            reason = admission.reason or "refused"
         else:
             applied = loop.apply(approved)
+            self.gate.applied_now(approved.proposal_id)
             version = applied.model.version
             if self.state is not None:
                 self.state.approvals.append((applied.active_from_seq, approved))
                 self._save()
-            model_pub.put(encode_model(loop.model_message()), timestamp=session.new_timestamp())
+            model_pub.put(self._model_payload(), timestamp=session.new_timestamp())
             kind, reason = "applied", f"redesigned from sample {applied.active_from_seq}"
+            if admission.large:
+                reason += " (approved as a large change)"
         event = ControllerEvent(
             schema=SCHEMA_VERSION,
             plant=self.options.plant,
             kind=kind,
             proposal_id=proposal_id,
             version=version,
-            reason=reason,
+            reason=reason[:2000],
             t_h=loop.time_of(loop.n),
             seq=loop.n,
         )
-        event_pub.put(encode_event(event), timestamp=session.new_timestamp())
+        signed = seal("event", encode_event(event), self.signer)
+        event_pub.put(signed, timestamp=session.new_timestamp())
         self.emit(kind, proposal_id=proposal_id, version=version, reason=reason, seq=loop.n)
 
     def _drain_queries(self) -> None:
@@ -370,13 +378,3 @@ class SimPublisher:
 def _matching(pub: zenoh.Publisher) -> bool:
     """Whether ``pub`` has a subscriber (``matching_status`` is an object, not a bool)."""
     return bool(pub.matching_status.matching)  # type: ignore[attr-defined]
-
-
-def _proposal_id_of(raw: bytes) -> str | None:
-    """Best-effort proposal id of an approval that failed to decode (for the event)."""
-    try:
-        data = json.loads(raw)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return None
-    value = data.get("proposal_id") if isinstance(data, dict) else None
-    return value if isinstance(value, str) else None

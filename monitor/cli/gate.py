@@ -97,9 +97,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
-    """The first controller event about ``proposal_id`` within ``timeout`` s, else ``None``."""
+def _controller_answer(answers: Any, proposal_id: str, timeout: float, trust: Any) -> Any:
+    """The first controller event about ``proposal_id`` within ``timeout`` s whose
+    signature verifies, else ``None``."""
     from monitor.wire.payload import PayloadError, decode_event
+    from monitor.wire.signing import SignatureRejected, unseal
 
     deadline = time.monotonic() + timeout
     while (left := deadline - time.monotonic()) > 0:
@@ -108,8 +110,8 @@ def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
         except queue.Empty:
             return None
         try:
-            event = decode_event(raw)
-        except PayloadError:
+            event = decode_event(unseal("event", raw, trust).body)
+        except (PayloadError, SignatureRejected):
             continue
         if event.proposal_id == proposal_id:
             return event
@@ -120,19 +122,30 @@ def _cmd_approve(args: argparse.Namespace) -> int:
     import zenoh
 
     from monitor.gate import approval as gate
-    from monitor.runtime.daemon import approved_message
+    from monitor.operations.keys import signer_for, trust_for
     from monitor.store.database import Store, StoreError
-    from monitor.wire.payload import encode_approved
     from monitor.wire.transport import keys, open_session
 
     config, settings = zenoh_config(args)
     # On a secured bus the name defaults to the Zenoh user the router authenticates.
     who = gate.approver_identity(config.monitor.approver or settings.user or "")
+    trust = trust_for(settings)
+    checks: dict[str, Any] = {
+        "who": who,
+        "note": args.note,
+        "large": args.large,
+        "signer": signer_for(settings, "approval"),
+        "trust": trust,
+        "max_change_factor": config.max_change_factor,
+        "horizon_h": config.controller.prediction_horizon * _sample_time_h(),
+    }
     with Store(state_dir(args)) as store:
         p = store.proposal(args.id)
         if p.state != "pending":
             # Refused before touching the bus; gate.approve records the attempt.
-            gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
+            gate.approve(store, p.id, **checks, publish=lambda *_: None)
+        # Everything the controller checks, checked (and a refusal recorded) before the bus.
+        gate.signed_bundle(store, p, **checks)
         with open_session(settings) as session:
             # A Queue: a timed SimpleQueue.get interrupted by a signal can hang (CPython 3.11).
             answers: queue.Queue[bytes] = queue.Queue()
@@ -155,12 +168,11 @@ def _cmd_approve(args: argparse.Namespace) -> int:
                     )
                 time.sleep(0.02)
 
-            def publish(proposal: Any, who_: str, note: str) -> None:
-                pub.put(encode_approved(approved_message(proposal, who_, note)))
-
-            approved = gate.approve(store, p.id, who=who, note=args.note, publish=publish)
+            approved = gate.approve(
+                store, p.id, **checks, publish=lambda _proposal, raw: pub.put(raw)
+            )
             pub.undeclare()
-            answer = _controller_answer(answers, p.id, args.timeout) if listener else None
+            answer = _controller_answer(answers, p.id, args.timeout, trust) if listener else None
     print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
     if args.confirm:
         if answer is None:
@@ -173,6 +185,12 @@ def _cmd_approve(args: argparse.Namespace) -> int:
         print(f"controller: {answer.kind} (version {answer.version}): {answer.reason}")
         return 0 if answer.kind == "applied" else 1
     return 0
+
+
+def _sample_time_h() -> float:
+    from sim.model import paper_model
+
+    return paper_model().sample_time_h
 
 
 def _cmd_reject(args: argparse.Namespace) -> int:
@@ -220,6 +238,12 @@ def add_gate_command(subparsers: Any) -> None:
             add_zenoh_arguments(a)
             a.add_argument(
                 "--timeout", type=float, default=5.0, help="seconds to wait for the controller"
+            )
+            a.add_argument(
+                "--large",
+                action="store_true",
+                help="the change exceeds [controller] max_change_factor and was confirmed as "
+                "large (signed into the approval)",
             )
             a.add_argument(
                 "--confirm",

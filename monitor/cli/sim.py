@@ -135,7 +135,9 @@ def add_sim_command(
 def run_sim_command(args: argparse.Namespace) -> int:
     """Build the live loop from the scenario and configuration and publish until stopped."""
     from monitor.config import load_config
+    from monitor.operations.keys import signer_for, trust_for
     from monitor.wire.transport import keys, settings_from_args
+    from sim.approval_gate import ControllerGate
     from sim.live import LiveLoop
     from sim.publisher import SimOptions, SimPublisher
     from sim.scenario import SetpointChange, load_scenario
@@ -168,4 +170,6 @@ def run_sim_command(args: argparse.Namespace) -> int:
         scenario_source=scenario.source,
         hold_at_h=args.hold_at_h,
     )
-    return SimPublisher(loop, options, settings).run()
+    gate = ControllerGate(trust_for(settings), max_change_factor=config.max_change_factor)
+    signer = signer_for(settings, "controller")
+    return SimPublisher(loop, options, settings, gate=gate, signer=signer).run()

@@ -23,11 +23,12 @@ second move is reported next to them.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -138,9 +139,11 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
 
     from monitor.config import load_config
     from monitor.demo.figures import observed_settling_h, settling_under, study_settling
+    from monitor.operations.keys import trust_for
     from monitor.store.database import default_state_dir
     from monitor.wire.payload import decode_model, decode_sample
-    from monitor.wire.transport import ZenohSettings, keys, open_session
+    from monitor.wire.signing import unseal
+    from monitor.wire.transport import keys, open_session
     from sim.model import SAMPLE_TIME_H
     from sim.scenario import load_scenario
 
@@ -158,6 +161,9 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     state.mkdir(parents=True, exist_ok=True)
     run_dir = state / time.strftime("run-%Y%m%dT%H%M%S")
     run_dir.mkdir()
+    # The children sign and verify with keys made on first use: the run's own, unless the
+    # configuration or the environment names a key directory.
+    os.environ.setdefault("MPM_KEY_DIR", str(run_dir / "keys"))
     rrd = Path(opts.rrd) if opts.rrd else run_dir / "demo.rrd"
     progress = Progress(T)
     figures = ThreadPoolExecutor(1, thread_name_prefix="mpm-demo-figures")
@@ -193,13 +199,13 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
             toml = str(_zenoh_toml(run_dir / "demo-mpm.toml", hub))
             sim_args += ["--config", toml]
             mon_args += ["--config", toml]
-            demo_settings = ZenohSettings(mode="client", connect=(hub,))
+            demo_settings = replace(config.zenoh, mode="client", connect=(hub,), listen=())
         else:
             sim_ep = free_endpoint()
             sim_args += ["--listen", sim_ep] + (["--config", opts.config] if opts.config else [])
             mon_args += ["--connect", sim_ep, "--listen", free_endpoint()]
             mon_args += ["--config", opts.config] if opts.config else []
-            demo_settings = ZenohSettings(connect=(sim_ep,))
+            demo_settings = replace(config.zenoh, connect=(sim_ep,), listen=())
         sim = Child("sim", sim_args, progress.sim)
         children.append(sim)
         sim.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
@@ -264,7 +270,8 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
             model = None
             for reply in session.get(k.model, timeout=5.0):
                 if reply.ok is not None:
-                    model = decode_model(reply.ok.payload.to_bytes())
+                    signed = unseal("model", reply.ok.payload.to_bytes(), trust_for(demo_settings))
+                    model = decode_model(signed.body)
             for sub in subs:
                 sub.undeclare()
         if model is None or model.version != v2:

@@ -3,7 +3,12 @@
 Only :func:`approve` builds the message the controller listens to, and only after the
 guarded transition ``pending -> approved`` committed; a proposal computed against a
 model that is no longer in force is marked stale and refused, a rejected one cannot
-be approved. ``mpm approve`` and the daemon's ``--auto-approve`` both call it.
+be approved. Before that transition it signs the approval over the monitor's signed
+proposal and runs on the result what the controller will run (size and note limits,
+both signatures and their roles, the plausibility bound, the structural checks), so
+an approval the controller would refuse is refused here and the proposal stays
+pending with the reason in its audit trail. ``mpm approve`` and the daemon's
+``--auto-approve`` both call it.
 
 :func:`predicted_effect` answers "what would approving do to the LOAD step?": the
 noise-free closed-loop LOAD step (0.45 -> 0.50 at 1 h) of the controller *redesigned
@@ -23,6 +28,15 @@ from typing import Any
 import numpy as np
 
 from monitor.store.database import Proposal, Store, StoreError
+from monitor.store.signatures import proposal_envelope
+from monitor.wire.approvals import (
+    ApprovalRejected,
+    bundle,
+    open_bundle,
+    open_proposal,
+    sign_approval,
+)
+from monitor.wire.signing import Signer, Trust
 from sim.model import ELEMENT_NAMES, Element, ModelMatrix
 from sim.operating_point import OperatingPoint
 
@@ -33,6 +47,7 @@ __all__ = [
     "operating_point_from",
     "predicted_effect",
     "reject",
+    "signed_bundle",
 ]
 
 
@@ -73,19 +88,81 @@ def _check_current(store: Store, proposal: Proposal, who: str, note: str) -> Non
         )
 
 
+def _refuse(store: Store, pid: str, who: str, reason: str) -> StoreError:
+    store.conn.execute(
+        "INSERT INTO decisions (proposal_id, action, who, at, note) "
+        "VALUES (?, 'approve_refused', ?, ?, ?)",
+        (pid, who, time.time(), reason[:2000]),
+    )
+    return StoreError(f"approval of {pid} refused: {reason}; the proposal stays pending")
+
+
+def signed_bundle(
+    store: Store,
+    proposal: Proposal,
+    *,
+    who: str,
+    note: str,
+    large: bool,
+    signer: Signer,
+    trust: Trust,
+    max_change_factor: float,
+    horizon_h: float | None = None,
+) -> bytes:
+    """The approval bundle for ``proposal``, checked as the controller will check it.
+
+    A refusal is written to the audit trail (``approve_refused`` with the reason) and
+    raised as :class:`StoreError`; nothing else changes.
+    """
+    from sim.approval_gate import implausible_change
+    from sim.live import check_approved
+
+    envelope = proposal_envelope(store, proposal.id)
+    if envelope is None:
+        raise _refuse(store, proposal.id, who, "no monitor signed this proposal")
+    try:
+        _, body = open_proposal(envelope, trust)
+        raw = bundle(envelope, sign_approval(signer, body, approver=who, note=note, large=large))
+        verified = open_bundle(raw, trust)
+    except ApprovalRejected as err:
+        raise _refuse(store, proposal.id, who, str(err)) from None
+    approved = verified.approved
+    wanted = approved_elements(proposal)
+    got = {n: {"k": e.k, "a": e.a, "th": e.th} for n, e in approved.elements.items()}
+    if got != wanted:
+        raise _refuse(store, proposal.id, who, "the signed proposal differs from the stored one")
+    current = dataclasses.replace(
+        ModelMatrix.from_dict(proposal.base_model["model"]), version=proposal.base_version
+    )
+    reason = None
+    if horizon_h is not None:
+        reason = check_approved(approved, current, plant=proposal.plant, horizon_h=horizon_h)
+    if reason is None and not large:
+        reason = implausible_change(approved.elements, current, max_change_factor)
+    if reason is not None:
+        raise _refuse(store, proposal.id, who, reason)
+    return raw
+
+
 def approve(
     store: Store,
     pid: str,
     *,
     who: str,
     note: str = "",
-    publish: Callable[[Proposal, str, str], None],
+    large: bool = False,
+    signer: Signer,
+    trust: Trust,
+    max_change_factor: float,
+    horizon_h: float | None = None,
+    publish: Callable[[Proposal, bytes], None],
 ) -> Proposal:
-    """Approve a pending, current proposal and hand it to ``publish``.
+    """Approve a pending, current proposal and hand its signed bundle to ``publish``.
 
-    ``publish(proposal, who, note)`` puts the ApprovedModel on the bus; it is called
-    only after the approval is committed. A refusal raises :class:`StoreError` and is
-    written to the audit trail.
+    ``publish(proposal, bundle)`` puts the bundle on the bus; it is called only after
+    the approval is committed. A refusal raises :class:`StoreError` and is written to
+    the audit trail; a proposal refused by the checks of :func:`signed_bundle` stays
+    pending.
     """
     proposal = store.proposal(pid)
     if proposal.state != "pending":
@@ -98,8 +175,20 @@ def approve(
             f"proposal {pid} is {proposal.state}: only a pending proposal can be approved"
         )
     _check_current(store, proposal, who, note)
-    approved = store.transition(pid, to="approved", who=who, note=note, action="approve")
-    publish(approved, who, note)
+    raw = signed_bundle(
+        store,
+        proposal,
+        who=who,
+        note=note,
+        large=large,
+        signer=signer,
+        trust=trust,
+        max_change_factor=max_change_factor,
+        horizon_h=horizon_h,
+    )
+    action_note = f"{note} (approved as a large change)" if large else note
+    approved = store.transition(pid, to="approved", who=who, note=action_note, action="approve")
+    publish(approved, raw)
     return approved
 
 

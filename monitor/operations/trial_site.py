@@ -3,9 +3,12 @@
 :func:`make_trial_site` writes, under one directory, a TEST CA and a certificate per
 identity, random passwords in a credentials file, the site router's configuration
 (mutual TLS, user/password, default-deny access control for one plant, as
-``mpm router-config site`` makes it) listening on 127.0.0.1, and one ``mpm.toml`` per
-identity with its ``[zenoh]`` client table. ``mpm demo --secure`` and the tests run the
-stack through it; nothing else uses it, and a real site uses its own PKI.
+``mpm router-config site`` makes it) listening on 127.0.0.1, a signing key per identity
+that signs (the controller's, each monitor's, the approver's; private files 0600), and
+one ``mpm.toml`` per identity with its ``[zenoh]`` client table, its key directory and
+the site's trust list (every signing key, each for its role). ``mpm demo --secure`` and
+the tests run the stack through it; nothing else uses it, and a real site uses its own
+PKI and keys.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from monitor.operations.certs import make_test_certs
+from monitor.operations.keys import load_signer, make_key
 from monitor.operations.router_config import render_json5, router_config
+from monitor.wire.signing import TrustedKey, public_key_text
 from monitor.wire.transport import ZenohSettings
 
 __all__ = ["TrialSite", "make_trial_site"]
@@ -73,6 +78,18 @@ def make_trial_site(
     router_file.chmod(0o600)
     connect = f"tls/localhost:{port}"
     site = TrialSite(d, router_file, f"tls/127.0.0.1:{port}", connect)
+    roles = {f"controller.{plant}": "controller", "approver": "approval"}
+    roles.update({m: "monitor" for m in monitors})
+    trust: list[TrustedKey] = []
+    for name, role in roles.items():
+        make_key(d / "keys" / name, role)
+        signer = load_signer(d / "keys" / name, role, name)
+        trust.append(TrustedKey(signer.key.public_key(), role, name))
+    trust_toml = "".join(
+        f'\n[[zenoh.trust]]\nname = "{t.name}"\nrole = "{t.role}"\n'
+        f'public_key = "{public_key_text(t.public)}"\n'
+        for t in trust
+    )
     for name in names:
         settings = ZenohSettings(
             mode="client",
@@ -83,13 +100,15 @@ def make_trial_site(
             mtls=True,
             user=name,
             password=passwords[name],
+            key_dir=str(d / "keys" / name),
+            trust=tuple(trust),
         )
         text = (
             f"# trial site identity {name} (TEST certificate)\n[zenoh]\n"
             f'mode = "client"\nconnect = ["{connect}"]\n'
             f'root_ca = "{settings.root_ca}"\ncert = "{settings.cert}"\n'
             f'key = "{settings.key}"\nmtls = true\nuser = "{name}"\n'
-            f'password = "{settings.password}"\n'
+            f'password = "{settings.password}"\nkey_dir = "{settings.key_dir}"\n' + trust_toml
         )
         path = d / f"{name}.toml"
         path.write_text(text)

@@ -17,6 +17,7 @@ import zenoh
 
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader
+from monitor.wire.signing import TrustedKey, parse_trust_entries
 
 __all__ = [
     "DEFAULT_PLANT",
@@ -50,6 +51,8 @@ class ZenohSettings:
     prefix : first chunk of every key (``mpm``).
     root_ca, cert, key, mtls : TLS files (PEM) and mutual TLS; passed to Zenoh when set.
     user, password, credentials_file : Zenoh user/password authentication.
+    key_dir : where this process's signing keys live (:mod:`monitor.operations.keys`).
+    trust : the public keys it trusts (``[[zenoh.trust]]``); empty: its key directory's.
     """
 
     mode: str = "peer"
@@ -64,6 +67,8 @@ class ZenohSettings:
     user: str | None = None
     password: str | None = None
     credentials_file: str | None = None
+    key_dir: str | None = None
+    trust: tuple[TrustedKey, ...] = ()
 
 
 def _endpoints(tab: TableReader, name: str) -> tuple[str, ...]:
@@ -117,6 +122,10 @@ def parse_zenoh_table(tab: TableReader) -> ZenohSettings:
         user=_optional_string(tab, "user"),
         password=_optional_string(tab, "password"),
         credentials_file=_optional_string(tab, "credentials_file"),
+        key_dir=_optional_string(tab, "key_dir"),
+        trust=parse_trust_entries(
+            tab.raw("trust", []), lambda problem: tab.error("trust", problem)
+        ),
     )
     if (settings.cert is None) != (settings.key is None):
         raise tab.error("cert" if settings.cert is None else "key", "cert and key go together")
