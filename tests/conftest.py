@@ -14,6 +14,12 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("RERUN", "off")
+# Every process a test starts signs and verifies with the keys of one directory made for
+# the test run (not the user's own keys; see monitor/operations/keys.py).
+if "MPM_KEY_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["MPM_KEY_DIR"] = tempfile.mkdtemp(prefix="mpm-test-keys-")
 
 from monitor.config import Config, load_config
 from monitor.study import StudyResult, run_study

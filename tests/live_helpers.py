@@ -22,9 +22,11 @@ import zenoh
 
 from monitor.config import load_config
 from monitor.demo.json_lines import JsonLines
+from monitor.operations.keys import signer_for
 from monitor.runtime.streams import signal_names
 from monitor.study import run_streams, simulate_run
 from monitor.wire import payload as pl
+from monitor.wire.signing import seal
 from monitor.wire.transport import ZenohSettings, keys
 from sim.model import CV_NAMES, MV_NAMES, SAMPLE_TIME_H, paper_model
 from sim.model_messages import model_message_from_matrix
@@ -88,6 +90,7 @@ class RecordedPlant:
             )
             for sig in SIGNALS
         ]
+        self.signer = signer_for(ZenohSettings(), "controller")
         self.approved: list[bytes] = []
         self.decl = [
             session.declare_queryable(self.k.model, self._model),
@@ -95,10 +98,14 @@ class RecordedPlant:
             session.declare_subscriber(self.k.approved, self._approved),
         ]
         self.token = session.liveliness().declare_token(self.k.alive_controller)
-        session.put(self.k.model, pl.encode_model(self.model))
+        session.put(self.k.model, self.signed_model())
+
+    def signed_model(self) -> bytes:
+        """The model announcement, signed with the controller key as ``mpm sim`` signs it."""
+        return seal("model", pl.encode_model(self.model), self.signer)
 
     def _model(self, query: zenoh.Query) -> None:
-        query.reply(self.k.model, pl.encode_model(self.model))
+        query.reply(self.k.model, self.signed_model())
 
     def _history(self, query: zenoh.Query) -> None:
         with self.lock:
@@ -119,7 +126,7 @@ class RecordedPlant:
             sp=groups["sp"],
             model_versions=[self.model],
         )
-        query.reply(self.k.history, pl.encode_history(reply))
+        query.reply(self.k.history, seal("history", pl.encode_history(reply), self.signer))
 
     def _approved(self, sample: zenoh.Sample) -> None:
         self.approved.append(sample.payload.to_bytes())

@@ -38,7 +38,9 @@ __all__ = ["monitor_bench"]
 
 PUBLISHER = r"""
 import sys, time, zenoh
+from monitor.operations.keys import signer_for
 from monitor.wire import payload as pl
+from monitor.wire.signing import seal
 from monitor.wire.transport import ZenohSettings, keys, open_session
 from sim.model import paper_model
 from sim.model_messages import model_message_from_matrix
@@ -48,12 +50,14 @@ k = keys("mpm", "bench")
 sigs = [f"{g}/{s}" for g, names in (("mv", ("CFF", "MFS", "SFW")), ("cv", ("PSE", "LOAD", "SLEV")),
         ("sp", ("PSE", "LOAD", "SLEV"))) for s in names]
 vals = [442.0, 100.0, 267.0, 0.8, 0.45, 30.0, 0.8, 0.45, 30.0]
-model = pl.encode_model(model_message_from_matrix(paper_model(), OP, plant="bench"))
+signer = signer_for(ZenohSettings(), "controller")
+plain = pl.encode_model(model_message_from_matrix(paper_model(), OP, plant="bench"))
+model = seal("model", plain, signer)
 with open_session(ZenohSettings(connect=(endpoint,))) as s:
     q = s.declare_queryable(k.model, lambda query: query.reply(k.model, model))
-    empty = pl.encode_history(pl.HistoryReply(schema=1, plant="bench", seq_from=0, seq_to=0,
-        sample_time_h=10.0 / 3600.0, mv={}, cv={}, sp={},
-        model_versions=[pl.decode_model(model)]))
+    empty = seal("history", pl.encode_history(pl.HistoryReply(schema=1, plant="bench",
+        seq_from=0, seq_to=0, sample_time_h=10.0 / 3600.0, mv={}, cv={}, sp={},
+        model_versions=[pl.decode_model(plain)])), signer)
     h = s.declare_queryable(k.history, lambda query: query.reply(k.history, empty))
     pubs = [s.declare_publisher(f"{k.root}/{g}", congestion_control=zenoh.CongestionControl.BLOCK)
             for g in sigs]

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from monitor.operations.keys import signer_for
 from monitor.runtime.streams import signal_names
 from monitor.wire import payload as pl
+from monitor.wire.signing import seal
 from monitor.wire.transport import ZenohSettings, keys, open_session
 from sim.model_messages import model_message_from_matrix
 
@@ -93,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     models = {
         p: model_message_from_matrix(paper_model(), PAPER_OPERATING_POINT, plant=p) for p in ids
     }
+    signer = signer_for(ZenohSettings(), "controller")  # as mpm sim signs
     inbox: queue.SimpleQueue[tuple[str, zenoh.Query]] = queue.SimpleQueue()
     served: set[str] = set()
     lock = threading.Lock()
@@ -115,10 +118,11 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 k = keys("mpm", plant)
                 if kind == "model":
-                    q.reply(k.model, pl.encode_model(models[plant]))
+                    q.reply(k.model, seal("model", pl.encode_model(models[plant]), signer))
                 else:
                     hist = rows[: args.history_rows]
-                    q.reply(k.history, _history(plant, hist, models[plant], signals))
+                    body = _history(plant, hist, models[plant], signals)
+                    q.reply(k.history, seal("history", body, signer))
 
     out: dict[str, Any] = {}
     with open_session(ZenohSettings(listen=(args.listen,))) as session:
@@ -141,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             for p in ids
         ]
         for p in ids:
-            session.put(keys("mpm", p).model, pl.encode_model(models[p]))
+            session.put(keys("mpm", p).model, seal("model", pl.encode_model(models[p]), signer))
         _line({"event": "ready", "plants": len(ids)})
         deadline = time.monotonic() + args.timeout
         while not stop.is_set():
