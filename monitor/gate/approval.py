@@ -36,6 +36,7 @@ from monitor.wire.approvals import (
     open_proposal,
     sign_approval,
 )
+from monitor.wire.payload import ApprovedModel, ElementParams
 from monitor.wire.signing import Signer, Trust
 from sim.model import ELEMENT_NAMES, Element, ModelMatrix
 from sim.operating_point import OperatingPoint
@@ -43,6 +44,7 @@ from sim.operating_point import OperatingPoint
 __all__ = [
     "approve",
     "approved_elements",
+    "approved_message",
     "approver_identity",
     "operating_point_from",
     "predicted_effect",
@@ -230,3 +232,16 @@ def predicted_effect(proposal: Proposal, controller_settings: Any) -> dict[str, 
             "redesigned with the proposed model"
         ),
     }
+
+
+def approved_message(proposal: Proposal, who: str, note: str) -> ApprovedModel:
+    """The ApprovedModel the controller receives for ``proposal`` (all nine elements)."""
+    return ApprovedModel(
+        schema=1,
+        plant=proposal.plant,
+        proposal_id=proposal.id,
+        approver=who,
+        base_version=proposal.base_version,
+        elements={n: ElementParams(**p) for n, p in approved_elements(proposal).items()},
+        note=note,
+    )

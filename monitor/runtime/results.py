@@ -1,15 +1,19 @@
 """What the daemon does with a finished analysis: the verdict, the proposal, the approval.
 
 A verdict is stored, published and handed to the sinks; a finding with an update
-files a proposal, or refreshes the pending one for the same flagged set; with
-``--auto-approve`` (the demo) the first proposal is approved and published on
-``model/approved``.
+files a proposal, or refreshes the pending one for the same flagged set, and signs it
+with the monitor's key (the envelope kept in the store for the gate); with
+``--auto-approve`` (the demo) the first proposal is approved through the gate, signed
+with the approval key, and published on ``model/approved``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -17,35 +21,83 @@ from monitor.analysis import DetectionOutcome, UpdateOutcome
 from monitor.gate import approval as gate
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.scheduler import gate_verdicts
-from monitor.runtime.sinks import Sink
+from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
 from monitor.store.database import Proposal, Store, StoreError
-from monitor.wire.payload import ApprovedModel, ElementParams, encode_approved
+from monitor.store.signatures import save_proposal_envelope
+from monitor.wire.approvals import sign_proposal
+from monitor.wire.signing import Signer, Trust
 from monitor.wire.transport import keys
 from sim.model_messages import message_operating_point
 
-__all__ = ["Results", "approved_message", "put_approved"]
+__all__ = ["Results", "Signing"]
+
+
+@dataclass(frozen=True)
+class Signing:
+    """The monitor's keys and the controller's limits, for proposals and auto-approval.
+
+    ``approver_key`` is called only when the daemon auto-approves (the demo).
+    """
+
+    monitor: Signer
+    trust: Trust
+    approver_key: Callable[[], Signer]
+    max_change_factor: float
+    horizon_h: float | None = None
 
 
 class Results:
-    """The :class:`~monitor.runtime.daemon.Daemon`'s handling of results (a mixin)."""
+    """Turns finished analyses into verdicts and proposals: stored, published, reported.
 
-    if TYPE_CHECKING:
-        session: zenoh.Session
-        prefix: str
-        store: Store
-        plants: dict[str, LivePlant]
-        sinks: list[Sink]
-        auto_approve: bool
-        auto_approved: bool
-        approver: str
+    Parameters
+    ----------
+    session : the daemon's Zenoh session (verdicts, proposals, approvals).
+    prefix : first chunk of every key.
+    store : where verdicts, proposals and resume positions are written.
+    report : the sinks and the bus.
+    approver : who the daemon approves as with ``auto_approve``.
+    auto_approve : approve the first proposal (the demo).
+    signing : the monitor's signing key and what auto-approval needs (default: this
+        user's key directory, see :mod:`monitor.operations.keys`).
+    """
 
-        def _emit(self, plant: str, event: dict[str, Any], key: str | None = None) -> None: ...
-
-    def _finished(
-        self, task: Task, detection: DetectionOutcome, update: UpdateOutcome | None
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        store: Store,
+        report: Reporter,
+        *,
+        approver: str,
+        auto_approve: bool = False,
+        signing: Signing | None = None,
     ) -> None:
-        plant = self.plants[task.plant]
+        if signing is None:
+            from monitor.operations.keys import signer_for, trust_for
+            from monitor.wire.transport import ZenohSettings
+
+            z = ZenohSettings(prefix=prefix)
+            signing = Signing(
+                signer_for(z, "monitor"), trust_for(z), lambda: signer_for(z, "approval"), 10.0
+            )
+        self.signing = signing
+        self.session = session
+        self.prefix = prefix
+        self.store = store
+        self.report = report
+        self.approver = approver
+        self.auto_approve = auto_approve
+        self.auto_approved = False
+
+    def finished(
+        self,
+        plant: LivePlant,
+        task: Task,
+        detection: DetectionOutcome,
+        update: UpdateOutcome | None,
+    ) -> None:
+        """Store, publish and report the verdict of ``task``; file its proposal if any."""
         d = task.decision
         T = task.model.sample_time_h
         verdict: dict[str, Any] = {
@@ -82,11 +134,7 @@ class Results:
         assert plant.streams is not None
         self.store.save_resume(plant.id, plant.streams.sealed, plant.resume_analysed)
         self.session.put(keys(self.prefix, plant.id).verdict, json.dumps(verdict).encode())
-        for sink in self.sinks:
-            sink.analysis(plant.id, verdict)
-            detail = getattr(sink, "analysis_detail", None)  # the Rerun sink's richer view
-            if detail is not None:
-                detail(plant.id, verdict, task.window, detection, update)
+        self.report.analysis(plant.id, verdict, task.window, detection, update)
         if proposal is not None and self.auto_approve and not self.auto_approved:
             self._auto_approve(plant, proposal)
 
@@ -117,47 +165,42 @@ class Results:
             detection=detection.as_dict(),
             update=update.as_dict(),
         )
+        if proposal.state == "pending":  # signed as filed or refreshed, for the gate
+            evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()
+            envelope = sign_proposal(
+                self.signing.monitor,
+                plant=plant.id,
+                proposal_id=proposal.id,
+                base_version=proposal.base_version,
+                elements=gate.approved_elements(proposal),
+                evidence_sha256=hashlib.sha256(evidence).hexdigest(),
+                window=(proposal.window_from_seq, proposal.window_to_seq),
+            )
+            save_proposal_envelope(self.store, proposal.id, envelope, self.signing.monitor.key_id)
         body = {"event": "proposal", "created": created, **proposal.as_dict()}
-        self._emit(plant.id, body, keys(self.prefix, plant.id).proposal)
+        self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
         return proposal
 
     def _auto_approve(self, plant: LivePlant, proposal: Proposal) -> None:
+        sg = self.signing
         try:
             gate.approve(
                 self.store,
                 proposal.id,
                 who=f"{self.approver} (auto-approve)",
                 note="mpm monitor --auto-approve",
+                signer=sg.approver_key(),
+                trust=sg.trust,
+                max_change_factor=sg.max_change_factor,
+                horizon_h=sg.horizon_h,
                 publish=self.publish_approved,
             )
         except StoreError as err:
-            self._emit(plant.id, {"event": "auto_approve_refused", "reason": str(err)})
+            self.report.event(plant.id, {"event": "auto_approve_refused", "reason": str(err)})
             return
         self.auto_approved = True
-        self._emit(plant.id, {"event": "approved", "proposal_id": proposal.id, "auto": True})
+        self.report.event(plant.id, {"event": "approved", "proposal_id": proposal.id, "auto": True})
 
-    def publish_approved(self, proposal: Proposal, who: str, note: str) -> None:
-        """Put the ApprovedModel of ``proposal`` on ``<prefix>/<plant>/model/approved``."""
-        put_approved(self.session, self.prefix, proposal, who, note)
-
-
-def approved_message(proposal: Proposal, who: str, note: str) -> ApprovedModel:
-    """The ApprovedModel the controller receives for ``proposal`` (all nine elements)."""
-    return ApprovedModel(
-        schema=1,
-        plant=proposal.plant,
-        proposal_id=proposal.id,
-        approver=who,
-        base_version=proposal.base_version,
-        elements={n: ElementParams(**p) for n, p in gate.approved_elements(proposal).items()},
-        note=note,
-    )
-
-
-def put_approved(
-    session: zenoh.Session, prefix: str, proposal: Proposal, who: str, note: str
-) -> None:
-    session.put(
-        keys(prefix, proposal.plant).approved,
-        encode_approved(approved_message(proposal, who, note)),
-    )
+    def publish_approved(self, proposal: Proposal, bundle: bytes) -> None:
+        """Put the signed approval bundle on ``<prefix>/<plant>/model/approved``."""
+        self.session.put(keys(self.prefix, proposal.plant).approved, bundle)
