@@ -21,6 +21,7 @@ from sim.live import LiveLoop
 from sim.model import Element, paper_model
 from sim.model_messages import approved_from_matrix, message_matrix
 from sim.scenario import load_scenario
+from tests.signing_helpers import opened, signed_bundle
 from tests.sim_process import SimProcess, offline_run
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 
@@ -97,17 +98,19 @@ def test_stream_model_and_history_match_the_offline_closed_loop(config: Config) 
                 assert np.array_equal(got.values("sp", name), offline.r[:, i])
             assert np.ptp(offline.u[:, 0]) > 1.0  # the LOAD step moved the MVs
 
-            model = pl.decode_model(_get_one(session, K.model))  # a late joiner's get
+            model = pl.decode_model(opened("model", _get_one(session, K.model)))  # a late get
             assert (model.version, model.active_from_seq, model.plant) == (1, 0, "mill")
             assert message_matrix(model).elements == paper_model().elements
 
-            hist = pl.decode_history(_get_one(session, f"{K.history}?from_seq=50;to_seq=260"))
+            hist = pl.decode_history(
+                opened("history", _get_one(session, f"{K.history}?from_seq=50;to_seq=260"))
+            )
             assert (hist.seq_from, hist.seq_to) == (50, 260)
             assert hist.mv["CFF"] == got.values("mv", "CFF")[50:260].tolist()
             assert hist.cv["LOAD"] == got.values("cv", "LOAD")[50:260].tolist()
             assert hist.sp["LOAD"] == got.values("sp", "LOAD")[50:260].tolist()
             assert [m.version for m in hist.model_versions] == [1]
-            whole = pl.decode_history(_get_one(session, K.history))
+            whole = pl.decode_history(opened("history", _get_one(session, K.history)))
             assert (whole.seq_from, whole.seq_to) == (0, n)
             sub.undeclare()
         code, stopped = sim.terminate()
@@ -125,9 +128,9 @@ def _approval(base: Any, **changes: Element) -> pl.ApprovedModel:
 
 
 def _edited(msg: pl.ApprovedModel, name: str, **params: float) -> bytes:
-    data: dict[str, Any] = msgspec.to_builtins(msg)
-    data["elements"][name].update(params)
-    return json.dumps(data).encode()  # stdlib json writes NaN, as a broken client would
+    """A signed bundle of ``msg`` with ``name`` edited (stdlib json writes NaN, as a
+    broken monitor would)."""
+    return signed_bundle(msg, edit={name: params})
 
 
 def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) -> None:
@@ -146,10 +149,12 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
             subs = [
                 session.declare_subscriber(f"{K.root}/*/*", got.callback),
                 session.declare_subscriber(
-                    K.events, lambda s: events.put(pl.decode_event(s.payload.to_bytes()))
+                    K.events,
+                    lambda s: events.put(pl.decode_event(opened("event", s.payload.to_bytes()))),
                 ),
                 session.declare_subscriber(
-                    K.model, lambda s: models.put(pl.decode_model(s.payload.to_bytes()))
+                    K.model,
+                    lambda s: models.put(pl.decode_model(opened("model", s.payload.to_bytes()))),
                 ),
             ]
             pub = session.declare_publisher(K.approved)
@@ -159,14 +164,15 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
             good = _approval("good", g21=true_g21)
             g21 = good.elements["g21"]
             bad: list[tuple[bytes, str]] = [
-                (_edited(good, "g21", k=math.nan), "non_finite"),
+                (_edited(good, "g21", k=math.nan), "malformed"),
                 (_edited(good, "g21", k=-g21.k), "gain_sign"),
                 (_edited(good, "g11", a=-0.5), "unstable"),
                 (_edited(good, "g12", th=-0.02), "negative_delay"),
-                (pl.encode_approved(msgspec.structs.replace(good, base_version=7)), "stale"),
-                (pl.encode_approved(msgspec.structs.replace(good, plant="other")), "wrong_plant"),
-                (b"[" * 60000, "malformed"),  # hostile nesting, just under the size cap
-                (b"{not json", "malformed"),
+                (signed_bundle(msgspec.structs.replace(good, base_version=7)), "stale"),
+                (signed_bundle(msgspec.structs.replace(good, plant="other")), "wrong_plant"),
+                (pl.encode_approved(good), "signature"),  # unsigned: anyone could put it
+                (b"[" * 60000, "signature"),  # hostile nesting, just under the size cap
+                (b"{not json", "signature"),
             ]
             for payload, code in bad:
                 pub.put(payload)
@@ -174,7 +180,7 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
                 assert (event.kind, event.version) == ("refused", 1), event
                 assert event.reason.startswith(code + ":"), event
             assert event.proposal_id is None  # the unparsable one carries no id
-            pub.put(pl.encode_approved(good))
+            pub.put(signed_bundle(good))
             applied = events.get(timeout=10.0)
             assert (applied.kind, applied.version, applied.proposal_id) == ("applied", 2, "good")
             model = models.get(timeout=10.0)
@@ -183,10 +189,10 @@ def test_approvals_are_checked_and_applied_at_a_sample_boundary(config: Config) 
             assert message_matrix(model)["g21"] == true_g21
             assert applied.t_h == applied.seq * T
 
-            pub.put(pl.encode_approved(good))  # the same approval again: now stale
+            pub.put(signed_bundle(good))  # the same proposal again: a replay
             again = events.get(timeout=10.0)
             assert (again.kind, again.version) == ("refused", 2)
-            assert again.reason.startswith("stale:")
+            assert again.reason.startswith("replay:")
 
             switch = applied.seq
             assert switch >= 20
@@ -241,7 +247,8 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
             subs = [
                 session.declare_subscriber(f"{K.root}/*/*", got.callback),
                 session.declare_subscriber(
-                    K.events, lambda s: events.put(pl.decode_event(s.payload.to_bytes()))
+                    K.events,
+                    lambda s: events.put(pl.decode_event(opened("event", s.payload.to_bytes()))),
                 ),
             ]
             pub = session.declare_publisher(K.approved)
@@ -249,7 +256,7 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
             got.wait_count(9 * 30)
             true_g21 = load_scenario("gain-g21").plant_model(paper_model())["g21"]
             good = _approval("resume", g21=true_g21)
-            pub.put(pl.encode_approved(good))
+            pub.put(signed_bundle(good))
             applied = events.get(timeout=10.0)
             assert applied.kind == "applied"
 
@@ -277,7 +284,7 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
         got = Collector()
         with open_session(peer(connect=second_ep)) as session:
             sub = session.declare_subscriber(f"{K.root}/*/*", got.callback)
-            model = pl.decode_model(_get_one(session, K.model))
+            model = pl.decode_model(opened("model", _get_one(session, K.model)))
             assert (model.version, model.active_from_seq) == (2, applied.seq)
 
             def far_enough() -> bool:
@@ -287,7 +294,7 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
 
             wait_for(far_enough, 20.0, "40 samples after the restart")
             hist = pl.decode_history(
-                _get_one(session, f"{K.history}?from_seq=0;to_seq={resumed_at}")
+                opened("history", _get_one(session, f"{K.history}?from_seq=0;to_seq={resumed_at}"))
             )
             sub.undeclare()
         code, stopped = sim.terminate()

@@ -168,13 +168,13 @@ def sign_approval(
         raise ApprovalRejected(
             "note", f"note is {len(note.encode())} bytes, at most {MAX_NOTE_BYTES}"
         )
-    p = _PROPOSAL.decode(proposal_bytes)
+    p = json.loads(proposal_bytes)  # the fields named again; the bytes are what is approved
     now = time.time()
     body = ApprovalBody(
         schema=SCHEMA_VERSION,
-        plant=p.plant,
-        proposal_id=p.proposal_id,
-        base_version=p.base_version,
+        plant=p["plant"],
+        proposal_id=p["proposal_id"],
+        base_version=p["base_version"],
         proposal_sha256=digest(proposal_bytes),
         approver=approver,
         note=note,
