@@ -21,7 +21,10 @@ from monitor.wire.signing import Trust
 from sim.live import LiveLoop
 from sim.model import ModelMatrix
 
-__all__ = ["Admission", "ControllerGate", "implausible_change"]
+__all__ = ["POLE_FLOOR_PER_H", "Admission", "ControllerGate", "implausible_change"]
+
+POLE_FLOOR_PER_H = 0.01
+"""Poles are compared above this floor, 1/h (a 100 h time constant)."""
 
 
 def implausible_change(
@@ -32,15 +35,19 @@ def implausible_change(
     """Why ``elements`` move too far from ``current``, or ``None``.
 
     An element's gain magnitude, pole or delay may change by at most ``factor`` up or
-    down; delays compare as ``th + T`` (``T`` the sample time), so a zero delay may
-    grow to ``(factor - 1) T``. The reason starts with ``implausible``.
+    down. Delays compare as ``th + T`` (``T`` the sample time, h), so a zero delay may
+    grow to ``(factor - 1) T``; poles as ``a + POLE_FLOOR_PER_H``, so the near-integrators
+    (``a = 1e-6`` 1/h) may take any pole below ``(factor - 1) * 0.01`` 1/h, a time
+    constant no window of a few hours tells from an integrator. The reason starts with
+    ``implausible``.
     """
     T = current.sample_time_h
+    floor = POLE_FLOOR_PER_H
     for name, old in current.items():
         new = elements[name]
         for what, a, b in (
             ("gain", abs(old.k), abs(new.k)),
-            ("pole", old.a, new.a),
+            ("pole", old.a + floor, new.a + floor),
             ("delay", old.th + T, new.th + T),
         ):
             if a > 0 and b > 0 and max(a / b, b / a) <= factor:

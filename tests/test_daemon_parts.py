@@ -34,11 +34,13 @@ from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
 from monitor.store.database import Store
 from monitor.wire import payload as pl
+from monitor.wire.signing import seal
 from monitor.wire.transport import keys, open_session
 from sim.model import paper_model
 from sim.model_messages import model_message_from_matrix
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from tests.live_helpers import Collect, RecordedPlant, hub, trajectory_rows
+from tests.signing_helpers import local_signer
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 
 
@@ -90,8 +92,25 @@ def test_ingest_routes_signals_to_the_plant_and_messages_to_the_loop(
     model = model_message_from_matrix(paper_model(), OP, plant="mill")
     got: list[tuple[Any, ...]] = []
 
-    def seen(kind: str) -> bool:
+    def drained() -> list[tuple[Any, ...]]:
+        while True:
+            try:
+                got.append(events.get(timeout=0.05))
+            except queue.Empty:
+                return got
+
+    # Unsigned, the announcement is counted and reported, never taken as the model.
+    def refused() -> bool:
         plant_side.put(k.model, pl.encode_model(model))
+        return "untrusted" in [e[0] for e in drained()]
+
+    wait_for(refused, what="the unsigned announcement reported")
+    assert registry.plants["mill"].early_drops["model_untrusted"] >= 1
+    assert not registry.plants["mill"].incoming_models
+    signed = seal("model", pl.encode_model(model), local_signer("controller"))
+
+    def seen(kind: str) -> bool:
+        plant_side.put(k.model, signed)
         while True:
             try:
                 got.append(events.get(timeout=0.05))

@@ -3,8 +3,8 @@
 The site router (the shipped ``site-router.json5`` with test certificates) runs in this
 process; ``mpm sim`` runs as a real process with the controller's identity. Forgeries:
 the right key from identities that are not approvers (their puts are dropped by the
-router), and, from the approver identity itself, a stale base version, another plant's
-approval, and a replay of an approval already applied (stale by then). Only the one
+router), and, from the approver identity itself, signed approvals with a stale base
+version, for another plant, and a replay of an approval already applied. Only the one
 genuine approval is applied, once.
 """
 
@@ -27,7 +27,6 @@ from monitor.wire.payload import (
     ElementParams,
     ModelMessage,
     decode_model,
-    encode_approved,
 )
 from tests.secure_zenoh import (
     NAMES,
@@ -40,6 +39,7 @@ from tests.secure_zenoh import (
     sessions,
     write_credentials,
 )
+from tests.signing_helpers import opened, signed_bundle
 
 MODEL_KEY = "mpm/mill/model"
 APPROVED_KEY = "mpm/mill/model/approved"
@@ -100,7 +100,7 @@ def _model(session: zenoh.Session) -> ModelMessage:
     for _ in range(50):
         replies = [r.ok for r in session.get(MODEL_KEY, timeout=5.0) if r.ok is not None]
         if replies:
-            return decode_model(replies[0].payload.to_bytes())
+            return decode_model(opened("model", replies[0].payload.to_bytes()))
     raise AssertionError("the controller never answered its model query")
 
 
@@ -117,7 +117,7 @@ def _approval(base: ModelMessage, proposal_id: str, **over: Any) -> bytes:
         "elements": elements,
         "note": "test",
     }
-    return encode_approved(ApprovedModel(**(fields | over)))
+    return signed_bundle(ApprovedModel(**(fields | over)))
 
 
 def test_forged_approvals_never_change_the_model(
@@ -151,13 +151,13 @@ def test_forged_approvals_never_change_the_model(
         assert refused["proposal_id"] == "other-plant"
         assert refused["reason"].startswith("wrong_plant")
         assert _model(viewer).version == 1
-        # The genuine approval is applied once; replaying it afterwards is stale.
+        # The genuine approval is applied once; replaying it afterwards is refused.
         approver.put(APPROVED_KEY, _approval(base, "real-1"))
         applied = sim.next("applied")
         assert applied["proposal_id"] == "real-1" and applied["version"] == 2
         approver.put(APPROVED_KEY, _approval(base, "real-1"))
         refused = sim.next("refused")
-        assert refused["proposal_id"] == "real-1" and refused["reason"].startswith("stale")
+        assert refused["proposal_id"] == "real-1" and refused["reason"].startswith("replay")
         final = _model(viewer)
         assert final.version == 2 and final.proposal_id == "real-1"
         assert final.elements["g21"].k == pytest.approx(base.elements["g21"].k * 1.2)

@@ -24,6 +24,7 @@ from monitor.operations.certs import make_test_certs
 from monitor.store.database import DB_NAME
 from monitor.wire.payload import decode_model
 from tests.secure_zenoh import MpmProcess, client_config, free_port, sessions
+from tests.signing_helpers import opened
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "deploy" / "compose"
@@ -121,7 +122,7 @@ def test_secured_site_detects_and_only_the_approver_redesigns(site: dict[str, An
     viewer = client_config(site["endpoint"], site["certs"], "viewer", "viewer", creds["viewer"])
     with sessions(viewer) as (v,):
         replies = [r.ok for r in v.get("mpm/mill/model", timeout=10.0) if r.ok is not None]
-    model = decode_model(replies[0].payload.to_bytes())
+    model = decode_model(opened("model", replies[0].payload.to_bytes()))
     assert (model.version, model.proposal_id, model.approver) == (2, pid, "approver")
 
 

@@ -12,6 +12,7 @@ from monitor.gate import approval as gate
 from monitor.store.database import SCHEMA_VERSION, Proposal, Store, StoreError, proposal_id
 from sim.model import paper_model
 from sim.operating_point import PAPER_OPERATING_POINT as OP
+from tests.signing_helpers import local_signer, local_trust
 
 BASE = {
     "model": paper_model().as_dict(),
@@ -34,7 +35,18 @@ def file_finding(store: Store, to_seq: int = 540, version: int = 1, **kw: Any) -
         detection={"flagged": ["g21"], "to": to_seq},
         update={"elements": G21},
     )
+    gate.seal_proposal(store, proposal, local_signer("monitor"), b"evidence")  # as filed
     return proposal
+
+
+def keys(**kw: Any) -> dict[str, Any]:
+    """The gate's signing key and checks, as ``mpm approve`` passes them."""
+    return {
+        "signer": local_signer("approval"),
+        "trust": local_trust(),
+        "max_change_factor": 10.0,
+        **kw,
+    }
 
 
 def test_schema_versioned_wal_and_refuses_unknown_version(tmp_path: Path) -> None:
@@ -73,7 +85,9 @@ def test_gate_transitions_are_guarded_and_audited(tmp_path: Path) -> None:
         rejected = gate.reject(store, p.id, who="alice", note="looks odd")
         assert rejected.state == "rejected"
         with pytest.raises(StoreError, match="rejected"):
-            gate.approve(store, p.id, who="bob", publish=lambda *a: published.append(a[0].id))
+            gate.approve(
+                store, p.id, who="bob", **keys(), publish=lambda *a: published.append(a[0].id)
+            )
         with pytest.raises(StoreError, match="rejected"):
             gate.reject(store, p.id, who="bob")
         assert published == []
@@ -81,7 +95,12 @@ def test_gate_transitions_are_guarded_and_audited(tmp_path: Path) -> None:
         assert file_finding(store, 900).state == "rejected"
         q = file_finding(store, 900, flagged=["g23"])
         approved = gate.approve(
-            store, q.id, who="carol", note="ok", publish=lambda p, w, n: published.append(p.id)
+            store,
+            q.id,
+            who="carol",
+            note="ok",
+            **keys(),
+            publish=lambda p, b: published.append(p.id),
         )
         assert approved.state == "approved" and published == [q.id]
         store.record_model("mill", 2, 1000, paper_model().as_dict(), proposal=q.id)
@@ -105,9 +124,9 @@ def test_stale_proposal_cannot_be_approved(tmp_path: Path) -> None:
         store.record_model("mill", 2, 2000, paper_model().as_dict())
         assert store.proposal(p.id).state == "stale"  # marked when v2 was seen
         with pytest.raises(StoreError, match="stale"):
-            gate.approve(store, p.id, who="dave", publish=lambda *a: None)
+            gate.approve(store, p.id, who="dave", **keys(), publish=lambda *a: None)
         with pytest.raises(StoreError, match="stale"):
-            gate.approve(store, other.id, who="dave", publish=lambda *a: None)
+            gate.approve(store, other.id, who="dave", **keys(), publish=lambda *a: None)
         assert "stale" in [d["action"] for d in store.decisions(p.id)]
 
 
@@ -133,7 +152,6 @@ def test_gate_commands_publish_only_what_is_approved(
     import json
 
     from monitor.cli.main import main
-    from monitor.wire import payload as pl
     from monitor.wire.transport import open_session
     from tests.live_helpers import RecordedPlant, hub, trajectory_rows
     from tests.zenoh_helpers import free_endpoint, wait_for
@@ -158,7 +176,9 @@ def test_gate_commands_publish_only_what_is_approved(
             assert main(["approve", second.id, "--connect", endpoint, *state]) == 2
         finally:
             plant.close()
-    msg = pl.decode_approved(plant.approved[0])
+    from monitor.wire.approvals import open_bundle
+
+    msg = open_bundle(plant.approved[0], local_trust()).approved
     assert (msg.proposal_id, msg.base_version, msg.note) == (second.id, 1, "go")
     assert len(plant.approved) == 1  # the rejected and the repeated approval never left
     capsys.readouterr()

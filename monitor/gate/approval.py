@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import getpass
+import hashlib
 import os
 import time
 from collections.abc import Callable
@@ -28,13 +29,14 @@ from typing import Any
 import numpy as np
 
 from monitor.store.database import Proposal, Store, StoreError
-from monitor.store.signatures import proposal_envelope
+from monitor.store.signatures import proposal_envelope, save_proposal_envelope
 from monitor.wire.approvals import (
     ApprovalRejected,
     bundle,
     open_bundle,
     open_proposal,
     sign_approval,
+    sign_proposal,
 )
 from monitor.wire.payload import ApprovedModel, ElementParams
 from monitor.wire.signing import Signer, Trust
@@ -49,6 +51,7 @@ __all__ = [
     "operating_point_from",
     "predicted_effect",
     "reject",
+    "seal_proposal",
     "signed_bundle",
 ]
 
@@ -88,6 +91,22 @@ def _check_current(store: Store, proposal: Proposal, who: str, note: str) -> Non
             f"{proposal.base_version}, the controller of {proposal.plant} now runs version "
             f"{current}; wait for a proposal on the current model"
         )
+
+
+def seal_proposal(store: Store, proposal: Proposal, signer: Signer, evidence: bytes) -> bytes:
+    """Sign ``proposal`` (all nine elements it asks for) with the monitor's key and keep
+    the envelope in the store for the gate; ``evidence`` is digested into it."""
+    envelope = sign_proposal(
+        signer,
+        plant=proposal.plant,
+        proposal_id=proposal.id,
+        base_version=proposal.base_version,
+        elements=approved_elements(proposal),
+        evidence_sha256=hashlib.sha256(evidence).hexdigest(),
+        window=(proposal.window_from_seq, proposal.window_to_seq),
+    )
+    save_proposal_envelope(store, proposal.id, envelope, signer.key_id)
+    return envelope
 
 
 def _refuse(store: Store, pid: str, who: str, reason: str) -> StoreError:

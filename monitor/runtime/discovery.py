@@ -43,7 +43,8 @@ class Discovery:
     store : where resume positions are read and reset.
     report : the sinks and the bus.
     sealing : seals the backfilled rows and records the plant's first model.
-    trust : the controller keys whose signed model and history replies are believed.
+    trust : the controller keys whose signed model and history replies are believed
+        (default: those of this user's key directory).
 
     Attributes
     ----------
@@ -58,8 +59,13 @@ class Discovery:
         store: Store,
         report: Reporter,
         sealing: Sealing,
-        trust: Trust,
+        trust: Trust | None = None,
     ) -> None:
+        if trust is None:
+            from monitor.operations.keys import trust_for
+            from monitor.wire.transport import ZenohSettings
+
+            trust = trust_for(ZenohSettings(prefix=prefix))
         self.session = session
         self.trust = trust
         self.untrusted: list[tuple[str, str]] = []  # (plant, reason) of replies refused

@@ -42,7 +42,7 @@ class Ingest:
     faults : where an error in one sample's handling is counted (``faults.ingest``).
     trust : the controller keys whose signed model announcements and events are believed
         (an unsigned or forged one is counted as ``model_untrusted`` / ``event_untrusted``
-        and reported through ``events``).
+        and reported through ``events``; default: those of this user's key directory).
 
     Attributes
     ----------

@@ -9,7 +9,6 @@ with the approval key, and published on ``model/approved``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,8 +23,6 @@ from monitor.runtime.scheduler import gate_verdicts
 from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
 from monitor.store.database import Proposal, Store, StoreError
-from monitor.store.signatures import save_proposal_envelope
-from monitor.wire.approvals import sign_proposal
 from monitor.wire.signing import Signer, Trust
 from monitor.wire.transport import keys
 from sim.model_messages import message_operating_point
@@ -167,16 +164,7 @@ class Results:
         )
         if proposal.state == "pending":  # signed as filed or refreshed, for the gate
             evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()
-            envelope = sign_proposal(
-                self.signing.monitor,
-                plant=plant.id,
-                proposal_id=proposal.id,
-                base_version=proposal.base_version,
-                elements=gate.approved_elements(proposal),
-                evidence_sha256=hashlib.sha256(evidence).hexdigest(),
-                window=(proposal.window_from_seq, proposal.window_to_seq),
-            )
-            save_proposal_envelope(self.store, proposal.id, envelope, self.signing.monitor.key_id)
+            gate.seal_proposal(self.store, proposal, self.signing.monitor, evidence)
         body = {"event": "proposal", "created": created, **proposal.as_dict()}
         self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
         return proposal
