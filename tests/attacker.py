@@ -33,6 +33,9 @@ from monitor.wire import payload as pl
 from monitor.wire.approvals import bundle, sign_approval
 from monitor.wire.signing import Signer, seal
 from monitor.wire.transport import Keys, keys, open_session
+from sim.model import paper_model
+from sim.model_messages import model_message_from_matrix
+from sim.operating_point import PAPER_OPERATING_POINT as OP
 
 TIMEOUT_S = 60.0
 
@@ -98,6 +101,21 @@ def main(argv: list[str]) -> int:
     settings = load_config(config).zenoh
     k = keys(settings.prefix, "mill")
     with open_session(settings) as session:
+        if action == "forged-model":
+            # The controller's identity may announce but not query: the nominal model is
+            # what it runs (version 1) in these tests.
+            forged = msgspec.structs.replace(
+                model_message_from_matrix(paper_model(), OP, plant="mill"),
+                version=2,
+                proposal_id=rest[0],
+                approver="forger",
+            )
+            raw = pl.encode_model(forged)
+            pub = _publisher(session, k.model)
+            pub.put(raw)
+            pub.put(seal("model", raw, _own("controller")))
+            _say(put=["forged-model-unsigned", "forged-model-own-key"])
+            return 0
         base = _model(session, k)
         if action == "forged-approval":
             pub = _publisher(session, k.approved)
@@ -140,14 +158,6 @@ def main(argv: list[str]) -> int:
             _say(put=["replay"], bytes=len(raw))
             sub.undeclare()
             ev.undeclare()
-        elif action == "forged-model":
-            forged = msgspec.structs.replace(
-                base, version=base.version + 1, proposal_id=rest[0], approver="forger"
-            )
-            raw = pl.encode_model(forged)
-            session.put(k.model, raw)
-            session.put(k.model, seal("model", raw, _own("controller")))
-            _say(put=["forged-model-unsigned", "forged-model-own-key"])
         else:
             raise SystemExit(f"unknown action {action!r}")
         _model(session, k)  # fence: the controller has handled everything put before
