@@ -191,8 +191,10 @@ def unseal(
         that does not verify.
     """
     env = envelope_fields(envelope)
+    if "sig" not in env or "body" not in env:
+        raise SignatureRejected(f"unsigned: a plain message where a signed {kind} was expected")
     if env.get("schema") != 1:
-        raise SignatureRejected(f"unsigned or unknown envelope schema {env.get('schema')!r}")
+        raise SignatureRejected(f"unknown envelope schema {env.get('schema')!r}")
     if env.get("kind") != kind:
         raise SignatureRejected(f"a {env.get('kind')!r} envelope where a {kind} was expected")
     kid = env.get("key_id")
