@@ -114,12 +114,15 @@ def test_compose_site() -> None:
     doc = load_yaml((COMPOSE / "compose.yaml").read_text())
     services = doc["services"]
     assert set(services) == {"certs", "router", "sim", "monitor"}
-    assert set(doc["volumes"]) == {"certs", "monitor-state"}
+    assert set(doc["volumes"]) == {"certs", "monitor-state", "keys"}
     build = services["certs"]["build"]
     assert (COMPOSE / build["context"] / build["dockerfile"]).resolve().is_file()
     site_files: dict[str, Path] = {}
     for name, svc in services.items():
         assert svc["image"] == "mpm-monitor:latest", name
+        if name in ("sim", "monitor"):  # signing keys in the shared, writable volume
+            key_dir = svc["environment"]["MPM_KEY_DIR"]
+            assert f"keys:{key_dir}" in svc["volumes"], name
         _parses(svc["command"])
         for vol in svc["volumes"]:
             src, dst = vol.split(":")[:2]

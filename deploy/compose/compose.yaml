@@ -2,6 +2,8 @@
 # time) and a monitor. The `certs` service makes TEST certificates on first start (never
 # for production: a site mounts its own PKI's certificates on /etc/mpm/certs instead and
 # drops that service). Passwords here are trial values: change them with credentials.txt.
+# Signing keys are made on first use in the `keys` volume that sim and monitor share (one
+# trust domain for the trial; a real site gives each role its own keys and trust lists).
 #   docker compose -f deploy/compose/compose.yaml up --build
 name: mpm-site
 
@@ -42,9 +44,12 @@ services:
   sim:
     image: mpm-monitor:latest
     command: ["sim", "gain-g21", "--plant", "mill", "--speed", "60", "--config", "/etc/mpm/site/sim.toml"]
+    environment:
+      MPM_KEY_DIR: /var/lib/mpm/keys
     volumes:
       - certs:/etc/mpm/certs:ro
       - ./:/etc/mpm/site:ro
+      - keys:/var/lib/mpm/keys
     depends_on:
       - router
     read_only: true
@@ -64,10 +69,13 @@ services:
       - "/var/lib/mpm/state"
       - "--member"
       - "monitor-1"
+    environment:
+      MPM_KEY_DIR: /var/lib/mpm/keys
     volumes:
       - certs:/etc/mpm/certs:ro
       - ./:/etc/mpm/site:ro
       - monitor-state:/var/lib/mpm
+      - keys:/var/lib/mpm/keys
     depends_on:
       - router
     read_only: true
@@ -80,3 +88,4 @@ services:
 volumes:
   certs:
   monitor-state:
+  keys:
