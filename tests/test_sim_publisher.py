@@ -286,6 +286,19 @@ def test_a_killed_sim_resumes_from_its_state_file(config: Config, tmp_path: Any)
             sub = session.declare_subscriber(f"{K.root}/*/*", got.callback)
             model = pl.decode_model(opened("model", _get_one(session, K.model)))
             assert (model.version, model.active_from_seq) == (2, applied.seq)
+            # The approval applied before the kill, put again: the restarted run knows it.
+            replayed: queue.SimpleQueue[pl.ControllerEvent] = queue.SimpleQueue()
+            ev = session.declare_subscriber(
+                K.events,
+                lambda s: replayed.put(pl.decode_event(opened("event", s.payload.to_bytes()))),
+            )
+            pub = session.declare_publisher(K.approved)
+            wait_for(lambda: bool(pub.matching_status.matching), 10.0, "the sim's subscriber")
+            pub.put(signed_bundle(good))
+            again = replayed.get(timeout=10.0)
+            assert (again.kind, again.version, again.proposal_id) == ("refused", 2, "resume")
+            assert again.reason.startswith("replay:")
+            ev.undeclare()
 
             def far_enough() -> bool:
                 got.drain()
