@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
@@ -31,6 +32,8 @@ from monitor.wire.transport import keys
 __all__ = ["Discovery"]
 
 BACKFILL_CHUNK = 720
+
+_T = TypeVar("_T")
 
 
 class Discovery:
@@ -138,25 +141,30 @@ class Discovery:
 
     def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
         k = keys(self.prefix, plant_id)
-        model = None
-        for reply in self.session.get(k.model, timeout=2.0):
-            if reply.ok is not None:
-                try:
-                    model = trusted_model(reply.ok.payload.to_bytes(), self.trust, plant_id)
-                except SignatureRejected as err:
-                    self.untrusted.append((plant_id, f"model reply: {err}"))
-                except PayloadError:
-                    continue
-        history = None
-        for reply in self.session.get(k.history, timeout=5.0):
-            if reply.ok is not None:
-                try:
-                    history = trusted_history(reply.ok.payload.to_bytes(), self.trust, plant_id)
-                except SignatureRejected as err:
-                    self.untrusted.append((plant_id, f"history reply: {err}"))
-                except PayloadError:
-                    continue
+        model = self._last_reply(k.model, "model", plant_id, trusted_model, 2.0)
+        history = self._last_reply(k.history, "history", plant_id, trusted_history, 5.0)
         return model, history
+
+    def _last_reply(
+        self,
+        key: str,
+        what: str,
+        plant_id: str,
+        trusted: Callable[[bytes, Trust, str], _T],
+        timeout: float,
+    ) -> _T | None:
+        """The last reply to a query on ``key`` that decodes and whose signature holds
+        (bad replies are passed over; forged ones are also reported)."""
+        found = None
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    found = trusted(reply.ok.payload.to_bytes(), self.trust, plant_id)
+                except SignatureRejected as err:
+                    self.untrusted.append((plant_id, f"{what} reply: {err}"))
+                except PayloadError:
+                    continue
+        return found
 
     def _apply_discovery(
         self, plant: LivePlant, model: ModelMessage | None, history: HistoryReply | None
