@@ -131,9 +131,6 @@ class Trust:
     def __len__(self) -> int:
         return len(self.keys)
 
-    def names(self, role: str) -> list[str]:
-        return [f"{k.name} ({k.key_id})" for k in self.keys.values() if k.role == role]
-
 
 @dataclass(frozen=True)
 class Opened:
