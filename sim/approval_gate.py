@@ -3,7 +3,8 @@
 :class:`ControllerGate` admits an approval bundle only when it is signed by a key the
 controller trusts as an approver, over a proposal signed by a key it trusts as a
 monitor (:func:`~monitor.wire.approvals.open_bundle`), for this plant and the model in
-force, with a proposal id this run never applied (a replay is refused), passing the
+force, with a proposal id this run never applied and made against this run's model
+(a replay, within the run or from another one, is refused), passing the
 structural checks of :func:`~sim.live.check_approved` and, unless the approval says the
 change was confirmed as large, :func:`implausible_change`. The engineer's gate calls the
 same functions before it records a decision.
@@ -104,6 +105,11 @@ class ControllerGate:
         pid = approved.proposal_id
         if pid in self.applied:
             return Admission(None, pid, f"replay: proposal {pid} was applied already")
+        run = verified.controller_run
+        if run is not None and run != loop.run_id:
+            return Admission(
+                None, pid, f"replay: proposal made against controller run {run}, not this run"
+            )
         reason = loop.check(approved)
         if reason is None and not verified.large:
             reason = implausible_change(approved.elements, loop.model, self.max_change_factor)

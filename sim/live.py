@@ -13,6 +13,7 @@ controller's model at a sample boundary when an approved model passes
 from __future__ import annotations
 
 import math
+import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -144,6 +145,7 @@ class LiveLoop:
         )
         self.sample_time_h = model.sample_time_h
         self.seed = scenario.seed if seed is None else seed
+        self.run_id = secrets.token_hex(8)  # this run's name (a resumed run takes its own)
         self.signals = ScenarioSignals(self.scenario, self.seed, self.sample_time_h, noise_scale)
         n_cv, n_mv = model.shape
         empty = np.empty((0, n_cv))
@@ -224,6 +226,7 @@ class LiveLoop:
             active_from_seq=v.active_from_seq,
             proposal_id=v.proposal_id,
             approver=v.approver,
+            run_id=self.run_id,
         )
 
     def history(self, from_seq: int, to_seq: int, max_samples: int) -> HistoryReply:

@@ -171,7 +171,9 @@ class SimPublisher:
             self.resumed_from = self.loop.n
             for _, approved in saved.approvals:
                 self.gate.applied_now(approved.proposal_id)
-        self.state = saved or RunState(identity=identity)
+            if saved.run_id is None:  # a state file from before run ids: named now
+                saved.run_id = self.loop.run_id
+        self.state = saved or RunState(identity=identity, run_id=self.loop.run_id)
 
     def _save(self) -> None:
         if self.state is not None and self.options.state_file is not None:

@@ -33,6 +33,7 @@ class RunState:
 
     identity: dict[str, Any]
     next_seq: int = 0
+    run_id: str | None = None
     approvals: list[tuple[int, ApprovedModel]] = field(default_factory=list)
 
 
@@ -52,6 +53,7 @@ def save_state(path: Path, state: RunState) -> None:
         "version": STATE_VERSION,
         "identity": state.identity,
         "next_seq": state.next_seq,
+        "run_id": state.run_id,
         "approvals": [
             {"seq": seq, "approved": json.loads(encode_approved(a))} for seq, a in state.approvals
         ],
@@ -80,6 +82,9 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
             for item in doc["approvals"]
         ]
         next_seq = int(doc["next_seq"])
+        run_id = doc.get("run_id")
+        if run_id is not None and not isinstance(run_id, str):
+            raise ValueError(f"run_id {run_id!r} is not a string")
         saved = doc["identity"]
     except (OSError, ValueError, KeyError, TypeError, PayloadError, msgspec.MsgspecError) as err:
         raise ConfigError(f"{path}: not a usable mpm sim state file: {err}") from err
@@ -90,12 +95,15 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
         )
     if next_seq < 0 or any(s < 0 or s > next_seq for s, _ in approvals):
         raise ConfigError(f"{path}: next_seq and approval samples are inconsistent")
-    return RunState(identity=saved, next_seq=next_seq, approvals=approvals)
+    return RunState(identity=saved, next_seq=next_seq, approvals=approvals, run_id=run_id)
 
 
 def replay(loop: LiveLoop, state: RunState) -> None:
     """Step ``loop`` (fresh) silently to ``state.next_seq``, applying the approvals where
-    they were applied; afterwards it is where the previous process left off."""
+    they were applied; afterwards it is where the previous process left off (the same
+    run, under the same ``run_id``)."""
+    if state.run_id is not None:
+        loop.run_id = state.run_id
     for seq, approved in sorted(state.approvals, key=lambda item: item[0]):
         while loop.n < seq:
             loop.step()

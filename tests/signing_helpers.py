@@ -43,10 +43,12 @@ def signed_bundle(
     monitor: Signer | None = None,
     approver: Signer | None = None,
     edit: dict[str, dict[str, float]] | None = None,
+    controller_run: str | None = None,
 ) -> bytes:
     """The approval bundle of ``approved`` (its elements as the signed proposal), signed
     by the run's monitor and approval keys unless others are given. ``edit`` changes
-    element parameters in the proposal bytes (stdlib ``json``: NaN gets through)."""
+    element parameters in the proposal bytes (stdlib ``json``: NaN gets through);
+    ``controller_run`` is the run id of the model it was computed against."""
     elements: dict[str, Any] = msgspec.to_builtins(approved.elements)
     for name, params in (edit or {}).items():
         elements[name].update(params)
@@ -60,6 +62,7 @@ def signed_bundle(
             "evidence_sha256": "0" * 64,
             "window": [0, 1],
             "signed_at": 0.0,
+            "controller_run": controller_run,
         }
     ).encode()
     proposal = seal("proposal", body, monitor or local_signer("monitor"))

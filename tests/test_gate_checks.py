@@ -10,6 +10,7 @@ only then; a refusal leaves the reason in the audit trail.
 from __future__ import annotations
 
 import queue
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -122,3 +123,56 @@ def test_the_controller_applies_an_implausible_change_only_when_approved_as_larg
             sub.undeclare()
     finally:
         sim.kill()
+
+
+def _sim_answers(bundle_for: Callable[[str], bytes]) -> tuple[str, pl.ControllerEvent]:
+    """Start a fresh ``mpm sim`` (no state file), put ``bundle_for(its run id)``: the run
+    id and the controller's answer."""
+    endpoint = free_endpoint()
+    sim = SimProcess("nominal", "--speed", "max", "--duration-h", "0.1", "--linger",
+                     "--listen", endpoint)  # fmt: skip
+    try:
+        sim.wait_event("ready")
+        events: queue.SimpleQueue[pl.ControllerEvent] = queue.SimpleQueue()
+        with open_session(peer(connect=endpoint)) as session:
+            replies = [r.ok for r in session.get(K.model, timeout=10.0) if r.ok is not None]
+            current = pl.decode_model(opened("model", replies[0].payload.to_bytes()))
+            assert current.version == 1 and current.run_id is not None
+            sub = session.declare_subscriber(
+                K.events,
+                lambda s: events.put(pl.decode_event(opened("event", s.payload.to_bytes()))),
+            )
+            pub = session.declare_publisher(K.approved)
+            wait_for(lambda: bool(pub.matching_status.matching), 10.0, "the sim's subscriber")
+            pub.put(bundle_for(current.run_id))
+            answer = events.get(timeout=30.0)
+            sub.undeclare()
+        return current.run_id, answer
+    finally:
+        sim.kill()
+
+
+def test_an_approval_applied_by_one_run_is_refused_by_a_fresh_run() -> None:
+    """A controller restarted without a state file starts a new run at model version 1:
+    an approval of the earlier run, though its base version matches, is refused."""
+    model = paper_model()
+    approved = approved_from_matrix(
+        model.with_elements({"g21": replace(model["g21"], k=model["g21"].k * 1.5)}),
+        plant="mill",
+        proposal_id="run-bound",
+        approver="erin",
+        base_version=1,
+    )
+    made: list[bytes] = []
+
+    def bundle_for(run_id: str) -> bytes:
+        if not made:  # made once, against the first run's model
+            made.append(signed_bundle(approved, controller_run=run_id))
+        return made[0]
+
+    first_run, applied = _sim_answers(bundle_for)
+    assert (applied.kind, applied.version) == ("applied", 2), applied
+    fresh_run, refused = _sim_answers(bundle_for)
+    assert fresh_run != first_run
+    assert (refused.kind, refused.version) == ("refused", 1), refused
+    assert refused.reason.startswith("replay: proposal made against controller run")

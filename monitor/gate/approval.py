@@ -93,9 +93,16 @@ def _check_current(store: Store, proposal: Proposal, who: str, note: str) -> Non
         )
 
 
-def seal_proposal(store: Store, proposal: Proposal, signer: Signer, evidence: bytes) -> bytes:
+def seal_proposal(
+    store: Store,
+    proposal: Proposal,
+    signer: Signer,
+    evidence: bytes,
+    controller_run: str | None = None,
+) -> bytes:
     """Sign ``proposal`` (all nine elements it asks for) with the monitor's key and keep
-    the envelope in the store for the gate; ``evidence`` is digested into it."""
+    the envelope in the store for the gate; ``evidence`` is digested into it and
+    ``controller_run`` names the controller run whose model it was computed against."""
     envelope = sign_proposal(
         signer,
         plant=proposal.plant,
@@ -104,6 +111,7 @@ def seal_proposal(store: Store, proposal: Proposal, signer: Signer, evidence: by
         elements=approved_elements(proposal),
         evidence_sha256=hashlib.sha256(evidence).hexdigest(),
         window=(proposal.window_from_seq, proposal.window_to_seq),
+        controller_run=controller_run,
     )
     save_proposal_envelope(store, proposal.id, envelope, signer.key_id)
     return envelope

@@ -164,7 +164,9 @@ class Results:
         )
         if proposal.state == "pending":  # signed as filed or refreshed, for the gate
             evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()
-            gate.seal_proposal(self.store, proposal, self.signing.monitor, evidence)
+            gate.seal_proposal(
+                self.store, proposal, self.signing.monitor, evidence, task.model.run_id
+            )
         body = {"event": "proposal", "created": created, **proposal.as_dict()}
         self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
         return proposal

@@ -71,6 +71,7 @@ class ProposalBody(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     evidence_sha256: str
     window: tuple[int, int]
     signed_at: float
+    controller_run: str | None = None
 
 
 class ApprovalBody(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -108,6 +109,7 @@ class VerifiedApproval:
     monitor: str
     approver_key: str
     expires_at: float
+    controller_run: str | None = None
 
 
 _ENC = msgspec.json.Encoder()
@@ -124,8 +126,10 @@ def sign_proposal(
     elements: dict[str, dict[str, float]],
     evidence_sha256: str,
     window: tuple[int, int],
+    controller_run: str | None = None,
 ) -> bytes:
-    """The monitor's signed envelope of a proposal (``elements``: all nine, k/a/th)."""
+    """The monitor's signed envelope of a proposal (``elements``: all nine, k/a/th;
+    ``controller_run``: the run id of the controller model it was computed against)."""
     body = ProposalBody(
         schema=SCHEMA_VERSION,
         plant=plant,
@@ -138,6 +142,7 @@ def sign_proposal(
         evidence_sha256=evidence_sha256,
         window=window,
         signed_at=time.time(),
+        controller_run=controller_run,
     )
     return seal("proposal", _ENC.encode(body), signer)
 
@@ -268,5 +273,11 @@ def open_bundle(raw: bytes, trust: Trust, now: float | None = None) -> VerifiedA
     except PayloadError as err:
         raise ApprovalRejected("malformed", str(err)) from None
     return VerifiedApproval(
-        approved, a.large, a.proposal_sha256, proposal_env["key_id"], opened.key_id, a.expires_at
+        approved,
+        a.large,
+        a.proposal_sha256,
+        proposal_env["key_id"],
+        opened.key_id,
+        a.expires_at,
+        proposal.controller_run,
     )

@@ -111,7 +111,8 @@ class ModelMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     ``version`` 1 is the model the controller started with; ``active_from_seq`` is the
     first sample computed with this model. ``limits`` holds ``[lo, hi]`` per CV (soft)
-    and per MV (hard).
+    and per MV (hard). ``run_id`` names the controller's run (random, kept across its
+    restarts): a proposal made against it is refused by any other run.
     """
 
     schema: int
@@ -127,6 +128,7 @@ class ModelMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     units: dict[str, str] = msgspec.field(default_factory=dict)
     proposal_id: str | None = None
     approver: str | None = None
+    run_id: str | None = None
 
 
 class ApprovedModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
