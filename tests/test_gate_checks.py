@@ -27,7 +27,7 @@ from sim.model_messages import approved_from_matrix
 from tests.live_helpers import RecordedPlant, hub, trajectory_rows
 from tests.signing_helpers import local_trust, opened, signed_bundle
 from tests.sim_process import SimProcess
-from tests.test_service_store import file_finding
+from tests.test_service_store import BASE, file_finding
 from tests.test_service_store import keys as gate_keys
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 
@@ -176,3 +176,22 @@ def test_an_approval_applied_by_one_run_is_refused_by_a_fresh_run() -> None:
     assert fresh_run != first_run
     assert (refused.kind, refused.version) == ("refused", 1), refused
     assert refused.reason.startswith("replay: proposal made against controller run")
+
+
+def test_a_proposal_no_monitor_signed_is_shown_and_refused_as_such(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with Store(tmp_path) as store:
+        store.record_model("mill", 1, 0, paper_model().as_dict())
+        p, _ = store.upsert_proposal(  # filed without the monitor's signature
+            plant="mill", base_version=1, flagged=["g21"], window=(0, 540), t_h=1.5,
+            elements=X50, base_model=BASE, detection={}, update={},
+        )  # fmt: skip
+    state = ["--state-dir", str(tmp_path)]
+    assert main(["show", p.id, "--no-effect", *state]) == 0
+    assert "NOT approvable: no monitor signed this proposal" in capsys.readouterr().out
+    assert main(["approve", p.id, "--connect", free_endpoint(), *state]) == 2
+    assert "no monitor signed this proposal" in capsys.readouterr().err
+    with Store(tmp_path) as store:
+        assert store.proposal(p.id).state == "pending"
+        assert _audit(store, p.id)[-1] == ("approve_refused", "no monitor signed this proposal")

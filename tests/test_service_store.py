@@ -185,10 +185,12 @@ def test_gate_commands_publish_only_what_is_approved(
     assert main(["show", second.id, "--json", "--no-effect", *state]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["state"] == "approved"
+    assert shown["signature"]["trusted"] is True
     assert shown["parameters"]["g21"]["before"]["k"] == paper_model()["g21"].k
     assert [d["action"] for d in shown["audit"]] == ["filed", "approve", "approve_refused"]
     assert main(["show", second.id, "--no-effect", *state]) == 0
     text = capsys.readouterr().out
     assert f"proposal {second.id} for mill: approved" in text and "g21: k 0.000715 ->" in text
+    assert "signed by the trusted monitor key" in text
     assert main(["proposals", "--all", *state]) == 0
     assert "rejected" in capsys.readouterr().out

@@ -38,15 +38,34 @@ def _cmd_proposals(args: argparse.Namespace) -> int:
     return 0
 
 
+def _signature(store: Any, pid: str, config: Any) -> dict[str, Any]:
+    """Who signed proposal ``pid``, as the gate will check it (or why it cannot)."""
+    from monitor.operations.keys import trust_for
+    from monitor.store.signatures import proposal_envelope
+    from monitor.wire.approvals import ApprovalRejected, open_proposal
+    from monitor.wire.signing import envelope_fields
+
+    envelope = proposal_envelope(store, pid)
+    if envelope is None:
+        return {"trusted": False, "reason": "no monitor signed this proposal"}
+    try:
+        open_proposal(envelope, trust_for(config.zenoh))
+    except ApprovalRejected as err:
+        return {"trusted": False, "reason": str(err)}
+    return {"trusted": True, "key_id": envelope_fields(envelope).get("key_id")}
+
+
 def _cmd_show(args: argparse.Namespace) -> int:
     from monitor.config import load_config
     from monitor.gate.approval import predicted_effect
     from monitor.store.database import Store
 
+    config = load_config(args.config)
     with Store(state_dir(args)) as store:
         p = store.proposal(args.id)
         evidence = store.evidence(p.id)
         audit = store.decisions(p.id)
+        signature = _signature(store, p.id, config)
     base = p.base_model["model"]["elements"]
     params = {
         n: {"before": base[n], "after": {k: e[k] for k in ("k", "a", "th")}, "se": e["se"]}
@@ -58,13 +77,18 @@ def _cmd_show(args: argparse.Namespace) -> int:
         "evidence": evidence[-1] if evidence else None,
         "evidence_windows": [e["window_to_seq"] for e in evidence],
         "audit": audit,
+        "signature": signature,
     }
     if not args.no_effect:
-        out["predicted_effect"] = predicted_effect(p, load_config(args.config).controller)
+        out["predicted_effect"] = predicted_effect(p, config.controller)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+    if signature["trusted"]:
+        print(f"  signed by the trusted monitor key {signature['key_id']}")
+    else:
+        print(f"  NOT approvable: {signature['reason']}")
 
     def fmt(x: Any) -> str:
         return "-" if x is None else f"{x:.4g}"
