@@ -51,6 +51,7 @@ nav:
       - The live service: live-service.md
       - Reviewing in Rerun: review.md
       - Deployment and trust: deployment.md
+      - The trust model: trust-model.md
       - Writing a plugin: plugin-guide.md
   - Methods:
       - Detection and re-identification: detection.md

@@ -38,15 +38,34 @@ def _cmd_proposals(args: argparse.Namespace) -> int:
     return 0
 
 
+def _signature(store: Any, pid: str, config: Any) -> dict[str, Any]:
+    """Who signed proposal ``pid``, as the gate will check it (or why it cannot)."""
+    from monitor.operations.keys import trust_for
+    from monitor.store.signatures import proposal_envelope
+    from monitor.wire.approvals import ApprovalRejected, open_proposal
+    from monitor.wire.signing import envelope_fields
+
+    envelope = proposal_envelope(store, pid)
+    if envelope is None:
+        return {"trusted": False, "reason": "no monitor signed this proposal"}
+    try:
+        open_proposal(envelope, trust_for(config.zenoh))
+    except ApprovalRejected as err:
+        return {"trusted": False, "reason": str(err)}
+    return {"trusted": True, "key_id": envelope_fields(envelope).get("key_id")}
+
+
 def _cmd_show(args: argparse.Namespace) -> int:
     from monitor.config import load_config
     from monitor.gate.approval import predicted_effect
     from monitor.store.database import Store
 
+    config = load_config(args.config)
     with Store(state_dir(args)) as store:
         p = store.proposal(args.id)
         evidence = store.evidence(p.id)
         audit = store.decisions(p.id)
+        signature = _signature(store, p.id, config)
     base = p.base_model["model"]["elements"]
     params = {
         n: {"before": base[n], "after": {k: e[k] for k in ("k", "a", "th")}, "se": e["se"]}
@@ -58,13 +77,18 @@ def _cmd_show(args: argparse.Namespace) -> int:
         "evidence": evidence[-1] if evidence else None,
         "evidence_windows": [e["window_to_seq"] for e in evidence],
         "audit": audit,
+        "signature": signature,
     }
     if not args.no_effect:
-        out["predicted_effect"] = predicted_effect(p, load_config(args.config).controller)
+        out["predicted_effect"] = predicted_effect(p, config.controller)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+    if signature["trusted"]:
+        print(f"  signed by the trusted monitor key {signature['key_id']}")
+    else:
+        print(f"  NOT approvable: {signature['reason']}")
 
     def fmt(x: Any) -> str:
         return "-" if x is None else f"{x:.4g}"
@@ -97,9 +121,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
-    """The first controller event about ``proposal_id`` within ``timeout`` s, else ``None``."""
+def _controller_answer(answers: Any, proposal_id: str, timeout: float, trust: Any) -> Any:
+    """The first controller event about ``proposal_id`` within ``timeout`` s whose
+    signature verifies, else ``None``."""
     from monitor.wire.payload import PayloadError, decode_event
+    from monitor.wire.signing import SignatureRejected, unseal
 
     deadline = time.monotonic() + timeout
     while (left := deadline - time.monotonic()) > 0:
@@ -108,8 +134,8 @@ def _controller_answer(answers: Any, proposal_id: str, timeout: float) -> Any:
         except queue.Empty:
             return None
         try:
-            event = decode_event(raw)
-        except PayloadError:
+            event = decode_event(unseal("event", raw, trust).body)
+        except (PayloadError, SignatureRejected):
             continue
         if event.proposal_id == proposal_id:
             return event
@@ -120,19 +146,30 @@ def _cmd_approve(args: argparse.Namespace) -> int:
     import zenoh
 
     from monitor.gate import approval as gate
-    from monitor.gate.approval import approved_message
+    from monitor.operations.keys import signer_for, trust_for
     from monitor.store.database import Store, StoreError
-    from monitor.wire.payload import encode_approved
     from monitor.wire.transport import keys, open_session
 
     config, settings = zenoh_config(args)
     # On a secured bus the name defaults to the Zenoh user the router authenticates.
     who = gate.approver_identity(config.monitor.approver or settings.user or "")
+    trust = trust_for(settings)
+    checks: dict[str, Any] = {
+        "who": who,
+        "note": args.note,
+        "large": args.large,
+        "signer": signer_for(settings, "approval"),
+        "trust": trust,
+        "max_change_factor": config.max_change_factor,
+        "horizon_h": config.controller.prediction_horizon * _sample_time_h(),
+    }
     with Store(state_dir(args)) as store:
         p = store.proposal(args.id)
         if p.state != "pending":
             # Refused before touching the bus; gate.approve records the attempt.
-            gate.approve(store, p.id, who=who, note=args.note, publish=lambda *_: None)
+            gate.approve(store, p.id, **checks, publish=lambda *_: None)
+        # Everything the controller checks, checked (and a refusal recorded) before the bus.
+        gate.signed_bundle(store, p, **checks)
         with open_session(settings) as session:
             # A Queue: a timed SimpleQueue.get interrupted by a signal can hang (CPython 3.11).
             answers: queue.Queue[bytes] = queue.Queue()
@@ -155,12 +192,11 @@ def _cmd_approve(args: argparse.Namespace) -> int:
                     )
                 time.sleep(0.02)
 
-            def publish(proposal: Any, who_: str, note: str) -> None:
-                pub.put(encode_approved(approved_message(proposal, who_, note)))
-
-            approved = gate.approve(store, p.id, who=who, note=args.note, publish=publish)
+            approved = gate.approve(
+                store, p.id, **checks, publish=lambda _proposal, raw: pub.put(raw)
+            )
             pub.undeclare()
-            answer = _controller_answer(answers, p.id, args.timeout) if listener else None
+            answer = _controller_answer(answers, p.id, args.timeout, trust) if listener else None
     print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
     if args.confirm:
         if answer is None:
@@ -173,6 +209,12 @@ def _cmd_approve(args: argparse.Namespace) -> int:
         print(f"controller: {answer.kind} (version {answer.version}): {answer.reason}")
         return 0 if answer.kind == "applied" else 1
     return 0
+
+
+def _sample_time_h() -> float:
+    from sim.model import paper_model
+
+    return paper_model().sample_time_h
 
 
 def _cmd_reject(args: argparse.Namespace) -> int:
@@ -220,6 +262,12 @@ def add_gate_command(subparsers: Any) -> None:
             add_zenoh_arguments(a)
             a.add_argument(
                 "--timeout", type=float, default=5.0, help="seconds to wait for the controller"
+            )
+            a.add_argument(
+                "--large",
+                action="store_true",
+                help="the change exceeds [controller] max_change_factor and was confirmed as "
+                "large (signed into the approval)",
             )
             a.add_argument(
                 "--confirm",

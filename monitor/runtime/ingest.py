@@ -16,10 +16,12 @@ from typing import Any
 
 import zenoh
 
+from monitor.runtime.announcements import trusted_event, trusted_model
 from monitor.runtime.health import Faults
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
-from monitor.wire.payload import PayloadError, decode_event, decode_model
+from monitor.wire.payload import PayloadError
+from monitor.wire.signing import SignatureRejected, Trust
 
 __all__ = ["Ingest"]
 
@@ -38,6 +40,9 @@ class Ingest:
     events : the main loop's queue (model messages, controller events, liveliness,
         health queries).
     faults : where an error in one sample's handling is counted (``faults.ingest``).
+    trust : the controller keys whose signed model announcements and events are believed
+        (an unsigned or forged one is counted as ``model_untrusted`` / ``event_untrusted``
+        and reported through ``events``; default: those of this user's key directory).
 
     Attributes
     ----------
@@ -52,7 +57,14 @@ class Ingest:
         registry: PlantRegistry,
         events: queue.Queue[tuple[Any, ...]],
         faults: Faults,
+        trust: Trust | None = None,
     ) -> None:
+        if trust is None:
+            from monitor.operations.keys import trust_for
+            from monitor.wire.transport import ZenohSettings
+
+            trust = trust_for(ZenohSettings(prefix=prefix))
+        self.trust = trust
         self.prefix = prefix
         self.registry = registry
         self.events = events
@@ -158,7 +170,10 @@ class Ingest:
             self.on_sample(sample)
         elif kind == ["model"]:
             try:
-                plant.add_model(decode_model(sample.payload.to_bytes()))
+                plant.add_model(trusted_model(sample.payload.to_bytes(), self.trust, parts[0]))
+            except SignatureRejected as err:
+                self._untrusted(plant, "model", err)
+                return
             except PayloadError as err:
                 with plant.lock:
                     plant.early_drops[f"model_{err.reason}"] += 1
@@ -166,13 +181,22 @@ class Ingest:
             self.events.put(("model", parts[0]))
         elif kind == ["model", "events"]:
             try:
-                self.events.put(("controller", parts[0], decode_event(sample.payload.to_bytes())))
+                event = trusted_event(sample.payload.to_bytes(), self.trust, parts[0])
+                self.events.put(("controller", parts[0], event))
+            except SignatureRejected as err:
+                self._untrusted(plant, "event", err)
             except PayloadError as err:
                 with plant.lock:
                     plant.early_drops[f"event_{err.reason}"] += 1
         elif kind != ["model", "approved"]:
             with plant.lock:
                 plant.early_drops["unknown_key"] += 1
+
+    def _untrusted(self, plant: LivePlant, what: str, err: SignatureRejected) -> None:
+        """A controller message whose signature does not hold: counted, reported."""
+        with plant.lock:
+            plant.early_drops[f"{what}_untrusted"] += 1
+        self.events.put(("untrusted", plant.id, what, str(err)))
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr)[len(self.prefix) + 1 :].split("/")

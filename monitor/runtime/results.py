@@ -1,14 +1,17 @@
 """What the daemon does with a finished analysis: the verdict, the proposal, the approval.
 
 A verdict is stored, published and handed to the sinks; a finding with an update
-files a proposal, or refreshes the pending one for the same flagged set; with
-``--auto-approve`` (the demo) the first proposal is approved and published on
-``model/approved``.
+files a proposal, or refreshes the pending one for the same flagged set, and signs it
+with the monitor's key (the envelope kept in the store for the gate); with
+``--auto-approve`` (the demo) the first proposal is approved through the gate, signed
+with the approval key, and published on ``model/approved``.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -20,11 +23,25 @@ from monitor.runtime.scheduler import gate_verdicts
 from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
 from monitor.store.database import Proposal, Store, StoreError
-from monitor.wire.payload import encode_approved
+from monitor.wire.signing import Signer, Trust
 from monitor.wire.transport import keys
 from sim.model_messages import message_operating_point
 
-__all__ = ["Results", "put_approved"]
+__all__ = ["Results", "Signing"]
+
+
+@dataclass(frozen=True)
+class Signing:
+    """The monitor's keys and the controller's limits, for proposals and auto-approval.
+
+    ``approver_key`` is called only when the daemon auto-approves (the demo).
+    """
+
+    monitor: Signer
+    trust: Trust
+    approver_key: Callable[[], Signer]
+    max_change_factor: float
+    horizon_h: float | None = None
 
 
 class Results:
@@ -38,6 +55,8 @@ class Results:
     report : the sinks and the bus.
     approver : who the daemon approves as with ``auto_approve``.
     auto_approve : approve the first proposal (the demo).
+    signing : the monitor's signing key and what auto-approval needs (default: this
+        user's key directory, see :mod:`monitor.operations.keys`).
     """
 
     def __init__(
@@ -49,7 +68,17 @@ class Results:
         *,
         approver: str,
         auto_approve: bool = False,
+        signing: Signing | None = None,
     ) -> None:
+        if signing is None:
+            from monitor.operations.keys import signer_for, trust_for
+            from monitor.wire.transport import ZenohSettings
+
+            z = ZenohSettings(prefix=prefix)
+            signing = Signing(
+                signer_for(z, "monitor"), trust_for(z), lambda: signer_for(z, "approval"), 10.0
+            )
+        self.signing = signing
         self.session = session
         self.prefix = prefix
         self.store = store
@@ -133,17 +162,27 @@ class Results:
             detection=detection.as_dict(),
             update=update.as_dict(),
         )
+        if proposal.state == "pending":  # signed as filed or refreshed, for the gate
+            evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()
+            gate.seal_proposal(
+                self.store, proposal, self.signing.monitor, evidence, task.model.run_id
+            )
         body = {"event": "proposal", "created": created, **proposal.as_dict()}
         self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
         return proposal
 
     def _auto_approve(self, plant: LivePlant, proposal: Proposal) -> None:
+        sg = self.signing
         try:
             gate.approve(
                 self.store,
                 proposal.id,
                 who=f"{self.approver} (auto-approve)",
                 note="mpm monitor --auto-approve",
+                signer=sg.approver_key(),
+                trust=sg.trust,
+                max_change_factor=sg.max_change_factor,
+                horizon_h=sg.horizon_h,
                 publish=self.publish_approved,
             )
         except StoreError as err:
@@ -152,16 +191,6 @@ class Results:
         self.auto_approved = True
         self.report.event(plant.id, {"event": "approved", "proposal_id": proposal.id, "auto": True})
 
-    def publish_approved(self, proposal: Proposal, who: str, note: str) -> None:
-        """Put the ApprovedModel of ``proposal`` on ``<prefix>/<plant>/model/approved``."""
-        put_approved(self.session, self.prefix, proposal, who, note)
-
-
-def put_approved(
-    session: zenoh.Session, prefix: str, proposal: Proposal, who: str, note: str
-) -> None:
-    """Put the ApprovedModel of ``proposal`` on ``<prefix>/<plant>/model/approved``."""
-    session.put(
-        keys(prefix, proposal.plant).approved,
-        encode_approved(gate.approved_message(proposal, who, note)),
-    )
+    def publish_approved(self, proposal: Proposal, bundle: bytes) -> None:
+        """Put the signed approval bundle on ``<prefix>/<plant>/model/approved``."""
+        self.session.put(keys(self.prefix, proposal.plant).approved, bundle)
