@@ -27,6 +27,7 @@ from scipy.optimize import least_squares
 from sim.circuit import CircuitInputs, CircuitParameters, outputs, rhs
 from sim.model import SAMPLE_TIME_H
 from sim.operating_point import MFB_T_PER_H, MIW_PER_MFS, PAPER_OPERATING_POINT, OperatingPoint
+from sim.plant import SignalTape
 
 __all__ = ["CircuitPlant", "ParameterChange", "RestPoint", "rest_point"]
 
@@ -157,18 +158,14 @@ class CircuitPlant:
         changes: Sequence[ParameterChange] = (),
         sample_time_h: float = SAMPLE_TIME_H,
     ) -> None:
-        if noise.shape != disturbance.shape:
-            raise ValueError("noise and disturbance must have the same shape (N, n_cv)")
+        self.tape = SignalTape(noise, disturbance)
         self.nominal = nominal
         self.op = operating_point
         self.changes = tuple(changes)
         self.T = sample_time_h
         rest = rest_point(nominal, operating_point)
         self.x = rest.x.copy()
-        self.noise = noise
-        self.disturbance = disturbance
         self.n = 0
-        self._first = 0
         mfs0 = float(rest.u[1])
         self._feed = [mfs0] * round(nominal.mfs_delay_h / sample_time_h)
         # PSE of samples n-d .. n; the analyser reports the oldest.
@@ -179,16 +176,11 @@ class CircuitPlant:
     @property
     def n_samples(self) -> int:
         """Samples the plant holds noise and disturbances for (counted from sample 0)."""
-        return self._first + int(self.noise.shape[0])
+        return self.tape.end
 
     def extend(self, noise: FloatArray, disturbance: FloatArray) -> None:
         """Append noise and disturbance for the samples after :attr:`n_samples`."""
-        if noise.shape != disturbance.shape or noise.shape[1:] != self.noise.shape[1:]:
-            raise ValueError("noise and disturbance chunks must both be (k, n_cv)")
-        keep = self.n - self._first
-        self.noise = np.concatenate([self.noise[keep:], noise])
-        self.disturbance = np.concatenate([self.disturbance[keep:], disturbance])
-        self._first = self.n
+        self.tape.extend(noise, disturbance, self.n)
 
     @property
     def parameters(self) -> CircuitParameters:
@@ -197,11 +189,11 @@ class CircuitPlant:
 
     def true_output(self) -> FloatArray:
         """Noise-free output at the current sample (absolute, CV units)."""
-        return self._y + self.disturbance[self.n - self._first]
+        return self._y + self.tape.disturbance_at(self.n)
 
     def current_noise(self) -> FloatArray:
         """The measurement noise of the current sample (CV units)."""
-        return self.noise[self.n - self._first]
+        return self.tape.noise_at(self.n)
 
     def measure(self) -> FloatArray:
         """The measurement at the current sample: true output plus white noise."""

@@ -16,9 +16,54 @@ from sim.lti import StateSpace
 from sim.model import ModelMatrix
 from sim.operating_point import OperatingPoint
 
-__all__ = ["LinearPlant"]
+__all__ = ["LinearPlant", "SignalTape"]
 
 FloatArray = NDArray[np.float64]
+
+
+class SignalTape:
+    """The measurement noise and output disturbance of the samples a plant has ahead.
+
+    A study hands a plant the rows of a whole run; the live simulator appends them chunk
+    by chunk (:meth:`extend`), and the rows of samples already passed are dropped, so
+    memory stays bounded on an indefinite run. Both plants keep theirs here.
+
+    Parameters
+    ----------
+    noise : (N, n_cv) array
+        White measurement noise added to sample ``n`` (CV units).
+    disturbance : (N, n_cv) array
+        Unmeasured output disturbance at sample ``n`` (CV units).
+    """
+
+    def __init__(self, noise: FloatArray, disturbance: FloatArray) -> None:
+        if noise.shape != disturbance.shape:
+            raise ValueError("noise and disturbance must have the same shape (N, n_cv)")
+        self.noise = noise
+        self.disturbance = disturbance
+        self.first = 0  # sample index of row 0
+
+    @property
+    def end(self) -> int:
+        """Samples held, counted from sample 0."""
+        return self.first + int(self.noise.shape[0])
+
+    def extend(self, noise: FloatArray, disturbance: FloatArray, now: int) -> None:
+        """Append the rows of the samples after :attr:`end`, dropping those before ``now``."""
+        if noise.shape != disturbance.shape or noise.shape[1:] != self.noise.shape[1:]:
+            raise ValueError("noise and disturbance chunks must both be (k, n_cv)")
+        keep = now - self.first
+        self.noise = np.concatenate([self.noise[keep:], noise])
+        self.disturbance = np.concatenate([self.disturbance[keep:], disturbance])
+        self.first = now
+
+    def noise_at(self, n: int) -> FloatArray:
+        """The measurement noise of sample ``n`` (CV units)."""
+        return self.noise[n - self.first]
+
+    def disturbance_at(self, n: int) -> FloatArray:
+        """The output disturbance at sample ``n`` (CV units)."""
+        return self.disturbance[n - self.first]
 
 
 class LinearPlant:
@@ -43,42 +88,29 @@ class LinearPlant:
         noise: FloatArray,
         disturbance: FloatArray,
     ) -> None:
-        if noise.shape != disturbance.shape:
-            raise ValueError("noise and disturbance must have the same shape (N, n_cv)")
+        self.tape = SignalTape(noise, disturbance)
         self.model = model
         self.op = operating_point
         self.ss = StateSpace(model)
-        self.noise = noise
-        self.disturbance = disturbance
         self.x = np.zeros(self.ss.n_states)
         self.n = 0
-        self._first = 0  # sample index of row 0 of noise and disturbance
 
     @property
     def n_samples(self) -> int:
         """Samples the plant holds noise and disturbances for (counted from sample 0)."""
-        return self._first + int(self.noise.shape[0])
+        return self.tape.end
 
     def extend(self, noise: FloatArray, disturbance: FloatArray) -> None:
-        """Append the noise and disturbance of the samples after :attr:`n_samples`.
-
-        Rows of samples already passed are dropped, so memory stays bounded on an
-        indefinite run.
-        """
-        if noise.shape != disturbance.shape or noise.shape[1:] != self.noise.shape[1:]:
-            raise ValueError("noise and disturbance chunks must both be (k, n_cv)")
-        keep = self.n - self._first
-        self.noise = np.concatenate([self.noise[keep:], noise])
-        self.disturbance = np.concatenate([self.disturbance[keep:], disturbance])
-        self._first = self.n
+        """Append the noise and disturbance of the samples after :attr:`n_samples`."""
+        self.tape.extend(noise, disturbance, self.n)
 
     def true_output(self) -> FloatArray:
         """Noise-free output at the current sample (absolute, CV units)."""
-        return self.op.y0 + self.ss.C @ self.x + self.disturbance[self.n - self._first]
+        return self.op.y0 + self.ss.C @ self.x + self.tape.disturbance_at(self.n)
 
     def current_noise(self) -> FloatArray:
         """The measurement noise of the current sample (CV units)."""
-        return self.noise[self.n - self._first]
+        return self.tape.noise_at(self.n)
 
     def measure(self) -> FloatArray:
         """The measurement at the current sample: true output plus white noise."""
