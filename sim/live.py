@@ -2,7 +2,7 @@
 
 :class:`LiveLoop` is what ``mpm sim`` runs (the Zenoh side lives in
 :mod:`sim.publisher`): the scenario's perturbed plant under an MPC on the original
-model, noise and disturbances drawn chunk by chunk (:class:`~sim.scenario.ScenarioSignals`),
+model, noise and disturbances drawn chunk by chunk (:class:`~sim.scenario_signals.ScenarioSignals`),
 set-points from the scenario's schedule and any extra moves, then held. It records
 every sample (for the history the simulator serves and for redesigns) and swaps the
 controller's model at a sample boundary when an approved model passes
@@ -26,7 +26,8 @@ from sim.model_messages import approved_matrix, model_message_from_matrix
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 from sim.plant_spec import build_plant, controller_model
-from sim.scenario import Scenario, ScenarioSignals, SetpointChange
+from sim.scenario import Scenario, SetpointChange
+from sim.scenario_signals import ScenarioSignals
 
 __all__ = ["LiveLoop", "ModelVersion", "SignalRecord", "check_approved"]
 

@@ -20,7 +20,8 @@ from sim.model import paper_model
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.plant import LinearPlant
-from sim.scenario import ScenarioSignals, SetpointChange, load_scenario
+from sim.scenario import SetpointChange, load_scenario
+from sim.scenario_signals import ScenarioSignals
 
 
 def offline_run(

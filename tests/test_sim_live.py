@@ -16,7 +16,8 @@ from sim.model import Element, paper_model
 from sim.model_messages import approved_from_matrix
 from sim.mpc import MPC
 from sim.operating_point import PAPER_OPERATING_POINT as OP
-from sim.scenario import ScenarioSignals, SetpointChange, load_scenario
+from sim.scenario import SetpointChange, load_scenario
+from sim.scenario_signals import ScenarioSignals
 from tests.sim_process import offline_run
 
 T = paper_model().sample_time_h
