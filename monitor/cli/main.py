@@ -15,6 +15,7 @@ from monitor.cli.compare import add_compare_command
 from monitor.cli.demo import add_demo_command
 from monitor.cli.deploy import add_certs_command, add_router_command, add_router_config_command
 from monitor.cli.gate import add_gate_command
+from monitor.cli.model import add_model_command
 from monitor.cli.plugins import add_plugins_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_command(sub)
     add_router_config_command(sub)
     add_certs_command(sub)
+    add_model_command(sub)
     return parser
 
 
