@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from typing import NoReturn, cast
 
 from monitor import __version__
+from monitor.cli.analyse import add_analyse_command
 from monitor.cli.bench import add_bench_command
 from monitor.cli.compare import add_compare_command
 from monitor.cli.demo import add_demo_command
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_config_command(sub)
     add_certs_command(sub)
     add_model_command(sub)
+    add_analyse_command(sub)
     return parser
 
 

@@ -1,0 +1,68 @@
+"""``mpm analyse FILE --model MODEL``: a historian export through the monitor's analysis.
+
+Prints the summary (or the JSON report with ``--json``); a malformed export or model
+file ends in one line naming the file, row and column (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+__all__ = ["add_analyse_command"]
+
+
+def _cmd_analyse(args: argparse.Namespace) -> int:
+    from monitor.analysis import build_analysis
+    from monitor.config import load_config
+    from monitor.historian.analyse import analyse_export, analysis_summary
+    from monitor.output import check_output_path, dumps, write_text
+    from sim.model_file import read_model_file
+
+    if args.out:
+        check_output_path(args.out)
+    config = load_config(args.config)
+    overrides = {k: v for k, v in (("detector", args.detector), ("updater", args.updater)) if v}
+    if overrides:
+        config = replace(config, analysis=replace(config.analysis, **overrides))
+    analysis = build_analysis(
+        config.analysis, source=config.source, where={k: f"--{k}" for k in overrides}
+    )
+    model_file = read_model_file(args.model)
+    result = analyse_export(args.file, model_file, analysis, max_hold_s=args.max_hold_s)
+    text = dumps(result.report)
+    if args.out:
+        write_text(args.out, text + "\n")
+    print(text if args.json else analysis_summary(result.report))
+    return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 < value < 1e6:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
+    return value
+
+
+def add_analyse_command(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
+    """Add ``analyse`` to ``sub``."""
+    p = sub.add_parser("analyse", help="analyse a historian export (CSV or Parquet)")
+    p.add_argument("file", help="the export: timestamp column, one column per tag")
+    p.add_argument("--model", required=True, help="the controller's model file")
+    p.add_argument("--config", help="mpm.toml with [analysis] settings")
+    p.add_argument("--detector", help="detector plugin (overrides [analysis] detector)")
+    p.add_argument("--updater", help="updater plugin (overrides [analysis] updater)")
+    p.add_argument(
+        "--max-hold-s",
+        type=_positive,
+        help="oldest value held onto a grid point, s (default three sample times)",
+    )
+    p.add_argument("--out", help="write the JSON report to this file")
+    p.add_argument("--json", action="store_true", help="print the JSON report")
+    p.set_defaults(func=_cmd_analyse)
+    return p

@@ -1,0 +1,1 @@
+"""Historian exports: read and check a CSV/Parquet export, resample it, analyse it."""
