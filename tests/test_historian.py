@@ -186,3 +186,24 @@ def test_analyse_cli_malformed_file_is_one_line_exit_2(tmp_path: Path) -> None:
     out = mpm("analyse", str(path), "--model", str(builtin_model_path()))
     assert out.returncode == 2
     assert out.stderr == f"mpm: error: {path}: row 19, column LOAD: 'n/a' is not a number\n"
+
+
+def test_parquet_export_reads_like_the_csv(tmp_path: Path) -> None:
+    pa = pytest.importorskip("pyarrow")
+    pq = pytest.importorskip("pyarrow.parquet")
+    t = T0 + 10.0 * np.arange(5)
+    a = np.array([1.0, 2.0, np.nan, 4.0, 5.0])
+    table = pa.table({"timestamp": t, "A": a, "A.quality": ["Good", "Good", "Good", "Bad", "Good"]})
+    pq.write_table(table, tmp_path / "e.parquet")
+    rows = [
+        [repr(float(ti)), "" if np.isnan(v) else repr(float(v)), q]
+        for ti, v, q in zip(t, a, ["Good", "Good", "Good", "Bad", "Good"], strict=True)
+    ]
+    csv_path = write_csv(tmp_path / "e.csv", ["timestamp", "A", "A.quality"], rows)
+    from_parquet, from_csv = (
+        read_export(tmp_path / "e.parquet", ["A"]),
+        read_export(csv_path, ["A"]),
+    )
+    np.testing.assert_array_equal(from_parquet.values, from_csv.values)
+    np.testing.assert_array_equal(from_parquet.t_s, from_csv.t_s)
+    assert from_parquet.counts == from_csv.counts == {**from_csv.counts, "missing": 1, "bad": 1}
