@@ -12,6 +12,7 @@ from typing import NoReturn, cast
 from monitor import __version__
 from monitor.cli.analyse import add_analyse_command
 from monitor.cli.bench import add_bench_command
+from monitor.cli.bridge import add_bridge_command
 from monitor.cli.compare import add_compare_command
 from monitor.cli.demo import add_demo_command
 from monitor.cli.deploy import add_certs_command, add_router_command, add_router_config_command
@@ -57,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_certs_command(sub)
     add_model_command(sub)
     add_analyse_command(sub)
+    add_bridge_command(sub)
     return parser
 
 

@@ -1,0 +1,1 @@
+"""Bridges from a site's own systems onto the plant's Zenoh keys (OPC UA)."""

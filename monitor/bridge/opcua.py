@@ -1,0 +1,212 @@
+"""``mpm bridge opcua``: an OPC UA server's tags on the plant's Zenoh keys, on the model's grid.
+
+The bridge stands where ``mpm sim`` stands for a plant we do not own: it subscribes to
+the site file's nodes (asyncua, reconnecting by itself after a drop), announces the
+model of its model file on ``<prefix>/<plant>/model`` (put and queryable), holds the
+controller liveliness token, and publishes one sample per signal per grid point.
+
+Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds; its value is a tag's last
+good value stamped no later than ``t_n + T/2`` (so the bridge publishes at ``t_n +
+T/2``), held for at most ``max_hold_s``. Bad and uncertain values are counted and
+dropped, never published. When the connection drops every tag is marked stale and
+nothing is published for it until its next good value: an outage is a gap in the
+stream, never a run of invented samples. Source timestamps are clamped to
+``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from collections import Counter, deque
+from typing import Any, TextIO
+
+import zenoh
+
+from monitor.bridge.site import Site
+from monitor.wire.payload import encode_model, encode_sample
+from monitor.wire.transport import keys, open_session
+from sim.model_messages import model_message_from_matrix
+
+__all__ = ["OpcUaBridge"]
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+HISTORY = 16
+"""Recent values kept per tag (enough to find the one at or before a grid cut-off)."""
+
+
+class OpcUaBridge:
+    """One OPC UA client session feeding one plant's Zenoh keys."""
+
+    def __init__(self, site: Site, *, out: TextIO = sys.stdout) -> None:
+        self.site = site
+        self.out = out
+        self.T = site.model.model.sample_time_h * 3600.0
+        self.by_node = {t.node: k for k, t in enumerate(site.tags)}
+        self.recent: list[deque[tuple[float, float]]] = [deque(maxlen=HISTORY) for _ in site.tags]
+        self.stale = [True] * len(site.tags)
+        self.counts: Counter[str] = Counter()
+        self.stop = asyncio.Event()
+
+    def emit(self, event: str, **fields: Any) -> None:
+        """One JSON line on stdout (flushed: orchestrators and tests wait on them)."""
+        self.out.write(json.dumps({"event": event, **fields}) + "\n")
+        self.out.flush()
+
+    # -- OPC UA side (asyncua calls these; keep them quick and never raise) ---------------
+    def datachange_notification(self, node: Any, val: Any, data: Any) -> None:
+        try:
+            self._take(node.nodeid.to_string(), val, data.monitored_item.Value)
+        except Exception:  # asyncua would log and swallow it; count it instead
+            self.counts["handler_errors"] += 1
+
+    def _take(self, node: str, val: Any, dv: Any) -> None:
+        k = self.by_node.get(node)
+        if k is None:
+            self.counts["unknown_node"] += 1
+            return
+        status = dv.StatusCode
+        if not status.is_good():
+            self.counts["bad" if status.is_bad() else "uncertain"] += 1
+            return
+        if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+            self.counts["not_a_number"] += 1
+            return
+        stamp = dv.SourceTimestamp or dv.ServerTimestamp
+        now = time.time()
+        ts = stamp.timestamp() if stamp is not None else now
+        recent = self.recent[k]
+        lo = recent[-1][0] if recent else -math.inf
+        ts = min(max(ts, lo), now + self.T / 2)
+        tag = self.site.tags[k]
+        recent.append((ts, tag.scale * float(val) + tag.offset))
+        self.stale[k] = False
+        self.counts["good"] += 1
+
+    def status_change_notification(self, status: Any) -> None:
+        self.counts["status_changes"] += 1
+
+    async def connection_lost(self, exc: Exception) -> None:
+        """Mark every tag stale: the grid stops holding values from before the drop."""
+        self.stale = [True] * len(self.site.tags)
+        self.counts["outages"] += 1
+        self.emit("opcua_lost", reason=repr(exc), outages=self.counts["outages"])
+
+    def value_at(self, k: int, cutoff: float) -> float | None:
+        """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any."""
+        if self.stale[k]:
+            return None
+        for ts, value in reversed(self.recent[k]):
+            if ts <= cutoff:
+                return value if cutoff - ts <= self.site.max_hold_s + self.T / 2 else None
+        return None
+
+    # -- main ------------------------------------------------------------------------------
+    def run(self) -> int:
+        """Run until SIGINT/SIGTERM; returns the exit code."""
+        logging.getLogger("asyncua").setLevel(logging.ERROR)
+        return asyncio.run(self._main())
+
+    async def _main(self) -> int:
+        loop = asyncio.get_running_loop()
+        for s in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(s, self.stop.set)
+        site = self.site
+        k = keys(site.zenoh.prefix, site.plant)
+        model = site.model
+        assert model.operating_point is not None
+        model_bytes = encode_model(
+            model_message_from_matrix(model.model, model.operating_point, plant=site.plant)
+        )
+        with open_session(site.zenoh) as session:
+
+            def publisher(key: str) -> zenoh.Publisher:
+                return session.declare_publisher(
+                    key,
+                    encoding=JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE,
+                )
+
+            def answer_model(query: zenoh.Query) -> None:
+                with query:
+                    query.reply(k.model, model_bytes, encoding=JSON)
+
+            pubs = [publisher(k.signal(t.kind, t.name)) for t in site.tags]
+            model_pub = publisher(k.model)
+            queryable = session.declare_queryable(k.model, answer_model, complete=True)
+            token = session.liveliness().declare_token(k.alive_controller)
+            model_pub.put(model_bytes, timestamp=session.new_timestamp())
+            try:
+                client_task = asyncio.create_task(self._client())
+                self.emit("ready", plant=site.plant, sample_time_s=self.T, tags=len(site.tags))
+                await self._grid(pubs, session)
+                client_task.cancel()
+                await asyncio.gather(client_task, return_exceptions=True)
+            finally:
+                token.undeclare()
+                queryable.undeclare()
+        self.emit("stopped", **self.counts)
+        return 0
+
+    async def _client(self) -> None:
+        from asyncua import Client
+
+        o = self.site.opcua
+        while not self.stop.is_set():
+            client = Client(
+                o.endpoint,
+                timeout=o.timeout_s,
+                watchdog_intervall=1.0,
+                auto_reconnect=True,
+                reconnect_max_delay=2.0,
+            )
+            client.connection_lost_callback = self.connection_lost
+            client.application_uri = o.application_uri
+            if o.security != "None":
+                assert o.certificate and o.private_key
+                fields = [*o.security.split(","), o.certificate, o.private_key]
+                if o.server_certificate:
+                    fields.append(o.server_certificate)
+                await client.set_security_string(",".join(fields))
+            if o.user is not None:
+                client.set_user(o.user)
+                client.set_password(o.password or "")
+            try:
+                async with client:
+                    sub = await client.create_subscription(o.publishing_interval_ms, self)
+                    nodes = [client.get_node(t.node) for t in self.site.tags]
+                    await sub.subscribe_data_change(nodes, queuesize=o.queue_size)
+                    self.emit("opcua_connected", endpoint=o.endpoint, security=o.security)
+                    await self.stop.wait()
+            except (TimeoutError, OSError, ConnectionError) as err:
+                # The first connect failed (the supervisor handles later drops): retry.
+                self.counts["connect_failures"] += 1
+                self.emit("opcua_unreachable", reason=repr(err))
+                await asyncio.sleep(1.0)
+
+    async def _grid(self, pubs: list[zenoh.Publisher], session: zenoh.Session) -> None:
+        T = self.T
+        n = math.floor(time.time() / T) + 1
+        while not self.stop.is_set():
+            cutoff = n * T + T / 2
+            try:
+                await asyncio.wait_for(self.stop.wait(), max(0.0, cutoff - time.time()))
+                return
+            except TimeoutError:
+                pass
+            ts = session.new_timestamp()
+            t_h = n * T / 3600.0
+            for k, pub in enumerate(pubs):
+                value = self.value_at(k, cutoff)
+                if value is None:
+                    self.counts["gaps"] += 1
+                    continue
+                pub.put(encode_sample(n, t_h, value), timestamp=ts)
+                self.counts["published"] += 1
+            n = max(n + 1, math.floor((time.time() - T / 2) / T) + 1)
