@@ -16,6 +16,7 @@ from monitor.errors import ConfigError
 from monitor.gate import approval as gate
 from monitor.gate.export import export_approved
 from monitor.store.database import Store
+from monitor.wire.approvals import open_bundle
 from sim.model import paper_model
 from sim.model_file import (
     builtin_model_path,
@@ -25,6 +26,7 @@ from sim.model_file import (
 )
 from sim.operating_point import PAPER_OPERATING_POINT as OP
 from sim.operating_point import OperatingPoint
+from tests.signing_helpers import local_signer, local_trust
 
 OP_FIELDS = ("u0", "u_min", "u_max", "y0", "y_min", "y_max")
 
@@ -171,8 +173,20 @@ def test_approved_proposal_exports_as_a_model_file_with_its_record(tmp_path: Pat
         )
         with pytest.raises(ConfigError, match="pending"):
             export_approved(store, proposal.id, tmp_path / "out")
-        gate.approve(store, proposal.id, who="eng", note="ok", publish=lambda *a: None)
-        path = export_approved(store, proposal.id, tmp_path / "out")
+        gate.seal_proposal(store, proposal, local_signer("monitor"), b"evidence")
+        sent: list[bytes] = []
+        gate.approve(
+            store,
+            proposal.id,
+            who="eng",
+            note="ok",
+            signer=local_signer("approval"),
+            trust=local_trust(),
+            max_change_factor=10.0,
+            publish=lambda _p, raw: sent.append(raw),
+        )
+        path = export_approved(store, proposal.id, tmp_path / "out", sent[0])
+        unsigned_bundle = export_approved(store, proposal.id, tmp_path / "plain")
     mf = read_model_file(path)
     assert mf.model.version == 2
     assert mf.model["g21"].k == 0.00107
@@ -181,3 +195,9 @@ def test_approved_proposal_exports_as_a_model_file_with_its_record(tmp_path: Pat
     assert [d["action"] for d in mf.approval["audit"]] == ["filed", "approve"]
     assert mf.approval["evidence"]["detection"] == {"flagged": ["g21"]}
     assert isinstance(mf.operating_point, OperatingPoint)
+    # The signed bundle beside the model verifies with the site's trust list.
+    verified = open_bundle(json.dumps(mf.approval["signature"]).encode(), local_trust())
+    assert verified.approved.proposal_id == proposal.id
+    assert verified.approved.elements["g21"].k == mf.model["g21"].k
+    # Without the bundle the monitor's signed proposal is still there.
+    assert set(read_model_file(unsigned_bundle).approval["signature"]) == {"proposal"}

@@ -22,7 +22,9 @@ from typing import Any
 import pytest
 import zenoh
 
+from monitor.operations.keys import trust_for
 from monitor.wire.payload import decode_model, decode_sample
+from monitor.wire.signing import unseal
 from monitor.wire.transport import keys, open_session
 from tests.zenoh_helpers import free_endpoint, peer, wait_for
 
@@ -160,7 +162,9 @@ def test_bridge_publishes_the_grid_drops_bad_quality_and_invents_nothing_across_
 
             session.declare_subscriber(f"{k.root}/*/*", on_sample)
             wait_for(lambda: len(samples["Y0"]) >= 8, 30, "8 grid points before the outage")
-            model = decode_model(next(iter(session.get(k.model))).ok.payload.to_bytes())
+            reply = next(iter(session.get(k.model))).ok.payload.to_bytes()
+            opened = unseal("model", reply, trust_for(peer()))
+            model = decode_model(opened.body)
             alive = list(session.liveliness().get(k.alive_controller))
             server.end(signal.SIGKILL)
             before = len(samples["Y0"])
@@ -170,14 +174,14 @@ def test_bridge_publishes_the_grid_drops_bad_quality_and_invents_nothing_across_
                 lambda: len(samples["Y0"]) >= before + 8, 30, "8 grid points after the restart"
             )
         bridge.end()
-        stopped = bridge.events()[-1]
+        ready, stopped = bridge.events()[0], bridge.events()[-1]
     finally:
         server.end(signal.SIGKILL)
         bridge.end(signal.SIGKILL)
 
     assert model.cvs == ["Y0", "Y1"] and model.mvs == ["U0", "U1"]
     assert model.sample_time_h == SAMPLE_S / 3600 and model.plant == "p22"
-    assert len(alive) == 1
+    assert len(alive) == 1 and opened.key_id == ready["controller_key"]
     assert stopped["event"] == "stopped" and stopped["outages"] >= 1
     assert stopped["bad"] > 0 and stopped["uncertain"] > 0
     for name, rows in samples.items():

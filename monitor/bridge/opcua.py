@@ -2,7 +2,8 @@
 
 The bridge stands where ``mpm sim`` stands for a plant we do not own: it subscribes to
 the site file's nodes (asyncua, reconnecting by itself after a drop), announces the
-model of its model file on ``<prefix>/<plant>/model`` (put and queryable), holds the
+model of its model file on ``<prefix>/<plant>/model`` (put and queryable, signed with
+the controller key of this host), holds the
 controller liveliness token, and publishes one sample per signal per grid point.
 
 Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds; its value is a tag's last
@@ -20,6 +21,7 @@ import asyncio
 import json
 import logging
 import math
+import secrets
 import signal
 import sys
 import time
@@ -29,7 +31,9 @@ from typing import Any, TextIO
 import zenoh
 
 from monitor.bridge.site import Site
+from monitor.operations.keys import signer_for
 from monitor.wire.payload import encode_model, encode_sample
+from monitor.wire.signing import seal
 from monitor.wire.transport import keys, open_session
 from sim.model_messages import model_message_from_matrix
 
@@ -120,9 +124,11 @@ class OpcUaBridge:
         k = keys(site.zenoh.prefix, site.plant)
         model = site.model
         assert model.operating_point is not None
-        model_bytes = encode_model(
-            model_message_from_matrix(model.model, model.operating_point, plant=site.plant)
+        signer = signer_for(site.zenoh, "controller")
+        message = model_message_from_matrix(
+            model.model, model.operating_point, plant=site.plant, run_id=secrets.token_hex(8)
         )
+        model_bytes = seal("model", encode_model(message), signer)
         with open_session(site.zenoh) as session:
 
             def publisher(key: str) -> zenoh.Publisher:
@@ -144,7 +150,13 @@ class OpcUaBridge:
             model_pub.put(model_bytes, timestamp=session.new_timestamp())
             try:
                 client_task = asyncio.create_task(self._client())
-                self.emit("ready", plant=site.plant, sample_time_s=self.T, tags=len(site.tags))
+                self.emit(
+                    "ready",
+                    plant=site.plant,
+                    sample_time_s=self.T,
+                    tags=len(site.tags),
+                    controller_key=signer.key_id,
+                )
                 await self._grid(pubs, session)
                 client_task.cancel()
                 await asyncio.gather(client_task, return_exceptions=True)

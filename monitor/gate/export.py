@@ -3,18 +3,21 @@
 A vendor MPC takes its model from its own engineering tool, not from our bus, so the
 gate can hand the engineer the approved model in the documented model-file format:
 the base model with the proposal's elements, version ``base_version + 1``, and an
-``approval`` table beside it (proposal, evidence, audit trail, signature if any) so
+``approval`` table beside it (proposal, evidence, audit trail and the signed
+envelopes) so
 the file carries the reason for every changed number.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 from monitor.errors import ConfigError
 from monitor.gate.approval import approved_elements, operating_point_from
 from monitor.store.database import Store
+from monitor.store.signatures import proposal_envelope
 from sim.model import Element, ModelMatrix
 from sim.model_file import model_file_dict, write_model_file
 
@@ -24,8 +27,15 @@ EXPORTABLE_STATES = ("approved", "applied")
 """Only a proposal an engineer approved becomes a model file."""
 
 
-def approved_model_document(store: Store, pid: str) -> dict[str, Any]:
-    """The model-file document of approved proposal ``pid`` with its approval record."""
+def approved_model_document(
+    store: Store, pid: str, approval_bundle: bytes | None = None
+) -> dict[str, Any]:
+    """The model-file document of approved proposal ``pid`` with its approval record.
+
+    ``approval_bundle`` is the signed bundle ``mpm approve`` published (the monitor's
+    proposal envelope and the approver's envelope); without it the record carries the
+    monitor's signed proposal envelope from the store, if there is one.
+    """
     proposal = store.proposal(pid)
     if proposal.state not in EXPORTABLE_STATES:
         raise ConfigError(
@@ -42,8 +52,7 @@ def approved_model_document(store: Store, pid: str) -> dict[str, Any]:
         "proposal": proposal.as_dict(),
         "evidence": evidence[-1] if evidence else None,
         "audit": decisions,
-        # The signed approval, when the gate signs approvals; None until then.
-        "signature": proposal.base_model.get("signature"),
+        "signature": _signature(store, pid, approval_bundle),
     }
     return model_file_dict(
         model,
@@ -57,9 +66,19 @@ def approved_model_document(store: Store, pid: str) -> dict[str, Any]:
     )
 
 
-def export_approved(store: Store, pid: str, directory: Path | str) -> Path:
+def _signature(store: Store, pid: str, approval_bundle: bytes | None) -> dict[str, Any] | None:
+    if approval_bundle is not None:
+        signed: dict[str, Any] = json.loads(approval_bundle)
+        return signed
+    envelope = proposal_envelope(store, pid)
+    return None if envelope is None else {"proposal": json.loads(envelope)}
+
+
+def export_approved(
+    store: Store, pid: str, directory: Path | str, approval_bundle: bytes | None = None
+) -> Path:
     """Write ``<plant>-v<version>-<proposal>.json`` into ``directory``; its path."""
-    doc = approved_model_document(store, pid)
+    doc = approved_model_document(store, pid, approval_bundle)
     out_dir = Path(directory)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = f"{doc['plant']}-v{doc['version']}-{pid}.json"

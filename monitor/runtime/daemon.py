@@ -31,6 +31,7 @@ The main loop runs every part's main-loop work; the CLI's signal handlers only s
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import threading
 import time
@@ -43,17 +44,19 @@ import zenoh
 from monitor.analysis import Analysis, build_analysis
 from monitor.config import Config
 from monitor.gate import approval as gate
+from monitor.operations.keys import signer_for, trust_for
 from monitor.runtime.discovery import Discovery
 from monitor.runtime.health import Faults, Health
 from monitor.runtime.ingest import Ingest
 from monitor.runtime.membership import Membership
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
-from monitor.runtime.results import Results
+from monitor.runtime.results import Results, Signing
 from monitor.runtime.sealing import Sealing
 from monitor.runtime.sinks import Reporter, Sink
 from monitor.store.database import Store, StoreError
 from monitor.wire.transport import keys
+from sim.model import SAMPLE_TIME_H
 
 __all__ = ["Daemon"]
 
@@ -103,9 +106,12 @@ class Daemon:
         self.report = Reporter(session, sinks)
         self.sinks = self.report.sinks
         analysis = analysis or build_analysis(config.analysis, source=config.source)
-        self.ingest = Ingest(prefix, self.registry, self.events, self.faults)
+        # Controller messages are believed only when signed by a trusted controller key;
+        # proposals are signed with this monitor's key (monitor/wire/signing.py).
+        self.trust = trust_for(config.zenoh)
+        self.ingest = Ingest(prefix, self.registry, self.events, self.faults, self.trust)
         self.sealing = Sealing(prefix, store, self.report, analysis)
-        self.discovery = Discovery(session, prefix, store, self.report, self.sealing)
+        self.discovery = Discovery(session, prefix, store, self.report, self.sealing, self.trust)
         self.results = Results(
             session,
             prefix,
@@ -113,7 +119,15 @@ class Daemon:
             self.report,
             approver=gate.approver_identity(config.monitor.approver),
             auto_approve=auto_approve,
+            signing=Signing(
+                signer_for(config.zenoh, "monitor"),
+                self.trust,
+                approver_key=lambda: signer_for(config.zenoh, "approval"),
+                max_change_factor=config.max_change_factor,
+                horizon_h=config.controller.prediction_horizon * SAMPLE_TIME_H,
+            ),
         )
+        self._untrusted_reported: dict[str, float] = {}
         self.health = Health(session, prefix, self.registry, self.faults)
         self._declared: list[Any] = []
 
@@ -210,6 +224,17 @@ class Daemon:
                 self.report.event(plant_id, {"event": "publisher_back"}, k.monitor_event)
                 if plant.ready and not plant.discovering:
                     self.discovery.discover(plant, refresh=True)
+        elif kind == "untrusted":
+            # A forged controller message: counted per plant (health), reported at most
+            # once a second per plant so a flood of them cannot flood the bus.
+            now = time.monotonic()
+            if now - self._untrusted_reported.get(plant_id, -math.inf) >= 1.0:
+                self._untrusted_reported[plant_id] = now
+                self.report.event(
+                    plant_id,
+                    {"event": "untrusted_message", "what": ev[2], "reason": ev[3]},
+                    k.monitor_event,
+                )
         elif kind == "controller":
             msg = ev[2]
             self.report.event(
@@ -223,13 +248,16 @@ class Daemon:
                 k.monitor_event,
             )
             if msg.kind == "refused" and msg.proposal_id:
+                # The controller's refusal (signed) sends the proposal back to pending,
+                # its reason in the audit trail: nothing it refuses can trap a proposal.
                 with contextlib.suppress(StoreError):
                     self.store.transition(
                         msg.proposal_id,
-                        to="refused",
+                        to="pending",
                         who="controller",
-                        note=msg.reason,
+                        note=f"refused by the controller: {msg.reason}",
                         allowed_from=("approved",),
+                        action="controller_refused",
                     )
 
     def _rebalance(self) -> None:

@@ -18,19 +18,15 @@ from typing import Any, TypeVar
 import numpy as np
 import zenoh
 
+from monitor.runtime.announcements import trusted_history, trusted_model
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.sealing import Sealing
 from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Pool
 from monitor.store.database import Store
-from monitor.wire.payload import (
-    HistoryReply,
-    ModelMessage,
-    PayloadError,
-    decode_history,
-    decode_model,
-)
+from monitor.wire.payload import HistoryReply, ModelMessage, PayloadError
+from monitor.wire.signing import SignatureRejected, Trust
 from monitor.wire.transport import keys
 
 __all__ = ["Discovery"]
@@ -50,6 +46,8 @@ class Discovery:
     store : where resume positions are read and reset.
     report : the sinks and the bus.
     sealing : seals the backfilled rows and records the plant's first model.
+    trust : the controller keys whose signed model and history replies are believed
+        (default: those of this user's key directory).
 
     Attributes
     ----------
@@ -64,8 +62,16 @@ class Discovery:
         store: Store,
         report: Reporter,
         sealing: Sealing,
+        trust: Trust | None = None,
     ) -> None:
+        if trust is None:
+            from monitor.operations.keys import trust_for
+            from monitor.wire.transport import ZenohSettings
+
+            trust = trust_for(ZenohSettings(prefix=prefix))
         self.session = session
+        self.trust = trust
+        self.untrusted: list[tuple[str, str]] = []  # (plant, reason) of replies refused
         self.prefix = prefix
         self.store = store
         self.report = report
@@ -82,6 +88,13 @@ class Discovery:
 
     def collect(self, registry: PlantRegistry) -> None:
         """Build (or refresh) the plants whose queries came back; retry failed ones later."""
+        while self.untrusted:  # replies whose signature did not hold: reported, not used
+            plant_id, reason = self.untrusted.pop(0)
+            self.report.event(
+                plant_id,
+                {"event": "untrusted_message", "what": reason.split(":")[0], "reason": reason},
+                keys(self.prefix, plant_id).monitor_event,
+            )
         still = []
         for plant_id, fut, refresh in self.found:
             if not fut.done():
@@ -128,17 +141,27 @@ class Discovery:
 
     def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
         k = keys(self.prefix, plant_id)
-        model = self._last_reply(k.model, decode_model, 2.0)
-        history = self._last_reply(k.history, decode_history, 5.0)
+        model = self._last_reply(k.model, "model", plant_id, trusted_model, 2.0)
+        history = self._last_reply(k.history, "history", plant_id, trusted_history, 5.0)
         return model, history
 
-    def _last_reply(self, key: str, decode: Callable[[bytes], _T], timeout: float) -> _T | None:
-        """The last reply to a query on ``key`` that decodes (bad replies are passed over)."""
+    def _last_reply(
+        self,
+        key: str,
+        what: str,
+        plant_id: str,
+        trusted: Callable[[bytes, Trust, str], _T],
+        timeout: float,
+    ) -> _T | None:
+        """The last reply to a query on ``key`` that decodes and whose signature holds
+        (bad replies are passed over; forged ones are also reported)."""
         found = None
         for reply in self.session.get(key, timeout=timeout):
             if reply.ok is not None:
                 try:
-                    found = decode(reply.ok.payload.to_bytes())
+                    found = trusted(reply.ok.payload.to_bytes(), self.trust, plant_id)
+                except SignatureRejected as err:
+                    self.untrusted.append((plant_id, f"{what} reply: {err}"))
                 except PayloadError:
                     continue
         return found
