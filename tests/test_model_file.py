@@ -201,3 +201,42 @@ def test_approved_proposal_exports_as_a_model_file_with_its_record(tmp_path: Pat
     assert verified.approved.elements["g21"].k == mf.model["g21"].k
     # Without the bundle the monitor's signed proposal is still there.
     assert set(read_model_file(unsigned_bundle).approval["signature"]) == {"proposal"}
+
+
+def test_mpm_approve_no_bus_writes_the_approved_model_file(tmp_path: Path) -> None:
+    base = {
+        "model": paper_model().as_dict(),
+        "operating_point": {k: getattr(OP, k).tolist() for k in OP_FIELDS},
+    }
+    g21 = {"k": 0.00107, "a": 1e-6, "th": 0.0, "se": {"k": 1e-5, "a": None, "th": None}}
+    with Store(tmp_path / "state") as store:
+        proposal, _ = store.upsert_proposal(
+            plant="mill",
+            base_version=1,
+            flagged=["g21"],
+            window=(0, 540),
+            t_h=1.5,
+            elements={"g21": g21},
+            base_model=base,
+            detection={"flagged": ["g21"]},
+            update={"elements": {"g21": g21}},
+        )
+        gate.seal_proposal(store, proposal, local_signer("monitor"), b"evidence")
+    refused = mpm("approve", proposal.id, "--state-dir", str(tmp_path / "state"), "--no-bus")
+    assert refused.returncode == 2 and "--model-dir" in refused.stderr
+    out = mpm(
+        "approve",
+        proposal.id,
+        "--state-dir",
+        str(tmp_path / "state"),
+        "--no-bus",
+        "--model-dir",
+        str(tmp_path / "models"),
+    )
+    assert out.returncode == 0, out.stderr
+    (written,) = (tmp_path / "models").iterdir()
+    mf = read_model_file(written)
+    assert mf.model["g21"].k == 0.00107 and mf.model.version == 2
+    assert open_bundle(json.dumps(mf.approval["signature"]).encode(), local_trust())
+    with Store(tmp_path / "state") as store:
+        assert store.proposal(proposal.id).state == "approved"

@@ -146,6 +146,7 @@ def _cmd_approve(args: argparse.Namespace) -> int:
     import zenoh
 
     from monitor.gate import approval as gate
+    from monitor.gate.export import export_approved
     from monitor.operations.keys import signer_for, trust_for
     from monitor.store.database import Store, StoreError
     from monitor.wire.transport import keys, open_session
@@ -170,6 +171,16 @@ def _cmd_approve(args: argparse.Namespace) -> int:
             gate.approve(store, p.id, **checks, publish=lambda *_: None)
         # Everything the controller checks, checked (and a refusal recorded) before the bus.
         gate.signed_bundle(store, p, **checks)
+        if args.no_bus:  # a controller we do not drive: the model file is the hand-over
+            if not args.model_dir:
+                raise StoreError("--no-bus needs --model-dir (where the approved model goes)")
+            sent: list[bytes] = []
+            approved = gate.approve(
+                store, p.id, **checks, publish=lambda _proposal, raw: sent.append(raw)
+            )
+            path = export_approved(store, p.id, args.model_dir, sent[0])
+            print(f"approved {approved.id} for {approved.plant} by {who}; model file {path}")
+            return 0
         with open_session(settings) as session:
             # A Queue: a timed SimpleQueue.get interrupted by a signal can hang (CPython 3.11).
             answers: queue.Queue[bytes] = queue.Queue()
@@ -192,10 +203,16 @@ def _cmd_approve(args: argparse.Namespace) -> int:
                     )
                 time.sleep(0.02)
 
-            approved = gate.approve(
-                store, p.id, **checks, publish=lambda _proposal, raw: pub.put(raw)
-            )
+            published: list[bytes] = []
+
+            def publish(_proposal: Any, raw: bytes) -> None:
+                pub.put(raw)
+                published.append(raw)
+
+            approved = gate.approve(store, p.id, **checks, publish=publish)
             pub.undeclare()
+            if args.model_dir:
+                print(f"model file {export_approved(store, p.id, args.model_dir, published[0])}")
             answer = _controller_answer(answers, p.id, args.timeout, trust) if listener else None
     print(f"approved {approved.id} for {approved.plant} by {who}; published on the bus")
     if args.confirm:
@@ -273,5 +290,14 @@ def add_gate_command(subparsers: Any) -> None:
                 "--confirm",
                 action="store_true",
                 help="wait for the controller's applied/refused answer; exit 1 without one",
+            )
+            a.add_argument(
+                "--model-dir",
+                help="also write the approved model file (with its signed approval) here",
+            )
+            a.add_argument(
+                "--no-bus",
+                action="store_true",
+                help="approve without publishing (a controller not on the bus); needs --model-dir",
             )
         a.set_defaults(func=func)
