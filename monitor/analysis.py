@@ -28,6 +28,7 @@ from monitor.plugin_manager import (
 from monitor.plugin_options import OptionError
 from monitor.types import DetectionResult, UpdateResult
 from monitor.window import Window
+from sim.model_file import element_names
 
 __all__ = ["Analysis", "DetectionOutcome", "UpdateOutcome", "build_analysis", "check_plugin_tables"]
 
@@ -85,6 +86,7 @@ class Analysis:
             excitation = self.excitation.check(window)
             result = self.detector.detect(window, excitation)
             _finite_result(self.config.detector, result.as_dict())
+            _whole_model(self.config.detector, result.names, window)
         except PluginError as err:
             return DetectionOutcome(self.config.detector, None, str(err), time.perf_counter() - t0)
         return DetectionOutcome(self.config.detector, result, None, time.perf_counter() - t0)
@@ -118,6 +120,16 @@ _KINDS = {
     "detectors": ("detector", "detector"),
     "updaters": ("updater", "updater"),
 }
+
+
+def _whole_model(plugin: str, names: Sequence[str], window: Window) -> None:
+    """A detection result covers exactly the elements of the window's model."""
+    n_cv, n_mv = window.model.shape
+    if tuple(names) != element_names(n_cv, n_mv):
+        raise PluginError(
+            f"detector {plugin!r} returned verdicts on g11..{names[-1]}, "
+            f"the model is {n_cv}x{n_mv} (g11..g{n_cv}{n_mv})"
+        )
 
 
 def _registered(host: PluginHost, kind: str) -> dict[str, Any]:

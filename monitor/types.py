@@ -8,12 +8,15 @@ the report's JSON with ``as_dict``.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from monitor.window import Window
-from sim.model import ELEMENT_NAMES
+from sim.model_file import element_names
+
+_ELEMENT = re.compile(r"g[1-9][1-9]")
 
 __all__ = [
     "VERDICTS",
@@ -123,7 +126,11 @@ class ElementVerdict:
 
 @dataclass(frozen=True)
 class DetectionResult:
-    """A detector's verdicts on all nine elements."""
+    """A detector's verdicts on every element of the model (all nine on the mill).
+
+    The elements must fill a CV-by-MV rectangle ``g11 .. g{n_cv}{n_mv}``; every list
+    is in model order (row by row).
+    """
 
     detector: str
     excitation: ExcitationResult
@@ -133,24 +140,38 @@ class DetectionResult:
     estimates: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        missing = set(ELEMENT_NAMES) - set(self.elements)
+        names = self.names
+        missing = set(names) - set(self.elements)
         if missing:
             raise ValueError(f"detection result lacks elements {sorted(missing)}")
+        if set(self.elements) - set(names):
+            raise ValueError(f"detection result has elements other than g11..{names[-1]}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The element names in model order: the rectangle the keys span (at least 1x1).
+
+        The analysis checks this against the window's model (:mod:`monitor.analysis`).
+        """
+        index = [(int(n[1]), int(n[2])) for n in self.elements if _ELEMENT.fullmatch(n)]
+        n_cv = max((i for i, _ in index), default=1)
+        n_mv = max((j for _, j in index), default=1)
+        return element_names(n_cv, n_mv)
 
     @property
     def flagged(self) -> list[str]:
-        return [n for n in ELEMENT_NAMES if self.elements[n].verdict == "mismatch"]
+        return [n for n in self.names if self.elements[n].verdict == "mismatch"]
 
     @property
     def inconclusive(self) -> list[str]:
-        return [n for n in ELEMENT_NAMES if self.elements[n].verdict == "inconclusive"]
+        return [n for n in self.names if self.elements[n].verdict == "inconclusive"]
 
     @property
     def immaterial(self) -> list[str]:
         """Elements whose shift is significant but below the materiality threshold."""
         return [
             n
-            for n in ELEMENT_NAMES
+            for n in self.names
             if self.elements[n].verdict != "mismatch"
             and self.elements[n].details.get("significant_immaterial")
         ]
@@ -163,7 +184,7 @@ class DetectionResult:
             "flagged": self.flagged,
             "inconclusive": self.inconclusive,
             "immaterial": self.immaterial,
-            "elements": {n: self.elements[n].as_dict() for n in ELEMENT_NAMES},
+            "elements": {n: self.elements[n].as_dict() for n in self.names},
             "figures": dict(self.figures),
             "estimates": {k: dict(v) for k, v in self.estimates.items()},
         }

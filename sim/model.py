@@ -11,6 +11,7 @@ so a delay of 3.996 samples stays 3.996 samples.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -36,6 +37,7 @@ __all__ = [
 
 SAMPLE_TIME_H = 10.0 / 3600.0
 """Sample time T of the paper: 10 s, in hours."""
+_ELEMENT_NAME = re.compile(r"g[1-9][1-9]")
 
 CV_UNITS: Mapping[str, str] = {"PSE": "fraction", "LOAD": "fraction", "SLEV": "m3"}
 MV_UNITS: Mapping[str, str] = {"CFF": "m3/h", "MFS": "t/h", "SFW": "m3/h"}
@@ -49,8 +51,8 @@ def element_index(name: str) -> tuple[int, int]:
     ValueError
         If ``name`` is not one of :data:`ELEMENT_NAMES`.
     """
-    if name not in ELEMENT_NAMES:
-        raise ValueError(f"unknown element {name!r}; expected one of {', '.join(ELEMENT_NAMES)}")
+    if not _ELEMENT_NAME.fullmatch(name):
+        raise ValueError(f"unknown element {name!r}; expected g<CV><MV> such as g11 or g23")
     return int(name[1]) - 1, int(name[2]) - 1
 
 
@@ -155,13 +157,21 @@ class ModelMatrix:
         return len(self.cv_names), len(self.mv_names)
 
     def __getitem__(self, name: str) -> Element:
-        i, j = element_index(name)
+        i, j = self._index(name)
         return self.elements[i][j]
+
+    def _index(self, name: str) -> tuple[int, int]:
+        i, j = element_index(name)
+        n_cv, n_mv = self.shape
+        if i >= n_cv or j >= n_mv:
+            raise ValueError(f"unknown element {name!r} of a {n_cv}x{n_mv} model")
+        return i, j
 
     def items(self) -> Iterator[tuple[str, Element]]:
         """Iterate ``(name, element)`` row by row."""
-        for name in ELEMENT_NAMES:
-            yield name, self[name]
+        for i, row in enumerate(self.elements):
+            for j, element in enumerate(row):
+                yield f"g{i + 1}{j + 1}", element
 
     def with_element(self, name: str, element: Element) -> ModelMatrix:
         """A copy with element ``name`` replaced and the version bumped."""
@@ -173,7 +183,7 @@ class ModelMatrix:
             return self
         rows = [list(row) for row in self.elements]
         for name, element in updates.items():
-            i, j = element_index(name)
+            i, j = self._index(name)
             rows[i][j] = element
         return replace(self, elements=tuple(tuple(r) for r in rows), version=self.version + 1)
 
