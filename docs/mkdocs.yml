@@ -48,9 +48,11 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Guides:
+      - Connect your plant: connect-your-plant.md
       - The live service: live-service.md
       - Reviewing in Rerun: review.md
       - Deployment and trust: deployment.md
+      - The trust model: trust-model.md
       - Writing a plugin: plugin-guide.md
   - Methods:
       - Detection and re-identification: detection.md

@@ -168,6 +168,7 @@ class OpcUaBridge:
 
     async def _client(self) -> None:
         from asyncua import Client
+        from asyncua.ua.uaerrors import UaError
 
         o = self.site.opcua
         while not self.stop.is_set():
@@ -196,8 +197,9 @@ class OpcUaBridge:
                     await sub.subscribe_data_change(nodes, queuesize=o.queue_size)
                     self.emit("opcua_connected", endpoint=o.endpoint, security=o.security)
                     await self.stop.wait()
-            except (TimeoutError, OSError, ConnectionError) as err:
-                # The first connect failed (the supervisor handles later drops): retry.
+            except (TimeoutError, OSError, ConnectionError, UaError) as err:
+                # The connect failed (refused, untrusted certificate, ...); later drops are the
+                # supervisor's. Retry.
                 self.counts["connect_failures"] += 1
                 self.emit("opcua_unreachable", reason=repr(err))
                 await asyncio.sleep(1.0)
