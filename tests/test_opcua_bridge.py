@@ -31,7 +31,7 @@ from tests.zenoh_helpers import free_endpoint, peer, wait_for
 pytest.importorskip("asyncua")
 
 SERVER = Path(__file__).with_name("opcua_server.py")
-TAGS = ["Y0", "Y1", "U0", "U1"]
+TAGS = ["Y0", "Y1", "U0", "U1", "Y0_SP", "Y1_SP"]
 STEP = 1e-3
 BAD_EVERY = 3
 SAMPLE_S = 0.5
@@ -156,7 +156,8 @@ def test_bridge_publishes_the_grid_drops_bad_quality_and_invents_nothing_across_
         with open_session(peer(connect=endpoint)) as session:
 
             def on_sample(s: zenoh.Sample) -> None:
-                name = str(s.key_expr).rsplit("/", 1)[1]
+                kind, name = str(s.key_expr).split("/")[-2:]
+                name += "_SP" if kind == "sp" else ""
                 got = decode_sample(s.payload.to_bytes())
                 samples[name].append((got.seq, got.t_h, got.value))
 

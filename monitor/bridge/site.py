@@ -148,10 +148,12 @@ def _tags(items: list[TableReader], model_file: ModelFile, source: str) -> tuple
             Tag(node, kinds[signal], name, tab.number("scale", 1.0), tab.number("offset", 0.0))
         )
         tab.done()
-    missing = [s for s in (*m.cv_names, *m.mv_names) if s not in seen_signals]
+    needed = (*m.cv_names, *m.mv_names, *(c + SETPOINT_SUFFIX for c in m.cv_names))
+    missing = [s for s in needed if s not in seen_signals]
     if missing:
         raise ConfigError(
-            f"{source}: tag: no node for {', '.join(missing)} (every CV and MV needs one)"
+            f"{source}: tag: no node for {', '.join(missing)} "
+            "(every CV, MV and CV set-point needs one: the monitor's rows hold all three)"
         )
     return tuple(tags)
 
