@@ -40,7 +40,7 @@ from monitor.wire.approvals import (
 )
 from monitor.wire.payload import ApprovedModel, ElementParams
 from monitor.wire.signing import Signer, Trust
-from sim.model import ELEMENT_NAMES, Element, ModelMatrix
+from sim.model import Element, ModelMatrix
 from sim.operating_point import OperatingPoint
 
 __all__ = [
@@ -67,9 +67,9 @@ def approver_identity(configured: str = "") -> str:
 
 
 def approved_elements(proposal: Proposal) -> dict[str, dict[str, float]]:
-    """All nine elements of the model the proposal asks for (base model + its changes)."""
+    """Every element of the model the proposal asks for (base model + its changes)."""
     base = proposal.base_model["model"]["elements"]
-    out = {n: {p: float(base[n][p]) for p in ("k", "a", "th")} for n in ELEMENT_NAMES}
+    out = {n: {p: float(base[n][p]) for p in ("k", "a", "th")} for n in base}
     for name, est in proposal.elements.items():
         out[name] = {p: float(est[p]) for p in ("k", "a", "th")}
     return out

@@ -7,9 +7,9 @@ fixed vocabulary. :mod:`monitor.wire.payload` runs them on encode and decode.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 
-from monitor.wire.names import ELEMENT_NAMES
 from monitor.wire.schema import (
     MAX_SEQ,
     SCHEMA_VERSION,
@@ -22,6 +22,9 @@ from monitor.wire.schema import (
 )
 
 __all__ = ["check_approved", "check_event", "check_finite", "check_history", "check_model"]
+
+
+_ELEMENT = re.compile(r"g[1-9][1-9]")
 
 
 def check_finite(what: str, value: float) -> None:
@@ -98,7 +101,12 @@ def check_approved(msg: ApprovedModel) -> None:
         raise PayloadError("malformed", "plant is empty")
     if msg.base_version < 1:
         raise PayloadError("out_of_range", f"base_version {msg.base_version} < 1")
-    _check_elements(msg.elements, ELEMENT_NAMES)
+    # An approval carries every element of its model: the rectangle its names span.
+    index = [(int(n[1]), int(n[2])) for n in msg.elements if _ELEMENT.fullmatch(n)]
+    n_cv, n_mv = (max(i for i, _ in index), max(j for _, j in index)) if index else (3, 3)
+    _check_elements(
+        msg.elements, [f"g{i}{j}" for i in range(1, n_cv + 1) for j in range(1, n_mv + 1)]
+    )
 
 
 def check_event(msg: ControllerEvent) -> None:
