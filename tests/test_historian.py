@@ -207,3 +207,31 @@ def test_parquet_export_reads_like_the_csv(tmp_path: Path) -> None:
     np.testing.assert_array_equal(from_parquet.values, from_csv.values)
     np.testing.assert_array_equal(from_parquet.t_s, from_csv.t_s)
     assert from_parquet.counts == from_csv.counts == {**from_csv.counts, "missing": 1, "bad": 1}
+
+
+def test_analyse_rrd_records_the_window_and_the_verdict(
+    tmp_path: Path, run: tuple[np.ndarray, np.ndarray, list[str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rerun.chunk import RrdReader
+
+    monkeypatch.setenv("RERUN", "on")  # conftest turns Rerun off for everything else
+    t, values, truth = run
+    n = 2160  # the first 6 h
+    path = write_csv(
+        tmp_path / "six-hours.csv",
+        ["timestamp", *TAGS, *SPS],
+        [[f"{ti:.3f}", *map(repr, map(float, v))] for ti, v in zip(t[:n], values[:n], strict=True)],
+    )
+    out = mpm(
+        "analyse", str(path), "--model", str(builtin_model_path()), "--rrd", str(tmp_path / "a.rrd")
+    )
+    assert out.returncode == 0, out.stderr
+    (rrd,) = tmp_path.glob("a.*.rrd")
+    texts, cv_rows = [], 0
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path == "/plants/mill/events":
+            texts += [x[0] for x in chunk.to_record_batch().to_pydict()["TextLog:text"]]
+        if chunk.entity_path == "/plants/mill/cv/LOAD":
+            cv_rows += chunk.num_rows
+    assert cv_rows >= n  # every sample of the window (and the series style row)
+    assert len(texts) == 1 and all(f"flags {e}" in texts[0] for e in truth)

@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from typing import Any
+
+from monitor.review.options import add_review_arguments, review_sinks
+from sim.operating_point import OperatingPoint
 
 __all__ = ["add_analyse_command"]
 
@@ -28,13 +32,30 @@ def _cmd_analyse(args: argparse.Namespace) -> int:
     analysis = build_analysis(
         config.analysis, source=config.source, where={k: f"--{k}" for k in overrides}
     )
+    review = review_sinks(args)
     model_file = read_model_file(args.model)
     result = analyse_export(args.file, model_file, analysis, max_hold_s=args.max_hold_s)
+    if review.rrd is not None or review.mode is not None:
+        _record(review, result, model_file.plant or "plant", model_file.operating_point)
     text = dumps(result.report)
     if args.out:
         write_text(args.out, text + "\n")
     print(text if args.json else analysis_summary(result.report))
     return 0
+
+
+def _record(review: Any, result: Any, plant: str, op: OperatingPoint | None) -> None:
+    """The window's samples, residuals and detection in a review recording."""
+    from monitor.review.options import wait_while_serving
+    from monitor.review.recorder import PlantRecorder
+
+    w = result.window
+    assert op is not None
+    recorder = PlantRecorder(review, app_id="mpm-analyse", op=op, roll_hours=1e6)
+    recorder.samples(plant, w.t_h, w.y, w.u, w.r, op=op)
+    recorder.analysis(plant, float(w.t_h[-1]), result.detection, window=w)
+    recorder.close()
+    wait_while_serving(recorder.url)
 
 
 def _positive(text: str) -> float:
@@ -64,5 +85,6 @@ def add_analyse_command(
     )
     p.add_argument("--out", help="write the JSON report to this file")
     p.add_argument("--json", action="store_true", help="print the JSON report")
+    add_review_arguments(p)
     p.set_defaults(func=_cmd_analyse)
     return p
