@@ -10,6 +10,7 @@ invented sample) shows as a repeated value.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -38,7 +39,9 @@ SAMPLE_S = 0.5
 
 
 def free_opcua_port() -> int:
-    for port in range(48400, 48500):
+    """A free port of 48400-48499, searched from a per-process start (xdist workers differ)."""
+    first = os.getpid() % 100
+    for port in (48400 + (first + n) % 100 for n in range(100)):
         with socket.socket() as s:
             try:
                 s.bind(("127.0.0.1", port))
@@ -53,7 +56,7 @@ class Process:
 
     def __init__(self, *args: str) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+            [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
         )
         self.lines: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -67,7 +70,18 @@ class Process:
         return [json.loads(x) for x in self.lines if x.startswith("{")]
 
     def wait_line(self, start: str, timeout: float = 30.0) -> None:
-        wait_for(lambda: any(x.startswith(start) for x in self.lines), timeout, start)
+        """Wait for a line starting with ``start``; fail at once if the process ended."""
+
+        def seen() -> bool:
+            if any(x.startswith(start) for x in self.lines):
+                return True
+            if self.proc.poll() is not None:
+                raise AssertionError(
+                    f"{self.proc.args} exited {self.proc.returncode}: {self.lines}"
+                )
+            return False
+
+        wait_for(seen, timeout, start)
 
     def end(self, sig: int = signal.SIGTERM) -> None:
         if self.proc.poll() is None:
