@@ -48,6 +48,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Guides:
+      - Connect your plant: connect-your-plant.md
       - The live service: live-service.md
       - Reviewing in Rerun: review.md
       - Deployment and trust: deployment.md

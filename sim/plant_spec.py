@@ -11,17 +11,16 @@ by ``model`` (a path relative to the scenario file, as written by ``mpm identify
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader
+from sim import model_file
 from sim.circuit import PAPER_POINT_DERIVED, PARAMETER_NAMES, CircuitParameters
 from sim.circuit_plant import CircuitPlant, ParameterChange
 from sim.closed_loop import Trajectory, run_closed_loop, sample_times
@@ -105,15 +104,12 @@ def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
 
 
 def read_model_file(path: str, where: str) -> ModelMatrix:
-    """A model written by ``mpm identify --json`` (or any model JSON), checked."""
+    """The controller's model from a model file (the documented format of
+    :mod:`sim.model_file`, which also reads what ``mpm identify --json`` writes)."""
     try:
-        data: Any = json.loads(Path(path).read_text())
-        elements = {n: {p: e[p] for p in ("k", "a", "th")} for n, e in data["elements"].items()}
-        return ModelMatrix.from_dict({**data, "elements": elements})
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read {path}: {exc.strerror}") from exc
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ConfigError(f"{where}: {path} is not a model file: {exc}") from exc
+        return model_file.read_model_file(path).model
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
 
 
 @lru_cache(maxsize=16)

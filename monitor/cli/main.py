@@ -10,13 +10,16 @@ from collections.abc import Sequence
 from typing import NoReturn, cast
 
 from monitor import __version__
+from monitor.cli.analyse import add_analyse_command
 from monitor.cli.bench import add_bench_command
+from monitor.cli.bridge import add_bridge_command
 from monitor.cli.compare import add_compare_command
 from monitor.cli.demo import add_demo_command
 from monitor.cli.deploy import add_certs_command, add_router_command, add_router_config_command
 from monitor.cli.gate import add_gate_command
 from monitor.cli.identify import add_parser as add_identify_command
 from monitor.cli.keys import add_keys_command
+from monitor.cli.model import add_model_command
 from monitor.cli.plugins import add_plugins_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
@@ -57,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_config_command(sub)
     add_certs_command(sub)
     add_keys_command(sub)
+    add_model_command(sub)
+    add_analyse_command(sub)
+    add_bridge_command(sub)
     return parser
 
 
