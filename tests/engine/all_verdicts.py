@@ -12,30 +12,40 @@ import json
 import sys
 from multiprocessing import Pool
 from pathlib import Path
+from typing import Any
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init() -> None:
+    from monitor.config import load_config
+    from monitor.plugin_manager import get_plugin_manager
+
+    config = load_config()
+    host = get_plugin_manager()
+    name = config.analysis.excitation
+    check_options = config.analysis.options_for("excitation_checks", name)
+    options = config.analysis.options_for("detectors", "sensitivity")
+    _WORKER.update(
+        config=config,
+        check=host.build_excitation_check(name, check_options),
+        detector=host.build_detector("sensitivity", options),
+    )
 
 
 def _verdicts(path: str) -> tuple[str, dict[str, str]]:
-    from monitor.config import load_config
-    from monitor.plugin_manager import get_plugin_manager
     from monitor.study import run_streams, simulate_run
     from monitor.window import Window
     from sim.model import paper_model
     from sim.operating_point import PAPER_OPERATING_POINT as OP
     from sim.scenario import load_scenario
 
-    config, model = load_config(), paper_model()
-    scenario = load_scenario(path)
-    traj = simulate_run(
-        scenario, scenario.plant_model(model), model, config, run_streams(scenario.seed)[1]
-    )
+    model, scenario = paper_model(), load_scenario(path)
+    plant = scenario.plant_model(model)
+    rng = run_streams(scenario.seed)[1]
+    traj = simulate_run(scenario, plant, model, _WORKER["config"], rng)
     window = Window.from_trajectory(traj, model, OP)
-    host = get_plugin_manager()
-    name = config.analysis.excitation
-    check = host.build_excitation_check(
-        name, config.analysis.options_for("excitation_checks", name)
-    )
-    options = config.analysis.options_for("detectors", "sensitivity")
-    result = host.build_detector("sensitivity", options).detect(window, check.check(window))
+    result = _WORKER["detector"].detect(window, _WORKER["check"].check(window))
     return Path(path).name, {k: v.verdict for k, v in result.elements.items()}
 
 
@@ -51,7 +61,7 @@ def main() -> int:
         print("\n".join([*lines, f"{len(old)} windows: {len(lines)} verdicts differ"]))
         return 1 if lines else 0
     files = sorted(str(p) for p in Path(sys.argv[1]).glob("*.toml"))
-    with Pool(2) as pool:
+    with Pool(2, initializer=_init) as pool:
         out = dict(pool.map(_verdicts, files))
     Path(sys.argv[2]).write_text(json.dumps(out, indent=0, sort_keys=True))
     return 0
