@@ -33,20 +33,25 @@ def _windows(seed: int) -> dict[str, object]:
     return out
 
 
-def time_here(repeats: int, seed: int) -> dict[str, float]:
-    """Median seconds of one detection (excitation check included) per window."""
+def time_here(repeats: int, seed: int, cpu: bool = False) -> dict[str, float]:
+    """Median seconds of one detection (excitation check included) per window: wall
+    time, or with ``cpu`` the process's CPU time (steadier on a shared machine)."""
+    clock = time.process_time if cpu else time.perf_counter
     from monitor.plugin_manager import get_plugin_manager
 
     host = get_plugin_manager()
     check = host.build_excitation_check("setpoint_energy", {})
     detector = host.build_detector("sensitivity", {})
     result = {}
-    for name, window in _windows(seed).items():
+    windows = _windows(seed)
+    first = next(iter(windows.values()))
+    detector.detect(first, check.check(first))  # warm-up: imports and caches
+    for name, window in windows.items():
         times = []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0 = clock()
             detector.detect(window, check.check(window))
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
         result[name] = statistics.median(times)
     return result
 
@@ -57,16 +62,17 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=101)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"))
+    parser.add_argument("--cpu", action="store_true", help="CPU time instead of wall time")
     args = parser.parse_args()
     if not args.compare:
-        print(json.dumps(time_here(args.repeats, args.seed)))
+        print(json.dumps(time_here(args.repeats, args.seed, args.cpu)))
         return
     runs: dict[str, list[dict[str, float]]] = {p: [] for p in args.compare}
     for _ in range(args.rounds):
         for path in args.compare:
             env = dict(os.environ, PYTHONPATH=path, OMP_NUM_THREADS="1")
             cmd = [sys.executable, __file__, "--repeats", str(args.repeats)]
-            cmd += ["--seed", str(args.seed)]
+            cmd += ["--seed", str(args.seed)] + (["--cpu"] if args.cpu else [])
             out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
             runs[path].append(json.loads(out.stdout.strip().splitlines()[-1]))
     old, new = args.compare
