@@ -27,6 +27,9 @@ from monitor.threads import limit_threads
 from sim.scenario import load_scenario
 from tests.run_seeds import SESSION_SEED
 
+# Fixtures shared by several test files (pytest finds them by name in any test module).
+pytest_plugins = ["tests.plugin_fixtures", "tests.updater_fixtures"]
+
 # Like the CLI: one BLAS/OpenMP thread unless MPM_BLAS_THREADS says otherwise (the
 # suite is small dense problems; see monitor/threads.py).
 limit_threads()

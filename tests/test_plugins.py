@@ -1,11 +1,10 @@
-"""The plugin host: entry-point discovery, per-plugin isolation, building, ``mpm plugins``.
+"""The plugin host: entry-point discovery, per-plugin isolation, building.
 
-Out-of-tree plugins live in ``tests/plugins/``, each root with a hand-made
-``*.dist-info`` so that ``importlib.metadata`` finds their entry points exactly as it
-finds an installed wheel's: ``good/`` holds the working ``mpm-flatline`` distribution,
-``broken/`` holds ``mpm-broken``, whose entry points fail at import, registration and
-validation. Plugins that exercise one failure each are small classes defined here and
-passed to ``get_plugin_manager(plugins=...)``.
+Out-of-tree plugins live in ``tests/plugins/`` (see ``tests/plugin_fixtures.py``):
+``mpm-flatline`` works, ``mpm-broken``'s entry points fail at import, registration and
+validation. ``mpm plugins`` itself is tested in ``tests/test_plugins_command.py``.
+Plugins that exercise one failure each are small classes defined here and passed to
+``get_plugin_manager(plugins=...)``.
 
 The built-in plugins are loaded through the same entry points, and they may be broken
 or missing while they are being written; the tests therefore assert on their own
@@ -14,12 +13,6 @@ plugins only (and, where it matters, hide the built-ins by filtering the entry p
 
 from __future__ import annotations
 
-import argparse
-import importlib.metadata
-import json
-import os
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,7 +21,6 @@ import numpy as np
 import pytest
 
 from monitor import hookimpl
-from monitor.cli.plugins import add_plugins_command
 from monitor.config import load_config
 from monitor.errors import ConfigError, PluginError
 from monitor.plugin_manager import PluginHost, PluginRunError, get_plugin_manager
@@ -37,33 +29,7 @@ from monitor.window import Window
 from sim.lti import ElementState
 from sim.model import ELEMENT_NAMES, paper_model
 from sim.operating_point import PAPER_OPERATING_POINT
-
-PLUGIN_ROOTS = Path(__file__).parent / "plugins"
-GOOD = PLUGIN_ROOTS / "good"
-BROKEN = PLUGIN_ROOTS / "broken"
-
-
-@pytest.fixture
-def flatline_installed(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``mpm-flatline 0.1`` is importable and its dist-info visible to importlib.metadata."""
-    monkeypatch.syspath_prepend(str(GOOD))
-
-
-@pytest.fixture
-def broken_installed(monkeypatch: pytest.MonkeyPatch, flatline_installed: None) -> None:
-    """``mpm-broken 0.1`` (import, register and validate failures) next to mpm-flatline."""
-    monkeypatch.syspath_prepend(str(BROKEN))
-
-
-@pytest.fixture
-def only_test_distributions(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Hide the built-in entry points, whose state depends on work in progress."""
-    real = importlib.metadata.entry_points
-
-    def entry_points(*, group: str) -> list[importlib.metadata.EntryPoint]:
-        return [ep for ep in real(group=group) if ep.dist and ep.dist.name != "mpm-monitor"]
-
-    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+from tests.plugin_fixtures import GOOD
 
 
 def synthetic_window(
@@ -379,86 +345,3 @@ def test_keyboard_interrupt_is_not_swallowed() -> None:
             synthetic_window(np.random.default_rng(4)), ExcitationResult("none", {})
         )
     assert host.failures == []
-
-
-# -- mpm plugins ---------------------------------------------------------------------------
-
-
-def run_plugins(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="mpm")
-    add_plugins_command(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    code: int = args.func(args)
-    return code
-
-
-@pytest.fixture
-def flatline_config(tmp_path: Path) -> Path:
-    path = tmp_path / "mpm.toml"
-    path.write_text('[analysis]\ndetector = "flatline"\n')
-    return path
-
-
-@pytest.mark.usefixtures("flatline_installed", "only_test_distributions")
-def test_plugins_json_lists_provenance_and_selection(
-    flatline_config: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    # Only flatline is installed here: the configuration's excitation check and updater
-    # (the bundled defaults) are missing, a configuration problem (exit 1), not a failure.
-    assert run_plugins(["plugins", "--json", "--config", str(flatline_config)]) == 1
-    report = json.loads(capsys.readouterr().out)
-    assert report["ok"] is False and report["failures"] == []
-    assert any("analysis.updater: no updater named 'sqp'" in p for p in report["config_problems"])
-    assert not any("analysis.detector:" in p for p in report["config_problems"])
-    [row] = report["plugins"]
-    assert (row["name"], row["distribution"], row["version"], row["module"]) == (
-        "flatline",
-        "mpm-flatline",
-        "0.1",
-        "mpm_flatline",
-    )
-    enabled = {c["name"]: c["enabled"] for c in row["contributions"]}
-    assert enabled == {"flatline": True, "flatline_std": False}
-    assert report["configured"]["detector"] == {"name": "flatline", "plugin": "flatline"}
-    # Only the test distribution is visible here: the default updater has no provider.
-    assert report["configured"]["updater"] == {"name": "sqp", "plugin": None}
-
-
-@pytest.mark.usefixtures("broken_installed", "only_test_distributions")
-def test_plugins_text_lists_failures_last_and_exits_1(
-    flatline_config: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    assert run_plugins(["plugins", "--config", str(flatline_config)]) == 1
-    out = capsys.readouterr().out
-    head, tail = out.split("failures (3):")
-    assert "broken_import [import]" in tail and "misspelt [validate]" in tail
-    assert "broken_register [register]" in tail
-    assert "detector         flatline  [enabled]" in head
-    assert "excitation check flatline_std  test plugin" in head
-
-
-def test_plugins_json_in_a_subprocess(flatline_config: Path, tmp_path: Path) -> None:
-    code = (
-        "import argparse, sys\n"
-        "from monitor.cli.plugins import add_plugins_command\n"
-        "parser = argparse.ArgumentParser(prog='mpm')\n"
-        "add_plugins_command(parser.add_subparsers(dest='command', required=True))\n"
-        "args = parser.parse_args(sys.argv[1:])\n"
-        "sys.exit(args.func(args))\n"
-    )
-    paths = [str(GOOD), *filter(None, [os.environ.get("PYTHONPATH")])]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
-    proc = subprocess.run(
-        [sys.executable, "-c", code, "plugins", "--json", "--config", str(flatline_config)],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=120,
-        check=False,
-    )
-    report = json.loads(proc.stdout)
-    names = {row["name"]: row for row in report["plugins"]}
-    assert names["flatline"]["loaded"] and names["flatline"]["path"].startswith(str(GOOD))
-    assert proc.returncode == (1 if report["failures"] else 0), proc.stderr
-    assert report["configured"]["detector"]["plugin"] == "flatline"

@@ -1,139 +1,35 @@
 """The element updaters ``sqp`` and ``closed_loop_id``.
 
-Windows are the study's own: the mismatch run of a scenario (plant = the scenario's
-perturbed model, controller = the paper's model), with the randomness the study uses
-(``SeedSequence(seed).spawn(3)``, stream 1 for the mismatch run). They are simulated
-once per module and cached; every test computes the figures it asserts on.
+Windows are the study's own mismatch runs (``tests/updater_fixtures.py``), simulated once
+per module and cached; every test computes the figures it asserts on. How the updaters
+behave (hints, validation, short windows, the report) is in
+``tests/test_updaters_behaviour.py``.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
-import time
-import tomllib
-from collections.abc import Callable
-from typing import Any
 
-import jsonschema
 import numpy as np
 import pytest
 from scipy import stats
 from scipy.signal import lfilter
 
-from monitor.config import Config
 from monitor.errors import ConfigError
-from monitor.report import report_schema
-from monitor.study import simulate_run
-from monitor.types import Updater, UpdateResult, UpdaterSpec
-from monitor.window import Window
+from monitor.types import Updater, UpdaterSpec
 from plugins import closed_loop_id, sqp
 from plugins.element_fit import hac_covariance
-from sim.model import SAMPLE_TIME_H, ModelMatrix, paper_model
-from sim.operating_point import PAPER_OPERATING_POINT
-from sim.scenario import Scenario, load_scenario, parse_scenario
-
-T = SAMPLE_TIME_H
-SEEDS = (101, 102, 103, 104, 105)
-UPDATERS = ("sqp", "closed_loop_id")
-FACTORIES: dict[str, Callable[..., Updater]] = {
-    "sqp": sqp.SqpUpdater,
-    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
-}
-CASES = {"gain-g21": ["g21"], "tau-g21-g23": ["g21", "g23"], "g11-multi": ["g11"]}
-# The true plant parameters the updaters must recover.
-PAPER_TRUTH = {
-    ("gain-g21", "g21", "k"): 1.0725e-3,
-    ("tau-g21-g23", "g21", "k"): 5.500e-4,
-    ("tau-g21-g23", "g23", "k"): -1.0692e-3,
-    ("g11-multi", "g11", "k"): -2.88e-4,
-    ("g11-multi", "g11", "a"): 0.47056,
-    ("g11-multi", "g11", "th"): 0.01221,
-}
-NOISE_FREE_TOL = {"k": 0.005, "a": 0.005, "th": 0.02}
-RANDOM_WALK_SCENARIO = """
-name = "gain-g21-load-walk"
-duration_h = 5.0
-seed = 101
-[noise]
-PSE = 0.0005
-LOAD = 0.0005
-SLEV = 0.05
-[[setpoint]]
-at_h = 1.0
-LOAD = 0.50
-[[mismatch]]
-element = "g21"
-gain = 1.5
-[[disturbance]]
-cv = "LOAD"
-kind = "random_walk"
-size = 0.005
-"""
-
-
-def mismatch_window(
-    scenario: Scenario, config: Config, seed: int, noise_scale: float
-) -> tuple[Window, ModelMatrix]:
-    """The study's mismatch-run window and the true plant (mirrors monitor.study)."""
-    model = paper_model()
-    plant = scenario.plant_model(model)
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
-    traj = simulate_run(scenario, plant, model, config, streams[1], noise_scale=noise_scale)
-    return Window.from_trajectory(traj, model, PAPER_OPERATING_POINT), plant
-
-
-@pytest.fixture(scope="module")
-def window(config: Config) -> Callable[..., tuple[Window, ModelMatrix]]:
-    """``window(scenario, seed, noise_scale)``: cached (window, true plant)."""
-    cache: dict[tuple[str, int, float], tuple[Window, ModelMatrix]] = {}
-
-    def get(name: str, seed: int = 101, noise_scale: float = 1.0) -> tuple[Window, ModelMatrix]:
-        key = (name, seed, noise_scale)
-        if key not in cache:
-            scenario = (
-                parse_scenario(tomllib.loads(RANDOM_WALK_SCENARIO), "<test>")
-                if name == "gain-g21-load-walk"
-                else load_scenario(name)
-            )
-            cache[key] = mismatch_window(scenario, config, seed, noise_scale)
-        return cache[key]
-
-    return get
-
-
-@pytest.fixture(scope="module")
-def update(window: Callable[..., tuple[Window, ModelMatrix]]) -> Callable[..., Any]:
-    """``update(updater, scenario, seed, noise_scale, flagged)``: cached result and time."""
-    cache: dict[tuple[Any, ...], tuple[UpdateResult, float]] = {}
-    updaters = {name: factory({}) for name, factory in FACTORIES.items()}
-
-    def get(
-        updater: str, name: str, seed: int = 101, noise_scale: float = 1.0, flagged: Any = None
-    ) -> tuple[UpdateResult, float]:
-        flagged = tuple(flagged or CASES[name])
-        key = (updater, name, seed, noise_scale, flagged)
-        if key not in cache:
-            w, _ = window(name, seed, noise_scale)
-            t0 = time.perf_counter()
-            result = updaters[updater].update(w, list(flagged))
-            cache[key] = (result, time.perf_counter() - t0)
-        return cache[key]
-
-    return get
-
-
-def free_parameters(result: UpdateResult) -> list[tuple[str, str, float, float]]:
-    """(element, parameter, estimate, se) of every estimated parameter."""
-    out = []
-    for name, est in result.elements.items():
-        for p in ("k", "a", "th"):
-            se = est.se[p]
-            if se is not None:
-                out.append((name, p, float(getattr(est, p)), float(se)))
-    return out
-
+from sim.model import paper_model
+from tests.updater_fixtures import (
+    CASES,
+    FACTORIES,
+    NOISE_FREE_TOL,
+    PAPER_TRUTH,
+    SEEDS,
+    UPDATERS,
+    T,
+    free_parameters,
+)
 
 # --- plugin contract -----------------------------------------------------------------
 
@@ -331,99 +227,3 @@ def test_standard_errors_stay_honest_with_a_random_walk_load_disturbance(update,
     assert sum(abs(z) <= 3 for z in z_auto) >= 4, z_auto
     assert float(np.sum(np.square(z_auto))) <= stats.chi2.ppf(1 - ALPHA / 2, len(SEEDS))
     assert float(np.sqrt(np.mean(np.square(z_white)))) > 3, z_white  # what the model fixes
-
-
-# --- behaviour ---------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("updater", UPDATERS)
-def test_an_element_that_is_not_mismatched_stays_at_the_model(update, updater):
-    model_k = paper_model()["g21"].k
-    clean, _ = update(updater, "nominal", 101, 0.0, ["g21"])
-    assert clean.elements["g21"].k == pytest.approx(model_k, rel=1e-9)
-    assert clean.validation["improvement"]["LOAD"] == 0.0  # nothing to improve on
-    inside = 0
-    for seed in SEEDS:
-        result, _ = update(updater, "nominal", seed, 1.0, ["g21"])
-        est = result.elements["g21"]
-        inside += abs(est.k - model_k) <= 3 * est.se["k"]
-        assert abs(est.k / model_k - 1) < 0.02
-        assert abs(result.validation["improvement"]["LOAD"]) < 0.01  # noise only
-    assert inside >= 4
-
-
-@pytest.mark.parametrize("updater", UPDATERS)
-def test_validation_on_held_out_data(update, window, updater):
-    w, plant = window("gain-g21", 101, 1.0)
-    result, _ = update(updater, "gain-g21", 101, 1.0)
-    val = result.validation
-    n_est = val["estimation_samples"]
-    assert val["holdout_fraction"] == 0.3
-    assert n_est + val["holdout_samples"] == w.n_samples
-    tail = w.residuals[n_est:, 1]
-    assert val["rms_before"]["LOAD"] == pytest.approx(float(np.sqrt(np.mean(tail**2))))
-    # The floor: the residual of the true plant on the held-out tail (the noise).
-    noise = dataclasses.replace(w, model=plant).residuals[n_est:, 1]
-    floor = float(np.sqrt(np.mean(noise**2)))
-    assert val["rms_before"]["LOAD"] > 2 * floor  # the mismatch shows on the tail
-    assert val["rms_after"]["LOAD"] < 1.05 * floor  # the refit takes it out
-    assert val["improvement_min"] == pytest.approx(
-        1 - val["rms_after"]["LOAD"] / val["rms_before"]["LOAD"]
-    )
-    # the validation refit saw only the estimation part, yet lands near the full fit
-    k_val, k_full = val["estimates"]["g21"]["k"], result.elements["g21"].k
-    assert abs(k_val - k_full) < 5 * result.elements["g21"].se["k"]
-    assert result.objective_before == pytest.approx(float(np.sum(w.residuals[:, 1] ** 2)))
-    assert result.objective_after < result.objective_before
-
-
-@pytest.mark.parametrize("updater", UPDATERS)
-def test_rows_are_fitted_independently_and_hints_are_used(update, window, updater):
-    w, _ = window("g11-multi", 102, 1.0)
-    both = FACTORIES[updater]({}).update(w, ["g21", "g11"])
-    alone = update(updater, "g11-multi", 102, 1.0)[0]
-    assert set(both.elements) == {"g11", "g21"}
-    for p in ("k", "a", "th"):
-        assert getattr(both.elements["g11"], p) == pytest.approx(
-            getattr(alone.elements["g11"], p), rel=1e-9
-        )
-    good = {"g11": {"k": -2.8e-4, "a": 0.5, "th": 0.012}}
-    hinted = FACTORIES[updater]({}).update(w, ["g11"], hints=good)
-    assert hinted.details["rows"]["PSE"]["hints_used"]["g11"] == ["k", "a", "th"]
-    assert hinted.elements["g11"].k == pytest.approx(alone.elements["g11"].k, rel=1e-3)
-    wrong_sign = FACTORIES[updater]({}).update(w, ["g11"], hints={"g11": {"k": 2.8e-4}})
-    assert wrong_sign.details["rows"]["PSE"]["hints_used"]["g11"] == []
-
-
-@pytest.mark.parametrize("samples", [15, 40])
-def test_a_very_short_window_gets_an_estimate_without_a_validation(window, samples):
-    """Fewer samples than the noise model's lags (the AR order is capped to a quarter
-    of what is left after the prefilter's start-up), and too few for a hold-out."""
-    w, _ = window("gain-g21", 101, 1.0)
-    result = sqp.SqpUpdater({}).update(w.slice(0, samples), ["g21"])
-    est = result.elements["g21"]
-    assert math.isfinite(est.k) and est.k * paper_model()["g21"].k > 0
-    assert result.validation["improvement"] == {}
-
-
-def test_closed_loop_id_needs_a_set_point_change(window):
-    w, _ = window("no-excitation", 101, 1.0)
-    result = closed_loop_id.ClosedLoopIdUpdater({}).update(w, ["g21"])
-    assert result.elements == {}
-    assert result.details["status"] == "insufficient_excitation"
-
-
-@pytest.mark.parametrize("updater", UPDATERS)
-def test_result_is_report_ready_json(update, updater):
-    result, _ = update(updater, "g11-multi", 103, 1.0)
-    data = json.loads(json.dumps(result.as_dict(), allow_nan=False))
-    schema = report_schema()
-    jsonschema.validate(data, {"$ref": "#/$defs/update", "$defs": schema["$defs"]})
-    assert data["elements"]["g11"]["before"] == paper_model()["g11"].as_dict()
-
-
-def test_updates_are_fast(update):
-    """The README sets 2 s per update (a benchmark target, measured in the report);
-    this only guards against an order-of-magnitude slip such as a per-sample loop."""
-    times = [update(u, sc, seed, 1.0)[1] for u in UPDATERS for sc in CASES for seed in SEEDS]
-    assert max(times) < 10.0
