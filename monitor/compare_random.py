@@ -7,17 +7,19 @@ second random stream). The configured excitation check runs once per window and
 every detector sees the same window and result. Draws run in a process pool over
 the machine's cores, BLAS capped to one thread per worker.
 
-Truth per draw: the mismatched elements. Whether a mismatch *is material* is judged
-noise-free on the window's own MVs, with the ``sensitivity`` detector's definition:
-the rms change of the element's contribution to its CV's prediction over the larger
-of the contribution's rms and a tenth of the CV's predicted movement, above 0.1.
+Truth per draw, from nothing of the detectors: the mismatched elements; whether each
+is material, by its effect on the controller in the closed-loop LOAD step test
+(:mod:`sim.closed_loop_truth`); and whether the window could localise it, by the
+oracle's lambda (:mod:`monitor.localisability`). Rates with confidence intervals and
+the lambda bins are :mod:`monitor.random_scoring`'s.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -26,16 +28,18 @@ from typing import Any
 
 import numpy as np
 
-from monitor.localisability import LOCALISABLE, localisability, true_changes
+from monitor.localisability import LOCALISABLE, localisability, oracle_power, true_changes
 from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
-from plugins.materiality import MATERIALITY, materiality_scale, rms
+from monitor.random_scoring import by_lambda, clopper_pearson, rate_text
+from sim.closed_loop_truth import DEGRADATION_THRESHOLD, degradation, is_material
 
 __all__ = ["RandomRecord", "run_random", "summarise", "to_markdown"]
 
 
 @dataclass(frozen=True)
 class RandomRecord:
-    """One draw: truth, materiality, excitation, and every detector's flags."""
+    """One draw: truth, materiality (closed-loop cost rise per true element), excitation,
+    and every detector's flags."""
 
     index: int
     file: str
@@ -55,18 +59,28 @@ class RandomRecord:
         return not self.truth
 
     @property
+    def material_draw(self) -> bool:
+        """A mismatch draw whose every true element is material (closed loop)."""
+        return bool(self.truth) and all(is_material(self.material[e]) for e in self.truth)
+
+    @property
     def material_and_excited(self) -> bool:
-        return bool(self.truth) and all(
-            self.material[e] > MATERIALITY and self.excited[e] for e in self.truth
-        )
+        return self.material_draw and all(self.excited[e] for e in self.truth)
+
+    @property
+    def lambda_min(self) -> float:
+        """The smallest oracle lambda of the true elements (inf on a nominal draw)."""
+        return min((self.localisable.get(e, 0.0) for e in self.truth), default=math.inf)
+
+    @property
+    def oracle_power(self) -> float:
+        """Probability the oracle finds every true element (product of its powers)."""
+        return math.prod(oracle_power(self.localisable.get(e, 0.0)) for e in self.truth)
 
     @property
     def localisable_target(self) -> bool:
-        """Material, excited, and each true error localisable by the oracle
-        (:mod:`monitor.localisability`)."""
-        return self.material_and_excited and all(
-            self.localisable.get(e, 0.0) >= LOCALISABLE for e in self.truth
-        )
+        """Material, and each true error localisable by the oracle (lambda >= 25)."""
+        return self.material_draw and self.lambda_min >= LOCALISABLE
 
     def exact(self, detector: str) -> bool:
         return detector not in self.errors and set(self.flagged[detector]) == set(self.truth)
@@ -88,20 +102,6 @@ def _init_worker(detectors: Sequence[str], config_path: str | None) -> None:
         a.excitation, a.options_for("excitation_checks", a.excitation)
     )
     _WORKER["detectors"] = {d: build_variant(host, config, d) for d in detectors}
-
-
-def _true_materiality(window: Any, changes: Mapping[str, Any]) -> dict[str, float]:
-    """Noise-free materiality score of each true mismatch (its output change) on this
-    window's MVs."""
-    from sim.model import element_index
-
-    model_out = window.element_outputs
-    out = {}
-    for name, change in changes.items():
-        j, i = element_index(name)
-        movement = rms(window.yhat[:, j] - window.yhat[0, j])
-        out[name] = rms(change) / materiality_scale(rms(model_out[:, j, i]), movement)
-    return out
 
 
 def _run_one(task: tuple[int, str]) -> RandomRecord:
@@ -138,7 +138,7 @@ def _run_one(task: tuple[int, str]) -> RandomRecord:
         seconds[name] = time.perf_counter() - t0
     changes = true_changes(window, plant, truth)
     return RandomRecord(
-        index, path, truth, _true_materiality(window, changes), excited, flagged, insufficient,
+        index, path, truth, degradation(plant, model, truth), excited, flagged, insufficient,
         errors, seconds, verdicts, reasons, localisability(window, scenario, changes),
     )  # fmt: skip
 
@@ -180,17 +180,13 @@ def miss_cause(record: RandomRecord, detector: str) -> str:
     return "other"
 
 
-def _rate(num: int, den: int) -> str:
-    return f"{num}/{den} ({100 * num / den:.1f}%)" if den else "-"
-
-
 def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict[str, Any]:
     """Per detector: exact rates, recall and false-positive rate (pooled and per element),
     misses."""
     from sim.model import ELEMENT_NAMES
 
     nominal = [r for r in records if r.nominal]
-    target = [r for r in records if r.material_and_excited]
+    target = [r for r in records if r.material_draw]
     localisable = [r for r in records if r.localisable_target]
     mismatch = [r for r in records if not r.nominal]
     out: dict[str, Any] = {}
@@ -228,8 +224,12 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             for e in ELEMENT_NAMES
         }
         out[d] = {
+            "exact_material": [sum(r.exact(d) for r in target), len(target)],
+            "exact_material_excited": [
+                sum(r.exact(d) for r in target if r.material_and_excited),
+                sum(r.material_and_excited for r in target),
+            ],
             "exact_all": [sum(r.exact(d) for r in records), len(records)],
-            "exact_material_excited": [sum(r.exact(d) for r in target), len(target)],
             "exact_localisable": [sum(r.exact(d) for r in localisable), len(localisable)],
             "exact_mismatch": [sum(r.exact(d) for r in mismatch), len(mismatch)],
             "false_alarm_nominal": [sum(bool(r.flagged[d]) for r in nominal), len(nominal)],
@@ -245,8 +245,14 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             "detection_s_median": float(np.median(times)) if times else None,
             "misses": misses,
             "miss_causes": causes,
+            "by_lambda": by_lambda(records, d),
         }
+        out[d]["ci"] = {k: list(clopper_pearson(*v)) for k, v in out[d].items() if _is_count(v)}
     return out
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, list) and len(value) == 2 and all(isinstance(x, int) for x in value)
 
 
 def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
@@ -256,8 +262,9 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     rank = {d: n for n, d in enumerate(DEFAULT_DETECTORS)}
     dets = sorted(summary, key=lambda d: (rank.get(d, len(rank)), d))
     rows = [
-        ("exact, material mismatch with excited MVs", "exact_material_excited"),
-        (f"... of those, localisable (oracle lambda >= {LOCALISABLE:g})", "exact_localisable"),
+        (f"exact, material mismatch (oracle lambda >= {LOCALISABLE:g})", "exact_localisable"),
+        ("exact, material mismatch (any lambda)", "exact_material"),
+        ("... of those, with excited MVs", "exact_material_excited"),
         ("exact, every mismatch draw", "exact_mismatch"),
         ("exact, all draws", "exact_all"),
         ("false alarm on nominal draws (anything flagged)", "false_alarm_nominal"),
@@ -268,8 +275,10 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     ]
     lines = [
         f"{meta['draws']} draws, `--random-seed {meta['random_seed']}`: {meta['nominal']} "
-        f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material with "
-        f"excited MVs, {meta.get('localisable', 0)} of these localisable; distribution:",
+        f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material "
+        f"(LOAD step test cost up more than {100 * DEGRADATION_THRESHOLD:g}%), "
+        f"{meta.get('localisable', 0)} of these localisable (lambda >= {LOCALISABLE:g}); "
+        "rates with 95% Clopper-Pearson intervals (%); distribution:",
         "",
         DISTRIBUTION,
         "",
@@ -277,10 +286,20 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         "|---|" + "---|" * len(dets),
     ]
     for label, key in rows:
-        lines.append(f"| {label} | " + " | ".join(_rate(*summary[d][key]) for d in dets) + " |")
+        lines.append(f"| {label} | " + " | ".join(rate_text(*summary[d][key]) for d in dets) + " |")
     med = [summary[d]["detection_s_median"] for d in dets]
     lines.append("| detection time (median) | " + " | ".join(
         f"{m:.3f} s" if m is not None else "-" for m in med) + " |")  # fmt: skip
+    lines += ["", "Exact on material draws by the smallest oracle lambda of the truth, beside",
+              "the oracle's own expected rate (mean of the product of Phi(sqrt(lambda) - 3.29)):",
+              "", f"| lambda | draws | oracle | {' | '.join(dets)} |",
+              "|---|---|---|" + "---|" * len(dets)]  # fmt: skip
+    for n, row in enumerate(summary[dets[0]]["by_lambda"] if dets else ()):
+        power = row["oracle_power"]
+        lines.append(f"| {row['bin']} | {row['draws']} | "
+                     + (f"{100 * power:.1f}%" if power is not None else "-") + " | "
+                     + " | ".join(rate_text(summary[d]["by_lambda"][n]["exact"], row["draws"])
+                                  for d in dets) + " |")  # fmt: skip
     lines += ["", "Per element: recall (flagged where mismatched), false positives (FP: flagged"]
     lines += ["where not):", ""]
     lines += [f"| element | {' | '.join(dets)} |", "|---|" + "---|" * len(dets)]
@@ -295,7 +314,7 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         misses = summary[d]["misses"]
         if misses:
             avoidable = sum(min(m["localisable"].values()) >= LOCALISABLE for m in misses)
-            lines += ["", f"`{d}` misses on material, excited draws ({len(misses)}, "
+            lines += ["", f"`{d}` misses on material draws ({len(misses)}, "
                       f"{avoidable} of them localisable): "
                       + "; ".join(f"{MISS_CAUSES[k]} {n}"
                                   for k, n in summary[d]["miss_causes"].items() if n)]  # fmt: skip
@@ -367,7 +386,7 @@ def run_random(
         "random_seed": seed,
         "nominal": sum(r.nominal for r in records),
         "mismatch": sum(not r.nominal for r in records),
-        "target": sum(r.material_and_excited for r in records),
+        "target": sum(r.material_draw for r in records),
         "localisable": sum(r.localisable_target for r in records),
         "workers": workers,
         "wall_s": time.perf_counter() - t0,

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DISTRIBUTION", "draw_scenario", "scenario_toml"]
+__all__ = ["DISTRIBUTION", "draw_scenario", "mismatch_kinds", "scenario_toml"]
 
 CVS = ("PSE", "LOAD", "SLEV")
 NOISE = {"PSE": 0.0005, "LOAD": 0.0005, "SLEV": 0.05}  # the bundled scenarios' noise
@@ -41,6 +41,11 @@ DISTRIBUTION = f"""\
   (from U(0, 3) h, +-{", ".join(f"{k} {a:g}-{b:g}/h" for k, (a, b) in RAMP.items())})
   or a random walk ({", ".join(f"{k} {a:g}-{b:g}/sqrt(h)" for k, (a, b) in WALK.items())}),
   or the sum of two of them."""
+
+
+def mismatch_kinds(element: str) -> tuple[str, ...]:
+    """The parameter kinds a mismatch of ``element`` is drawn from (the scenario keys)."""
+    return ("gain", "time_constant", "delay") + (("pole",) if element[1] == "1" else ())
 
 
 def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -74,8 +79,7 @@ def draw_scenario(rng: np.random.Generator, index: int) -> dict[str, Any]:
         mismatches = []
         for element in rng.choice(ELEMENT_NAMES, size=count, replace=False):
             name = str(element)
-            options = ["gain", "time_constant", "delay"] + (["pole"] if name[1] == "1" else [])
-            kind = str(rng.choice(options))
+            kind = str(rng.choice(list(mismatch_kinds(name))))
             entry: dict[str, Any] = {"element": name}
             if kind == "delay":
                 th = model[name].th
