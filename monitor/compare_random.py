@@ -8,7 +8,7 @@ every detector sees the same window and result. Draws run in a process pool over
 the machine's cores, BLAS capped to one thread per worker.
 
 Truth per draw, from nothing of the detectors: the mismatched elements; whether each
-is material, by its effect on the controller in the closed-loop LOAD step test
+is material, by its effect on the controller in closed-loop set-point step tests
 (:mod:`sim.closed_loop_truth`); and whether the window could localise it, by the
 oracle's lambda (:mod:`monitor.localisability`). Rates with confidence intervals and
 the lambda bins are :mod:`monitor.random_scoring`'s.
@@ -276,7 +276,7 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines = [
         f"{meta['draws']} draws, `--random-seed {meta['random_seed']}`: {meta['nominal']} "
         f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material "
-        f"(LOAD step test cost up more than {100 * DEGRADATION_THRESHOLD:g}%), "
+        f"(a set-point step test's cost up more than {100 * DEGRADATION_THRESHOLD:g}%), "
         f"{meta.get('localisable', 0)} of these localisable (lambda >= {LOCALISABLE:g}); "
         "rates with 95% Clopper-Pearson intervals (%); distribution:",
         "",
