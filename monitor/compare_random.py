@@ -159,7 +159,7 @@ MISS_CAUSES = {
     "bound": "the window could not show a material error",
     "other": "another reason (see the verdicts)",
 }
-"""Why a material, excited draw was missed, in the order they are checked."""
+"""Why a material draw was missed, in the order they are checked."""
 UNSEEN = ("a material error could not be seen", "a material gain error would", "bound ")
 """How the built-in detectors' reasons begin when the window could not show the error."""
 

@@ -2,8 +2,10 @@
 
 The seed is printed (``MPM_TEST_SEED=<seed> pytest ...`` reproduces a failure). Twelve
 draws over two worker processes: every draw is a valid scenario file that reruns with
-``mpm study`` to the same verdicts; the rates are consistent with the records; the
-default detector names a wrong element in at most one draw and beats the baseline.
+``mpm study`` to the same verdicts; the rates are consistent with the records and
+their confidence intervals hold them; the default detector's miss and alarm counts
+stay within what its development rates exceed with probability below 1e-3, and it is
+ahead of the baseline.
 """
 
 from __future__ import annotations
@@ -23,7 +25,16 @@ from sim.scenario import load_scenario
 from tests.run_seeds import run_seed
 
 DRAWS = 12
-WRONG_ELEMENT_RATE = 12 / 1000  # sensitivity before its step rival, five 200-draw seeds
+FALSE_FAILURE = 1e-3
+DEV_RATES = {  # sensitivity's miss (1 - exact) and alarm rates, development seed 2026
+    # one-sided 95% upper bounds of the counts (misses 0/25 and 0/23, wrong element
+    # 1/200, false alarm 1/63), so a false failure stays under 1e-3 wherever the true
+    # rate is under them
+    "exact_material": 0.113,
+    "exact_localisable": 0.122,
+    "wrong_element": 0.0235,
+    "false_alarm_nominal": 0.0731,
+}
 DETECTORS = ("sensitivity", "partial_correlation", "cross_correlation")
 
 
@@ -61,12 +72,18 @@ def test_rates_agree_with_the_records(benchmark) -> None:
         s = summary[d]
         assert s["exact_all"] == [sum(r.exact(d) for r in records), DRAWS]
         assert s["false_alarm_nominal"][1] == meta["nominal"]
-        assert s["exact_material_excited"][1] == meta["target"]
+        assert s["exact_material"][1] == meta["target"] >= s["exact_material_excited"][1]
         assert s["exact_localisable"][1] == meta["localisable"] <= meta["target"]
-        assert s["exact_localisable"][0] <= s["exact_material_excited"][0]
+        assert s["exact_localisable"][0] <= s["exact_material"][0]
+        bins = s["by_lambda"]
+        assert sum(b["draws"] for b in bins) == meta["target"]
+        assert sum(b["exact"] for b in bins) == s["exact_material"][0]
+        for key, (lo, hi) in s["ci"].items():
+            k, n = s[key]
+            assert lo <= k / max(n, 1) <= hi, key
         tp, pos = s["recall"]
         assert pos == sum(len(r.truth) for r in records) and 0 <= tp <= pos
-        assert len(s["misses"]) == meta["target"] - s["exact_material_excited"][0]
+        assert len(s["misses"]) == meta["target"] - s["exact_material"][0]
         assert sum(s["miss_causes"].values()) == len(s["misses"])
         for m in s["misses"]:
             extra = set(m["flagged"]) - set(m["truth"])
@@ -83,28 +100,40 @@ def test_rates_agree_with_the_records(benchmark) -> None:
     assert str(meta["random_seed"]) in text
 
 
-def test_the_default_detector_is_trustworthy_and_ahead_of_the_baseline(benchmark) -> None:
+def limit_and_power(n: int, p0: float) -> tuple[int, float]:
+    """The largest count a rate ``p0`` exceeds with probability below 1e-3 in ``n`` draws
+    (the false-failure bound), and the probability a doubled rate exceeds it."""
+    limit = int(binom.isf(FALSE_FAILURE, n, p0))
+    assert binom.sf(limit, n, p0) < FALSE_FAILURE
+    return limit, float(binom.sf(limit, n, min(2 * p0, 1.0)))
+
+
+@pytest.mark.parametrize("key", sorted(DEV_RATES))
+def test_the_default_detector_holds_its_development_rates(benchmark, key: str) -> None:
+    """Each miss or alarm count of ``sensitivity`` within what its development rate
+    exceeds with probability below 1e-3. Twelve draws hold a doubling with the power
+    printed (low for the rare events); ``.ci/check-benchmark`` holds the material miss
+    rate to a doubling with power >= 0.9 on 200 draws."""
+    _, summary, _ = benchmark
+    k, n = summary["sensitivity"][key]
+    count = n - k if key.startswith("exact") else k
+    limit, power = limit_and_power(n, DEV_RATES[key])
+    print(f"{key}: {count}/{n}, limit {limit}, power against a doubling {power:.2f}")
+    assert count <= limit, (key, count, n, limit)
+
+
+def test_the_default_detector_is_ahead_of_the_baseline(benchmark) -> None:
     records, summary, _ = benchmark
     sens, base = summary["sensitivity"], summary["cross_correlation"]
-    # Five 200-draw seeds named a wrong element in 3 of 1000 draws, 12 before the step
-    # rival. A per-run seed makes the count binomial: allow what the older rate exceeds
-    # with probability below 1e-3 (2 of 12), so CI does not flake while a return to a
-    # few percent fails often and a rise to a third of the draws nearly always.
-    limit = int(binom.ppf(1 - 1e-3, DRAWS, WRONG_ELEMENT_RATE))
-    assert sens["wrong_element"][0] <= limit, sens
     # Recall, paired per mismatched element: only the baseline's finds against only
-    # sensitivity's, by a sign test at 1e-3 (a plain "recall at least the baseline's"
-    # failed on MPM_TEST_SEED=462890799: 3 against 4 of 11; the baseline flagged two
-    # SLEV-row g31 and a g21 that sensitivity did not).
+    # sensitivity's, by a one-sided sign test at 1e-3.
     hits = [(e in r.flagged["sensitivity"], e in r.flagged["cross_correlation"])
             for r in records for e in r.truth]  # fmt: skip
     only_base = sum(b and not a for a, b in hits)
     only_sens = sum(a and not b for a, b in hits)
-    assert binom.sf(only_base - 1, only_base + only_sens, 0.5) >= 1e-3, hits
-    # Ahead on the draws a detector should get right. Not on all draws: there the
-    # baseline's exact count is its quiet nominal draws, and one nominal false alarm
-    # of sensitivity's (bounded above) outweighed its lead on a 12-draw sample.
-    assert sens["exact_material_excited"][0] >= base["exact_material_excited"][0]
+    assert binom.sf(only_base - 1, only_base + only_sens, 0.5) >= FALSE_FAILURE, hits
+    # Exact on the material draws: the baseline finds none at its development rate.
+    assert sens["exact_material"][0] >= base["exact_material"][0]
 
 
 def test_the_command_takes_random_options(tmp_path: Path) -> None:
