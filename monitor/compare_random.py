@@ -30,7 +30,7 @@ import numpy as np
 
 from monitor.localisability import LOCALISABLE, localisability, oracle_power, true_changes
 from monitor.random_draws import DISTRIBUTION, draw_scenario, scenario_toml
-from monitor.random_scoring import by_lambda, clopper_pearson, rate_text
+from monitor.random_scoring import by_lambda, intervals, rate_text
 from sim.closed_loop_truth import DEGRADATION_THRESHOLD, degradation, is_material
 
 __all__ = ["RandomRecord", "run_random", "summarise", "to_markdown"]
@@ -247,12 +247,8 @@ def summarise(records: Sequence[RandomRecord], detectors: Sequence[str]) -> dict
             "miss_causes": causes,
             "by_lambda": by_lambda(records, d),
         }
-        out[d]["ci"] = {k: list(clopper_pearson(*v)) for k, v in out[d].items() if _is_count(v)}
+        out[d]["ci"] = intervals(out[d])
     return out
-
-
-def _is_count(value: Any) -> bool:
-    return isinstance(value, list) and len(value) == 2 and all(isinstance(x, int) for x in value)
 
 
 def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
@@ -276,7 +272,8 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines = [
         f"{meta['draws']} draws, `--random-seed {meta['random_seed']}`: {meta['nominal']} "
         f"nominal, {meta['mismatch']} with a mismatch, {meta['target']} of them material "
-        f"(a set-point step test's cost up more than {100 * DEGRADATION_THRESHOLD:g}%), "
+        f"(a closed-loop set-point step test's cost up more than "
+        f"{100 * DEGRADATION_THRESHOLD:g}%), "
         f"{meta.get('localisable', 0)} of these localisable (lambda >= {LOCALISABLE:g}); "
         "rates with 95% Clopper-Pearson intervals (%); distribution:",
         "",
@@ -290,16 +287,8 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     med = [summary[d]["detection_s_median"] for d in dets]
     lines.append("| detection time (median) | " + " | ".join(
         f"{m:.3f} s" if m is not None else "-" for m in med) + " |")  # fmt: skip
-    lines += ["", "Exact on material draws by the smallest oracle lambda of the truth, beside",
-              "the oracle's own expected rate (mean of the product of Phi(sqrt(lambda) - 3.29)):",
-              "", f"| lambda | draws | oracle | {' | '.join(dets)} |",
-              "|---|---|---|" + "---|" * len(dets)]  # fmt: skip
-    for n, row in enumerate(summary[dets[0]]["by_lambda"] if dets else ()):
-        power = row["oracle_power"]
-        lines.append(f"| {row['bin']} | {row['draws']} | "
-                     + (f"{100 * power:.1f}%" if power is not None else "-") + " | "
-                     + " | ".join(rate_text(summary[d]["by_lambda"][n]["exact"], row["draws"])
-                                  for d in dets) + " |")  # fmt: skip
+    if meta.get("plant") != "circuit":  # the oracle is the linear plant's
+        lines += _lambda_table(summary, dets)
     lines += ["", "Per element: recall (flagged where mismatched), false positives (FP: flagged"]
     lines += ["where not):", ""]
     lines += [f"| element | {' | '.join(dets)} |", "|---|" + "---|" * len(dets)]
@@ -332,6 +321,21 @@ def to_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
             if len(misses) > 20:
                 lines.append(f"- ... and {len(misses) - 20} more (`--json`)")
     return "\n".join(lines)
+
+
+def _lambda_table(summary: dict[str, Any], dets: Sequence[str]) -> list[str]:
+    """Exact on material draws by lambda bin, beside the oracle's own expected rate."""
+    lines = ["", "Exact on material draws by the smallest oracle lambda of the truth, beside",
+             "the oracle's own expected rate (mean of the product of Phi(sqrt(lambda) - 3.29)):",
+             "", f"| lambda | draws | oracle | {' | '.join(dets)} |",
+             "|---|---|---|" + "---|" * len(dets)]  # fmt: skip
+    for n, row in enumerate(summary[dets[0]]["by_lambda"] if dets else ()):
+        power = row["oracle_power"]
+        lines.append(f"| {row['bin']} | {row['draws']} | "
+                     + (f"{100 * power:.1f}%" if power is not None else "-") + " | "
+                     + " | ".join(rate_text(summary[d]["by_lambda"][n]["exact"], row["draws"])
+                                  for d in dets) + " |")  # fmt: skip
+    return lines
 
 
 def run_random(

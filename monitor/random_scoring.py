@@ -17,7 +17,15 @@ from typing import Any
 
 from scipy.stats import binomtest
 
-__all__ = ["LAMBDA_BINS", "MUST_SHOW", "by_lambda", "check", "clopper_pearson", "rate_text"]
+__all__ = [
+    "LAMBDA_BINS",
+    "MUST_SHOW",
+    "by_lambda",
+    "check",
+    "clopper_pearson",
+    "intervals",
+    "rate_text",
+]
 
 LAMBDA_BINS = ((0.0, 1.0), (1.0, 10.0), (10.0, 25.0), (25.0, 100.0), (100.0, math.inf))
 """Bins of the draw's smallest lambda: [lo, hi)."""
@@ -37,6 +45,15 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
         return 0.0, 1.0
     ci = binomtest(k, n).proportion_ci(level, method="exact")
     return float(ci.low), float(ci.high)
+
+
+def intervals(figures: dict[str, Any]) -> dict[str, list[float]]:
+    """The interval of every ``[count, draws]`` pair among ``figures``, by key."""
+    return {
+        k: list(clopper_pearson(*v))
+        for k, v in figures.items()
+        if isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) for x in v)
+    }
 
 
 def rate_text(k: int, n: int) -> str:
