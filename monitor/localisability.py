@@ -94,6 +94,8 @@ def _whiten(covariance: FloatArray | float, *blocks: FloatArray) -> list[FloatAr
 
 def _residual_power(c: FloatArray, cols: FloatArray) -> float:
     """``|c - P c|^2`` with ``P`` the projection onto ``cols``' span (rank-safe)."""
+    norms = np.linalg.norm(cols, axis=0)
+    cols = cols[:, norms > 0] / norms[norms > 0]  # the span does not depend on the scales
     if cols.shape[1] == 0:
         return float(c @ c)
     u, s, _ = np.linalg.svd(cols, full_matrices=False)
