@@ -21,6 +21,20 @@ from monitor.threads import limit_threads
 from sim.scenario import load_scenario
 from tests.run_seeds import SESSION_SEED
 
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# A process given no endpoint joins the machine's local bus (monitor/wire/local_bus.py):
+# each test worker gets a bus of its own, so test runs never meet each other or a
+# user's live service on the machine.
+os.environ["MPM_ZENOH_LOCAL_PORT"] = str(_free_port())
+
 # Like the CLI: one BLAS/OpenMP thread unless MPM_BLAS_THREADS says otherwise (the
 # suite is small dense problems; see monitor/threads.py).
 limit_threads()

@@ -2,21 +2,24 @@
 
 The ``[zenoh]`` table of ``mpm.toml`` becomes a :class:`ZenohSettings`; every command
 that talks Zenoh accepts ``--connect`` / ``--listen`` (:func:`add_zenoh_arguments`).
-The default is loopback only: peer mode, no multicast scouting, no credentials. TLS
-and user/password fields are passed through to Zenoh when set.
+The default is loopback only: peer mode, no multicast scouting, no credentials, and
+with no endpoint given the machine's local bus (:mod:`monitor.wire.local_bus`), so
+processes on one machine find each other with no flag. TLS and user/password fields
+are passed through to Zenoh when set.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import zenoh
 
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader
+from monitor.wire.local_bus import default_local_port, local_bus_sections
 
 __all__ = [
     "DEFAULT_PLANT",
@@ -50,6 +53,7 @@ class ZenohSettings:
     prefix : first chunk of every key (``mpm``).
     root_ca, cert, key, mtls : TLS files (PEM) and mutual TLS; passed to Zenoh when set.
     user, password, credentials_file : Zenoh user/password authentication.
+    local_port : the machine's local bus port (0: none), used when no endpoint is given.
     """
 
     mode: str = "peer"
@@ -64,6 +68,18 @@ class ZenohSettings:
     user: str | None = None
     password: str | None = None
     credentials_file: str | None = None
+    local_port: int = field(default_factory=default_local_port)
+
+    @property
+    def on_local_bus(self) -> bool:
+        """A peer given no endpoint and no scouting joins the machine's local bus."""
+        return (
+            self.mode == "peer"
+            and not self.connect
+            and not self.listen
+            and not self.multicast_scouting
+            and self.local_port != 0
+        )
 
 
 def _endpoints(tab: TableReader, name: str) -> tuple[str, ...]:
@@ -101,6 +117,13 @@ def parse_zenoh_table(tab: TableReader) -> ZenohSettings:
     mtls = tab.raw("mtls", False)
     if not isinstance(mtls, bool):
         raise tab.error("mtls", f"expected true or false, got {mtls!r}")
+    local_port = tab.raw("local_port")
+    if local_port is None:
+        local_port = default_local_port()
+    elif not isinstance(local_port, int) or isinstance(local_port, bool):
+        raise tab.error("local_port", f"expected a port 1-65535 or 0, got {local_port!r}")
+    elif not 0 <= local_port <= 65535:
+        raise tab.error("local_port", f"expected a port 1-65535 or 0, got {local_port}")
     prefix = tab.string("prefix")
     if not prefix or any(c in prefix for c in "*?#$ ") or prefix.startswith("/"):
         raise tab.error("prefix", f"{prefix!r} is not a plain key chunk (no wildcards)")
@@ -117,6 +140,7 @@ def parse_zenoh_table(tab: TableReader) -> ZenohSettings:
         user=_optional_string(tab, "user"),
         password=_optional_string(tab, "password"),
         credentials_file=_optional_string(tab, "credentials_file"),
+        local_port=local_port,
     )
     if (settings.cert is None) != (settings.key is None):
         raise tab.error("cert" if settings.cert is None else "key", "cert and key go together")
@@ -168,6 +192,8 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "listen": {"endpoints": list(settings.listen)},
         "scouting": {"multicast": {"enabled": settings.multicast_scouting}},
     }
+    if settings.on_local_bus:
+        doc.update(local_bus_sections(settings.local_port))
     transport: dict[str, Any] = {}
     tls: dict[str, Any] = {}
     if settings.root_ca:
