@@ -124,7 +124,7 @@ def test_demo_stops_its_children_when_interrupted(tmp_path: Path, signum: int) -
         children = _children_of(proc.pid)
         assert len(children) == 2
         proc.send_signal(signum)
-        assert proc.wait(15) != 0
+        assert proc.wait(15) == 128 + signum  # 130 for Ctrl-C, 143 for SIGTERM
         assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
     finally:
         if proc.poll() is None:

@@ -16,8 +16,16 @@ from monitor.demo.run import DemoOptions, run_demo, settling_text
 __all__ = ["add_demo_command"]
 
 
+class Interrupted(KeyboardInterrupt):
+    """A stop by signal; ``mpm`` exits with ``exit_code`` (128 + the signal: 130, 143)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.exit_code = 128 + signum
+
+
 def _interruptible(func: Any, *args: Any) -> Any:
-    """``func(*args)`` with SIGINT and SIGTERM turned into KeyboardInterrupt, so the
+    """``func(*args)`` with SIGINT and SIGTERM turned into :class:`Interrupted`, so the
     ``finally`` that stops the children runs either way.
 
     SIGINT gets an explicit handler too: a process started with SIGINT ignored (as a
@@ -26,7 +34,7 @@ def _interruptible(func: Any, *args: Any) -> Any:
     import signal
 
     def _interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+        raise Interrupted(signum)
 
     stops = (signal.SIGINT, signal.SIGTERM)
     previous = {s: signal.signal(s, _interrupt) for s in stops}
@@ -46,9 +54,23 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         rrd=Path(args.rrd) if args.rrd else None,
         config=args.config,
     )
-    report = _interruptible(run_demo, opts)
+    from monitor.demo.children import ChildError
+
+    try:
+        report = _interruptible(run_demo, opts)
+    except ChildError as err:  # the story did not finish: a failure to report, exit 1
+        print(f"mpm demo: {err}", file=sys.stderr)
+        if args.json:
+            failed = {"schema": 1, "scenario": args.scenario, "outcome": "failed"}
+            sys.stdout.write(json.dumps({**failed, "error": str(err)}, indent=2) + "\n")
+        return 1
     if args.json:
         sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    elif report["outcome"] != "detected":
+        sys.stdout.write(
+            f"{report['plant']}: {report['outcome'].replace('-', ' ')}: {report['reason']}; "
+            f"{report['analyses']} analyses, nothing approved\n"
+        )
     else:
         s = report["load_settling_h"]
         sys.stdout.write(
@@ -73,8 +95,11 @@ def add_demo_command(subparsers: Any) -> None:
         description=(
             "Start mpm sim SCENARIO (--speed max) and mpm monitor --auto-approve as separate "
             "processes over Zenoh on loopback, show the excitation, detection, proposal, "
-            "approval and redesign on stderr, and the LOAD settling before and after. Exit 1 "
-            "if nothing was approved or the analysis after the redesign flags something."
+            "approval and redesign on stderr, and the LOAD settling before and after. A "
+            "scenario with nothing to detect, or not excited, ends as soon as the monitor has "
+            "analysed what the simulator holds, saying which. Exit 1 if nothing was approved "
+            "(also then, and when a child fails: with --json still one object), or the "
+            "analysis after the redesign flags something."
         ),
     )
     p.add_argument("scenario", nargs="?", default="gain-g21", help="scenario (gain-g21)")

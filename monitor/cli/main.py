@@ -74,9 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MpmError as err:
         print(f"mpm: error: {_one_line(str(err))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:  # Ctrl-C (130), or SIGTERM where a command maps it (143)
         print("mpm: interrupted", file=sys.stderr)
-        return 130
+        code = getattr(stop, "exit_code", 130)
+        return code if isinstance(code, int) else 130
     except BrokenPipeError:
         return 1
     except Exception as err:  # a bug: say so in one line; the traceback on request

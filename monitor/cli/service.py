@@ -47,6 +47,13 @@ def zenoh_config(args: argparse.Namespace) -> Any:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    from monitor.store.lock import StateDirLock
+
+    # First, before the heavy imports: a second monitor on a held directory is told at once.
+    lock = StateDirLock(
+        state_dir(args), group=args.group if args.member else None, member=args.member
+    )
+    lock.acquire()
     from dataclasses import replace
 
     from monitor.review.options import review_sink
@@ -95,6 +102,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                 review.attach(daemon)
             daemon.start()
             monitor_id = daemon.id
+            lock.name_monitor(daemon.id)
             sink.write(
                 {
                     "event": "ready",
@@ -137,6 +145,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
     _config, settings = zenoh_config(args)
     found: list[dict[str, Any]] = []
+    monitors: list[str] = []
     with open_session(settings) as session:
         deadline = time.monotonic() + args.timeout
         while True:
@@ -149,23 +158,55 @@ def _cmd_status(args: argparse.Namespace) -> int:
             if found or time.monotonic() > deadline:
                 break
             time.sleep(0.1)
-    found.sort(key=lambda h: h["plant"])
+        if not found:  # is any monitor there at all (one serving no plant yet)?
+            tokens = session.liveliness().get(f"{settings.prefix}/@monitors/*", timeout=1.0)
+            monitors = sorted(
+                str(r.ok.key_expr).rsplit("/", 1)[-1] for r in tokens if r.ok is not None
+            )
+    # One line per plant and monitor (a reply that reached the asker twice counts once).
+    by_monitor = {(h["plant"], (h.get("monitor") or {}).get("id", "")): h for h in found}
+    found = [by_monitor[k] for k in sorted(by_monitor)]
     if args.json:
         print(json.dumps(found, indent=2))
         return 0 if found else 1
     if not found:
-        print("no monitor answered", file=sys.stderr)
+        print(_nobody_serves(monitors, args.plants), file=sys.stderr)
         return 1
     for h in found:
-        v = h.get("last_verdict") or {}
-        drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
-        print(
-            f"{h['plant']}: model v{h['model_version']}, samples {h['samples_in']}, "
-            f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
-            f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
-            f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {h['lag_s']} s"
-        )
+        print(status_line(h))
     return 0
+
+
+def _nobody_serves(monitors: list[str], plants: str) -> str:
+    if not monitors:
+        return "no monitor answered (none is running on this bus)"
+    which = "plant" if plants == "*" else f"plant matching {plants!r}"
+    return (
+        f"{len(monitors)} monitor{'s' if len(monitors) > 1 else ''} running "
+        f"({', '.join(monitors)}) but serving no {which} yet: is a simulator or "
+        "controller publishing?"
+    )
+
+
+def status_line(h: dict[str, Any]) -> str:
+    """One plant's health in one line, naming the monitor that serves it."""
+    v = h.get("last_verdict") or {}
+    drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
+    m = h.get("monitor") or {}
+    who = (
+        f" [monitor {m.get('id')}, pid {m.get('pid')} on {m.get('host')}, "
+        f"state dir {m.get('state_dir')}]"
+        if m
+        else ""
+    )
+    lag = "-" if h.get("lag_s") is None else f"{h['lag_s']:.2f}"
+    values = f" ({h['values_in']} values)" if "values_in" in h else ""
+    return (
+        f"{h['plant']}{who}: model v{h['model_version']}, samples {h['samples_in']}{values}, "
+        f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
+        f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
+        f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {lag} s"
+    )
 
 
 def add_monitor_command(subparsers: Any) -> None:

@@ -24,6 +24,7 @@ second move is reported next to them.
 from __future__ import annotations
 
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from monitor.demo.children import Child, ChildError, free_endpoint, stop_all
+from monitor.demo.outcome import DETECTED, Outcome, wait_for_outcome
 from monitor.demo.progress import Progress, say
 from sim.model_messages import message_matrix
 
@@ -45,7 +47,7 @@ SECOND_MOVE_AFTER_H = 0.5
 """The second LOAD move comes this long after the redesign (h)."""
 TAIL_H = 1.5
 """Plant time run after the second move (h)."""
-READY_S, STORY_S, END_S = 30.0, 90.0, 60.0
+READY_S, STORY_S, END_S = 20.0, 40.0, 30.0
 """Bounds of the waits: a child's readiness line, detection to redesign, the end (s)."""
 STOP_S = 30.0
 """How long a child may take to exit after SIGTERM (s). The monitor first finishes the
@@ -156,12 +158,11 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     second_value = 0.45 if load_then not in (None, 0.45) else 0.50
     state = Path(opts.state_dir) if opts.state_dir else default_state_dir() / "demo"
     state.mkdir(parents=True, exist_ok=True)
-    run_dir = state / time.strftime("run-%Y%m%dT%H%M%S")
-    run_dir.mkdir()
+    # Named to the second for people, made unique for two demos started in one second.
+    run_dir = Path(tempfile.mkdtemp(prefix=time.strftime("run-%Y%m%dT%H%M%S-"), dir=state))
     rrd = Path(opts.rrd) if opts.rrd else run_dir / "demo.rrd"
     progress = Progress(T)
     figures = ThreadPoolExecutor(1, thread_name_prefix="mpm-demo-figures")
-    study_fut = figures.submit(study_settling, scenario, config)
 
     children: list[Child | None] = []
     seen = _Seen()
@@ -224,11 +225,14 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
             mon = Child("monitor", mon_args, progress.monitor)
             children.append(mon)
             mon.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
-            detected = mon.wait(
-                lambda i: i.get("event") == "verdict" and bool(i["flagged"]),
-                STORY_S,
-                "a verdict that flags an element",
-            )
+            outcome = wait_for_outcome(sim, mon, session, k.health, STORY_S)
+            if outcome.kind != DETECTED:
+                for sub in subs:
+                    sub.undeclare()
+                return _undetected_report(opts, scenario.name, outcome, run_dir, rrd, t0)
+            detected = outcome.verdict
+            assert detected is not None
+            study_fut = figures.submit(study_settling, scenario, config)
             detect_wall = time.monotonic()
             proposal = mon.wait(
                 lambda i: i.get("event") == "proposal" and i.get("created") is True,
@@ -272,6 +276,8 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         after_fut = figures.submit(settling_under, scenario, message_matrix(model), config)
         verdicts = mon.matching(lambda i: i.get("event") == "verdict")
         models = mon.matching(lambda i: i.get("event") == "model")
+    except ChildError as err:
+        raise ChildError(_with_tails(str(err), children)) from None
     finally:
         stop_all(children, timeout=STOP_S)
         figures.shutdown(wait=False, cancel_futures=True)
@@ -295,6 +301,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "scenario": scenario.name,
         "plant": opts.plant,
         "transport": "secure-router" if opts.secure else "router" if opts.router else "peer",
+        "outcome": DETECTED,
         "detected": detected["flagged"],
         "detected_at_h": detected["t_h"],
         "proposal": {
@@ -347,6 +354,46 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     )
     say(f"recording: {', '.join(files) or 'none'}; done in {report['wall_s']:.1f} s")
     return report
+
+
+def _with_tails(message: str, children: list[Child | None]) -> str:
+    """``message`` with the last stderr lines of every child it does not show yet."""
+    for child in children:
+        if child is not None and f"--- mpm {child.name} stderr" not in message:
+            tail = child.stderr_tail(8)
+            if tail:
+                message += f"\n--- mpm {child.name} stderr ---\n{tail}"
+    return message
+
+
+def _undetected_report(
+    opts: DemoOptions, scenario: str, outcome: Outcome, run_dir: Path, rrd: Path, t0: float
+) -> dict[str, Any]:
+    """The summary when no element was flagged: nothing to detect, or not excited."""
+    say(f"{outcome.kind}: {outcome.reason}")
+    return {
+        "schema": 1,
+        "scenario": scenario,
+        "plant": opts.plant,
+        "transport": "secure-router" if opts.secure else "router" if opts.router else "peer",
+        "outcome": outcome.kind,
+        "reason": outcome.reason,
+        "detected": [],
+        "approved": False,
+        "analyses": len(outcome.verdicts),
+        "verdicts": [
+            {
+                "window_h": [v["window"]["from_t_h"], v["window"]["to_t_h"]],
+                "model_version": v["model_version"],
+                "excitation_ok": v.get("excitation_ok"),
+                "flagged": v["flagged"],
+            }
+            for v in outcome.verdicts
+        ],
+        "state_dir": str(run_dir),
+        "rrd": sorted(str(p) for p in rrd.parent.glob(f"{rrd.stem}.*.rrd")),
+        "wall_s": time.monotonic() - t0,
+    }
 
 
 def settling_text(value: float | None) -> str:

@@ -31,7 +31,9 @@ The main loop runs every part's main-loop work; the CLI's signal handlers only s
 from __future__ import annotations
 
 import contextlib
+import os
 import queue
+import socket
 import threading
 import time
 import uuid
@@ -114,7 +116,19 @@ class Daemon:
             approver=gate.approver_identity(config.monitor.approver),
             auto_approve=auto_approve,
         )
-        self.health = Health(session, prefix, self.registry, self.faults)
+        self.health = Health(
+            session,
+            prefix,
+            self.registry,
+            self.faults,
+            monitor={
+                "id": self.id,
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "state_dir": str(store.dir.resolve()),
+            },
+            running=lambda plant_id: sum(t.plant == plant_id for t, _ in self.sealing.running),
+        )
         self._declared: list[Any] = []
 
     # -- start -------------------------------------------------------------------------

@@ -7,6 +7,7 @@ queryable on the same key (``mpm status``); both run on the main loop.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,12 +39,24 @@ class Health:
     prefix : first chunk of every key.
     registry : the served plants.
     faults : the daemon's fault counters, reported with every plant's health.
+    monitor : which monitor this is (id, host, pid, state dir), so ``mpm status`` can
+        tell apart several monitors serving plants of one name.
+    running : how many analyses of a plant are handed over and not finished yet (a
+        watcher knows the monitor has said all it will about the data it has).
     """
 
     def __init__(
-        self, session: zenoh.Session, prefix: str, registry: PlantRegistry, faults: Faults
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        registry: PlantRegistry,
+        faults: Faults,
+        monitor: dict[str, Any] | None = None,
+        running: Callable[[str], int] | None = None,
     ) -> None:
         self.session = session
+        self.monitor = dict(monitor or {})
+        self.running = running
         self.prefix = prefix
         self.registry = registry
         self.faults = faults
@@ -54,6 +67,8 @@ class Health:
         return {
             **plant.health(),
             "monitor_faults": {"loop": self.faults.loop, "ingest": self.faults.ingest},
+            "monitor": self.monitor,
+            "analyses_running": self.running(plant.id) if self.running else None,
         }
 
     def due(self, now: float) -> bool:

@@ -188,7 +188,9 @@ class LivePlant:
                 "schema": 1,
                 "plant": self.id,
                 "ready": s is not None,
-                "samples_in": s.accepted if s else 0,
+                # whole samples' worth of the values accepted (one value per signal)
+                "samples_in": s.accepted // len(s.signals) if s else 0,
+                "values_in": s.accepted if s else 0,
                 "dropped": drops,
                 "dropped_total": sum(drops.values()),
                 "pending": len(self.pending),
