@@ -15,6 +15,7 @@ is a probability strictly between 0 and 1.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -132,7 +133,9 @@ def read_options(
     for key, value in options.items():
         if key not in checks:
             known = ", ".join(sorted(checks)) or "none"
-            raise OptionError(plugin, key, f"unknown option (allowed: {known})")
+            close = difflib.get_close_matches(str(key), sorted(checks), n=1, cutoff=0.7)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise OptionError(plugin, key, f"unknown option (allowed: {known}){hint}")
         try:
             checked = checks[key][1](value)
             if key in STANDARD_BOUNDS:

@@ -90,6 +90,10 @@ def _history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
     return get("from_seq", 0), get("to_seq", 2**62)
 
 
+WAIT_NOTE_S = 10.0
+"""How often a sim held by ``--wait-for-subscribers`` says what it waits for (s)."""
+
+
 class SimPublisher:
     """The plant side of the live service: a :class:`~sim.live.LiveLoop` on the bus."""
 
@@ -211,7 +215,11 @@ class SimPublisher:
         try:
             if self.options.wait_for_subscribers:
                 signal_pubs = mv_pubs + cv_pubs + sp_pubs
+                noted = -math.inf
                 while self.stop_reason is None and not all(_matching(p) for p in signal_pubs):
+                    if time.monotonic() - noted >= WAIT_NOTE_S:  # say why nothing happens
+                        noted = time.monotonic()
+                        self._note_waiting([p for p in signal_pubs if not _matching(p)])
                     self._handle_inbox(session, model_pub, event_pub, timeout=0.01)
             self._run_samples(session, mv_pubs, cv_pubs, sp_pubs, model_pub, event_pub)
             if self.options.linger and self.stop_reason is None:
@@ -221,6 +229,17 @@ class SimPublisher:
         finally:
             token.undeclare()
             self._drain_queries()
+
+    def _note_waiting(self, missing: list[zenoh.Publisher]) -> None:
+        """The keys without a subscriber, as an event and a line on stderr."""
+        names = [str(p.key_expr) for p in missing]
+        self.emit("waiting_for_subscribers", missing=names)
+        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        sys.stderr.write(
+            f"mpm sim: --wait-for-subscribers: sample 0 held until every signal key has a "
+            f"subscriber; none yet on {shown} (is mpm monitor running on this bus?)\n"
+        )
+        sys.stderr.flush()
 
     def _run_samples(
         self,

@@ -184,6 +184,10 @@ def _cmd_reject(args: argparse.Namespace) -> int:
     who = gate.approver_identity(config.monitor.approver or config.zenoh.user or "")
     with Store(state_dir(args)) as store:
         p = gate.reject(store, args.id, who=who, note=args.note)
+        audit = store.decisions(p.id)
+    if args.json:
+        print(json.dumps({**p.as_dict(), "audit": audit}, indent=2))
+        return 0
     print(f"rejected {p.id} for {p.plant} by {who}")
     return 0
 
@@ -216,6 +220,8 @@ def add_gate_command(subparsers: Any) -> None:
         a.add_argument("--note", default="", help="why (kept in the audit trail)")
         a.add_argument("--config", help="mpm.toml overriding the bundled defaults")
         add_state_dir(a)
+        if name == "reject":
+            a.add_argument("--json", action="store_true", help="print the rejected proposal")
         if name == "approve":
             add_zenoh_arguments(a)
             a.add_argument(

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import sys
 import traceback
 from collections.abc import Sequence
-from typing import NoReturn, cast
+from typing import Any, NoReturn, cast
 
 from monitor import __version__
 from monitor.cli.bench import add_bench_command
@@ -26,10 +28,30 @@ __all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line (``mpm study: error: ...``), exit 2."""
+    """An argument parser whose errors are one line (``mpm study: error: ...``), exit 2,
+    with a suggestion for a misspelt choice and the help of the command concerned."""
 
     def error(self, message: str) -> NoReturn:
+        choice = re.match(r"argument \S+: invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if choice:
+            options = [c.strip(" '") for c in choice.group(2).split(",")]
+            message += _did_you_mean(choice.group(1), options)
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """As argparse, but an unknown flag is reported by the subcommand it was given to."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            sub = getattr(self, "commands", {}).get(getattr(parsed, "command", None), self)
+            flags = [o for a in sub._actions for o in a.option_strings]
+            hint = _did_you_mean(extras[0].split("=", 1)[0], flags) if extras[0][:1] == "-" else ""
+            sub.error(f"unrecognized arguments: {' '.join(extras)}{hint}")
+        return parsed
+
+
+def _did_you_mean(word: str, options: list[str]) -> str:
+    close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_command(sub)
     add_router_config_command(sub)
     add_certs_command(sub)
+    parser.commands = dict(sub.choices)  # type: ignore[attr-defined]
     return parser
 
 

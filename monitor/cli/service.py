@@ -112,6 +112,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                     "auto_approve": args.auto_approve,
                     "member": args.member,
                     "group": args.group if args.member else None,
+                    "rrd": (
+                        str(args.rrd.with_name(f"{args.rrd.stem}.PLANT.dayNNNN.rrd"))
+                        if args.rrd
+                        else None
+                    ),
                 }
             )
             try:
@@ -229,7 +234,7 @@ def add_monitor_command(subparsers: Any) -> None:
         help="share the plants with the other monitors of --group (this monitor's unique name)",
     )
     p.add_argument("--group", default="default", help="monitor group for --member (default)")
-    add_review_arguments(p)
+    add_review_arguments(p, per_plant=True)
     p.set_defaults(func=_cmd_monitor)
 
     s = subparsers.add_parser("status", help="health of every plant a monitor serves")

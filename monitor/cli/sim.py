@@ -134,6 +134,7 @@ def add_sim_command(
 
 def run_sim_command(args: argparse.Namespace) -> int:
     """Build the live loop from the scenario and configuration and publish until stopped."""
+    from monitor.analysis import build_analysis
     from monitor.config import load_config
     from monitor.wire.transport import keys, settings_from_args
     from sim.live import LiveLoop
@@ -151,6 +152,9 @@ def run_sim_command(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed: expected an integer >= 0, got {args.seed}")
     config = load_config(args.config)
+    # The file is shared with the monitor: its [analysis] is checked here too, so a
+    # misspelt detector is refused now rather than when a monitor first reads it.
+    build_analysis(config.analysis, source=config.source)
     settings = settings_from_args(config.zenoh, args)
     keys(settings.prefix, args.plant)  # refuses a plant id that is not one key chunk
     scenario = load_scenario(args.scenario)

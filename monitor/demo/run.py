@@ -138,6 +138,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     """Run the demo; the summary object ``--json`` prints."""
     import zenoh
 
+    from monitor.analysis import build_analysis
     from monitor.config import load_config
     from monitor.demo.figures import observed_settling_h, settling_under, study_settling
     from monitor.store.database import default_state_dir
@@ -148,6 +149,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
 
     t0 = time.monotonic()
     config = load_config(opts.config)
+    build_analysis(config.analysis, source=config.source)  # what the monitor will refuse
     scenario = load_scenario(opts.scenario)
     T = SAMPLE_TIME_H
     last_move = max((c.at_h for c in scenario.setpoints), default=0.0)

@@ -34,10 +34,17 @@ __all__ = [
 ]
 
 
-def add_review_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--rrd PATH``, ``--rerun serve|spawn``, ``--rerun-bind IP``, ``--rerun-port N``."""
+def add_review_arguments(parser: argparse.ArgumentParser, *, per_plant: bool = False) -> None:
+    """``--rrd PATH``, ``--rerun serve|spawn``, ``--rerun-bind IP``, ``--rerun-port N``;
+    ``per_plant``: the daemon's form, one file per plant and plant-day beside PATH."""
     group = parser.add_argument_group("review in Rerun")
-    group.add_argument("--rrd", type=Path, help="write a Rerun recording (.rrd) here")
+    where = (
+        "write Rerun recordings named after this path, one per plant and plant-day: "
+        "--rrd live.rrd writes live.PLANT.day0000.rrd, live.PLANT.day0001.rrd, ..."
+        if per_plant
+        else "write a Rerun recording (.rrd) here"
+    )
+    group.add_argument("--rrd", type=Path, help=where)
     group.add_argument(
         "--rerun",
         choices=RERUN_MODES,
