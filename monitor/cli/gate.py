@@ -25,6 +25,13 @@ def _cmd_proposals(args: argparse.Namespace) -> int:
 
     with Store(state_dir(args)) as store:
         rows = store.proposals(plant=args.plant, all_states=args.all)
+        deadline = time.monotonic() + (args.wait or 0.0)
+        while not rows and time.monotonic() < deadline:  # --wait: until one is filed
+            time.sleep(0.25)
+            rows = store.proposals(plant=args.plant, all_states=args.all)
+        if args.quiet:
+            print("\n".join(p.id for p in rows))
+            return 0 if rows else 1
         if args.json:
             print(json.dumps([p.as_dict() for p in rows], indent=2))
             return 0
@@ -192,6 +199,19 @@ def _cmd_reject(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seconds(text: str) -> float:
+    """A ``--wait`` value: seconds, finite and >= 0."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return value
+
+
 def add_gate_command(subparsers: Any) -> None:
     """``mpm proposals``, ``mpm show``, ``mpm approve``, ``mpm reject``."""
     from monitor.wire.transport import add_zenoh_arguments
@@ -200,6 +220,15 @@ def add_gate_command(subparsers: Any) -> None:
     p.add_argument("--plant", help="only this plant")
     p.add_argument("--all", action="store_true", help="every state, not only pending")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "-q", "--quiet", action="store_true", help="only the ids, one a line (exit 1 if none)"
+    )
+    p.add_argument(
+        "--wait",
+        type=_seconds,
+        metavar="S",
+        help="wait up to S seconds for a proposal to list (scripts, walk-throughs)",
+    )
     add_state_dir(p)
     p.set_defaults(func=_cmd_proposals)
 
