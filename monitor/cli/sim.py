@@ -138,7 +138,9 @@ def run_sim_command(args: argparse.Namespace) -> int:
     from monitor.analysis import build_analysis
     from monitor.cli.zenoh_options import settings_from_args
     from monitor.config import load_config
+    from monitor.operations.keys import signer_for, trust_for
     from monitor.wire.transport import keys
+    from sim.approval_gate import ControllerGate
     from sim.live import LiveLoop
     from sim.publisher import SimOptions, SimPublisher
     from sim.scenario import SetpointChange, load_scenario
@@ -174,4 +176,6 @@ def run_sim_command(args: argparse.Namespace) -> int:
         scenario_source=scenario.source,
         hold_at_h=args.hold_at_h,
     )
-    return SimPublisher(loop, options, settings).run()
+    gate = ControllerGate(trust_for(settings), max_change_factor=config.max_change_factor)
+    signer = signer_for(settings, "controller")
+    return SimPublisher(loop, options, settings, gate=gate, signer=signer).run()

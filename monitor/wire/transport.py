@@ -19,6 +19,7 @@ import zenoh
 from monitor.errors import ConfigError
 from monitor.tomlcheck import TableReader
 from monitor.wire.local_bus import default_local_port, local_bus_sections
+from monitor.wire.signing import TrustedKey, parse_trust_entries
 
 __all__ = [
     "DEFAULT_PLANT",
@@ -52,6 +53,8 @@ class ZenohSettings:
     root_ca, cert, key, mtls : TLS files (PEM) and mutual TLS; passed to Zenoh when set.
     user, password, credentials_file : Zenoh user/password authentication.
     local_port : the machine's local bus port (0: none), used when no endpoint is given.
+    key_dir : where this process's signing keys live (:mod:`monitor.operations.keys`).
+    trust : the public keys it trusts (``[[zenoh.trust]]``); empty: its key directory's.
     """
 
     mode: str = "peer"
@@ -78,6 +81,9 @@ class ZenohSettings:
             and not self.multicast_scouting
             and self.local_port != 0
         )
+
+    key_dir: str | None = None
+    trust: tuple[TrustedKey, ...] = ()
 
 
 def _endpoints(tab: TableReader, name: str) -> tuple[str, ...]:
@@ -140,6 +146,10 @@ def parse_zenoh_table(tab: TableReader) -> ZenohSettings:
         password=_optional_string(tab, "password"),
         credentials_file=_optional_string(tab, "credentials_file"),
         local_port=local_port,
+        key_dir=_optional_string(tab, "key_dir"),
+        trust=parse_trust_entries(
+            tab.raw("trust", []), lambda problem: tab.error("trust", problem)
+        ),
     )
     if (settings.cert is None) != (settings.key is None):
         raise tab.error("cert" if settings.cert is None else "key", "cert and key go together")
