@@ -13,6 +13,7 @@ controller's model at a sample boundary when an approved model passes
 from __future__ import annotations
 
 import math
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -155,6 +156,8 @@ class LiveLoop:
         self._r = np.empty((0, n_cv))
         self._r_first = 0
         self.n = 0
+        # This run's name on the bus (a resumed run takes its saved one, sim/resume.py).
+        self.run_id = uuid.uuid4().hex[:12]
 
     @property
     def model(self) -> ModelMatrix:
@@ -224,6 +227,7 @@ class LiveLoop:
             active_from_seq=v.active_from_seq,
             proposal_id=v.proposal_id,
             approver=v.approver,
+            run_id=self.run_id,
         )
 
     def history(self, from_seq: int, to_seq: int, max_samples: int) -> HistoryReply:

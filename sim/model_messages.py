@@ -85,6 +85,7 @@ def model_message_from_matrix(
     active_from_seq: int = 0,
     proposal_id: str | None = None,
     approver: str | None = None,
+    run_id: str = "",
 ) -> ModelMessage:
     """The message describing ``model`` (its ``version``) around ``operating_point``."""
     cvs, mvs = list(model.cv_names), list(model.mv_names)
@@ -115,6 +116,7 @@ def model_message_from_matrix(
         units={**dict(model.cv_units), **dict(model.mv_units)},
         proposal_id=proposal_id,
         approver=approver,
+        run_id=run_id,
     )
     check_model(msg)
     return msg

@@ -171,11 +171,13 @@ class SimPublisher:
         identity = run_identity(self.loop, self.options.scenario_source)
         saved = load_state(path, identity)
         if saved is not None:
+            if saved.run_id:  # the same run goes on under its name
+                self.loop.run_id = saved.run_id
             replay(self.loop, saved)
             self.resumed_from = self.loop.n
             for _, approved in saved.approvals:
                 self.gate.applied_now(approved.proposal_id)
-        self.state = saved or RunState(identity=identity)
+        self.state = saved or RunState(identity=identity, run_id=self.loop.run_id)
 
     def _save(self) -> None:
         if self.state is not None and self.options.state_file is not None:
@@ -219,6 +221,7 @@ class SimPublisher:
             sample_time_h=loop.sample_time_h,
             next_seq=loop.n,
             resumed=self.resumed_from > 0,
+            run_id=loop.run_id,
         )
         try:
             if self.options.wait_for_subscribers:

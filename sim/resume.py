@@ -33,6 +33,7 @@ class RunState:
 
     identity: dict[str, Any]
     next_seq: int = 0
+    run_id: str = ""
     approvals: list[tuple[int, ApprovedModel]] = field(default_factory=list)
 
 
@@ -52,6 +53,7 @@ def save_state(path: Path, state: RunState) -> None:
         "version": STATE_VERSION,
         "identity": state.identity,
         "next_seq": state.next_seq,
+        "run_id": state.run_id,
         "approvals": [
             {"seq": seq, "approved": json.loads(encode_approved(a))} for seq, a in state.approvals
         ],
@@ -81,6 +83,7 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
         ]
         next_seq = int(doc["next_seq"])
         saved = doc["identity"]
+        run_id = str(doc.get("run_id", ""))
     except (OSError, ValueError, KeyError, TypeError, PayloadError, msgspec.MsgspecError) as err:
         raise ConfigError(f"{path}: not a usable mpm sim state file: {err}") from err
     # Compare as JSON would see them (tuples and lists alike).
@@ -90,7 +93,7 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
         )
     if next_seq < 0 or any(s < 0 or s > next_seq for s, _ in approvals):
         raise ConfigError(f"{path}: next_seq and approval samples are inconsistent")
-    return RunState(identity=saved, next_seq=next_seq, approvals=approvals)
+    return RunState(identity=saved, next_seq=next_seq, approvals=approvals, run_id=run_id)
 
 
 def replay(loop: LiveLoop, state: RunState) -> None:

@@ -34,6 +34,7 @@ def file_finding(store: Store, to_seq: int = 540, version: int = 1, **kw: Any) -
         base_model=BASE,
         detection={"flagged": ["g21"], "to": to_seq},
         update={"elements": G21},
+        run_id=kw.get("run_id", ""),
     )
     gate.seal_proposal(store, proposal, local_signer("monitor"), b"evidence")  # as filed
     return proposal

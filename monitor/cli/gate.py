@@ -40,7 +40,8 @@ def _cmd_proposals(args: argparse.Namespace) -> int:
         for p in rows:
             print(
                 f"{p.id}  {p.plant}  {p.state:8s}  against v{p.base_version}  "
-                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}"
+                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}  "
+                f"run {p.run_id or '-'}"
             )
     return 0
 
@@ -71,7 +72,8 @@ def _cmd_show(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+    run = f" of run {p.run_id}" if p.run_id else ""
+    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}{run}")
 
     def fmt(x: Any) -> str:
         return "-" if x is None else f"{x:.4g}"

@@ -76,7 +76,7 @@ def approved_elements(proposal: Proposal) -> dict[str, dict[str, float]]:
 
 
 def _check_current(store: Store, proposal: Proposal, who: str, note: str) -> None:
-    current = store.current_version(proposal.plant)
+    current = store.current_version(proposal.plant, proposal.run_id)
     if current is not None and current != proposal.base_version:
         if proposal.state == "pending":
             store.transition(

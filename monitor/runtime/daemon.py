@@ -317,7 +317,9 @@ class Daemon:
 
     def _save_resume(self, plant: LivePlant) -> None:
         if plant.streams is not None and plant.schedule is not None:
-            self.store.save_resume(plant.id, plant.streams.sealed, max(plant.resume_analysed, -1))
+            self.store.save_resume(
+                plant.id, plant.streams.sealed, max(plant.resume_analysed, -1), plant.run_id
+            )
 
     # -- stop --------------------------------------------------------------------------
 

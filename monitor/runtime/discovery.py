@@ -189,17 +189,19 @@ class Discovery:
         start = history.seq_from if history is not None else int(first_live or 0)
         initial = [m for m in candidates if m.active_from_seq <= start] or candidates[:1]
         plant.build(initial[-1], history, start)
+        plant.run_id = initial[-1].run_id
         later = [m for m in candidates if m.version > initial[-1].version]
         with plant.lock:
             plant.incoming_models.extend(later)
         for m in initial[-1:]:
             self.sealing.record_model(plant, m)
-        resume = self.store.resume(plant.id)
+        resume = self.store.resume(plant.id, plant.run_id)
         plant.resume_analysed = resume["last_analysed_seq"] if resume else -1
         self.report.event(
             plant.id,
             {
                 "event": "plant",
+                "run_id": plant.run_id,
                 "model_version": initial[-1].version,
                 "backfill": None
                 if history is None
@@ -244,7 +246,12 @@ class Discovery:
             theirs = rows[a - history.seq_from : hi - history.seq_from]
             full = ~np.isnan(held).any(axis=1)  # rows with a gap say nothing either way
             same = bool(full.any()) and bool(np.array_equal(held[full], theirs[full]))
-        if not same and streams.sealed >= 0:
+        # A controller that announces another run id is a new run even if its samples
+        # happen to agree (the same scenario and seed restarted).
+        new_run = bool(history.model_versions) and history.model_versions[-1].run_id != (
+            plant.run_id
+        )
+        if (new_run or not same) and streams.sealed >= 0:
             self.report.event(plant.id, {"event": "publisher_restarted", "seq_to": history.seq_to})
             with plant.lock:
                 plant.streams = None
@@ -252,7 +259,7 @@ class Discovery:
             plant.schedule = None
             plant.model = None
             plant.resume_analysed = -1
-            self.store.save_resume(plant.id, -1, -1)
+            self.store.save_resume(plant.id, -1, -1, plant.run_id)
             self._apply_discovery(plant, None, history)
             return
         first = max(history.seq_from, streams.sealed + 1)

@@ -49,6 +49,7 @@ class LivePlant:
     last_sample_wall: float = 0.0
     last_sample_ts: float | None = None
     resume_analysed: int = -1
+    run_id: str = ""  # the controller run served, from its model announcement
     backfilling: bool = False
     latency: list[float] | None = None  # seconds from put to ring write (benchmarks)
     overruns: int = 0  # times the main loop fell behind the ring and skipped ahead

@@ -100,6 +100,7 @@ class Results:
         verdict: dict[str, Any] = {
             "schema": 1,
             "plant": plant.id,
+            "run_id": plant.run_id,
             "status": "analysed" if detection.result is not None else "error",
             "model_version": task.model.version,
             "window": {
@@ -127,9 +128,9 @@ class Results:
         plant.analyses += 1
         plant.last_verdict = verdict
         plant.resume_analysed = max(plant.resume_analysed, d.to_seq)
-        self.store.record_verdict(plant.id, verdict)
+        self.store.record_verdict(plant.id, verdict, plant.run_id)
         assert plant.streams is not None
-        self.store.save_resume(plant.id, plant.streams.sealed, plant.resume_analysed)
+        self.store.save_resume(plant.id, plant.streams.sealed, plant.resume_analysed, plant.run_id)
         self.session.put(keys(self.prefix, plant.id).verdict, json.dumps(verdict).encode())
         self.report.analysis(plant.id, verdict, task.window, detection, update)
         if proposal is not None and self.auto_approve and not self.auto_approved:
@@ -161,6 +162,7 @@ class Results:
             base_model=base,
             detection=detection.as_dict(),
             update=update.as_dict(),
+            run_id=plant.run_id,
         )
         if proposal.state == "pending":  # signed as filed or refreshed, for the gate
             evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()

@@ -55,7 +55,7 @@ class Sealing:
         """Store a model version the plant now runs and announce it (once per version)."""
         matrix = message_matrix(m)
         if self.store.record_model(
-            plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id
+            plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id, m.run_id
         ):
             self.report.event(
                 plant.id,

@@ -27,6 +27,7 @@ from typing import Any
 from monitor.errors import MpmError
 from monitor.store.schema import (
     DB_NAME,
+    MIGRATE_1_TO_2,
     PROPOSAL_STATES,
     SCHEMA,
     SCHEMA_VERSION,
@@ -89,11 +90,39 @@ class Store:
                     if stmt.strip():
                         self.conn.execute(stmt)
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            elif version == 1:
+                self._migrate_1_to_2()
             elif version != SCHEMA_VERSION:
                 raise StoreError(
                     f"{self.path}: schema version {version}, this mpm-monitor knows "
                     f"{SCHEMA_VERSION}; use a matching version or another --state-dir"
                 )
+
+    def _migrate_1_to_2(self) -> None:
+        """Rebuild the four per-plant tables with a run id (``''`` for the old rows).
+
+        Foreign keys are off meanwhile (a table is dropped and its copy renamed in its
+        place; ``PRAGMA foreign_keys`` does nothing inside a transaction), then checked.
+        """
+        self.conn.execute("COMMIT")
+        self.conn.execute("PRAGMA foreign_keys=OFF")
+        self.conn.execute("BEGIN IMMEDIATE")
+        tables = {
+            stmt.split("(", 1)[0].split()[-1]: stmt
+            for stmt in SCHEMA.split(";")
+            if stmt.strip().startswith("CREATE TABLE")
+        }
+        for name, copy in MIGRATE_1_TO_2:
+            self.conn.execute(tables[name].replace(f"TABLE {name} (", f"TABLE {name}_v2 (", 1))
+            self.conn.execute(copy)
+            self.conn.execute(f"DROP TABLE {name}")
+            self.conn.execute(f"ALTER TABLE {name}_v2 RENAME TO {name}")
+        if self.conn.execute("PRAGMA foreign_key_check").fetchall():
+            raise StoreError(f"{self.path}: the migration to schema 2 broke a reference")
+        self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self.conn.execute("COMMIT")
+        self.conn.execute("PRAGMA foreign_keys=ON")
+        self.conn.execute("BEGIN IMMEDIATE")  # the caller's transaction commits this one
 
     def close(self) -> None:
         self.conn.close()
@@ -129,6 +158,7 @@ class Store:
         base_model: dict[str, Any],
         detection: dict[str, Any],
         update: dict[str, Any],
+        run_id: str = "",
     ) -> tuple[Proposal, bool]:
         """File a finding, or refresh the pending proposal with the same natural key.
 
@@ -136,15 +166,16 @@ class Store:
         pending (approved, rejected, stale, ...) keeps its parameters; the repeated
         finding only counts in ``findings``.
         """
-        pid = proposal_id(plant, base_version, flagged)
+        pid = proposal_id(plant, base_version, flagged, run_id)
         key = ",".join(sorted(flagged))
         now = time.time()
         with self.transaction() as c:
             existed = c.execute("SELECT 1 FROM proposals WHERE id = ?", (pid,)).fetchone()
             c.execute(
                 """INSERT INTO proposals (id, plant, base_version, flagged, state, created_at,
-                       updated_at, window_from_seq, window_to_seq, t_h, elements, base_model)
-                   VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?)
+                       updated_at, window_from_seq, window_to_seq, t_h, elements, base_model,
+                       run_id)
+                   VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (id) DO UPDATE SET
                        findings = findings + (excluded.window_to_seq > window_to_seq),
                        updated_at = CASE WHEN state = 'pending'
@@ -173,6 +204,7 @@ class Store:
                     t_h,
                     json.dumps(elements),
                     json.dumps(base_model),
+                    run_id,
                 ),
             )
             c.execute(
@@ -282,18 +314,20 @@ class Store:
         active_from_seq: int,
         model: dict[str, Any],
         proposal: str | None = None,
+        run_id: str = "",
     ) -> bool:
         """Record a controller model version (once); mark older pending proposals stale.
 
-        A version published with a proposal id marks that proposal applied. Returns
-        whether the version was new.
+        A version published with a proposal id marks that proposal applied. The pending
+        proposals of the plant's other runs are stale too (that controller run is over).
+        Returns whether the version was new.
         """
         now = time.time()
         with self.transaction() as c:
             cur = c.execute(
                 "INSERT INTO model_versions (plant, version, active_from_seq, proposal_id, "
-                "model, seen_at) VALUES (?,?,?,?,?,?) ON CONFLICT DO NOTHING",
-                (plant, version, active_from_seq, proposal, json.dumps(model), now),
+                "model, seen_at, run_id) VALUES (?,?,?,?,?,?,?) ON CONFLICT DO NOTHING",
+                (plant, version, active_from_seq, proposal, json.dumps(model), now, run_id),
             )
             new = cur.rowcount == 1
             if proposal is not None:
@@ -309,41 +343,47 @@ class Store:
                         (proposal, now, f"controller model version {version}"),
                     )
             stale = c.execute(
-                "SELECT id FROM proposals WHERE plant = ? AND state = 'pending' "
-                "AND base_version < ?",
-                (plant, version),
+                "SELECT id, run_id FROM proposals WHERE plant = ? AND state = 'pending' "
+                "AND (run_id != ? OR base_version < ?)",
+                (plant, run_id, version),
             ).fetchall()
             for row in stale:
                 c.execute("UPDATE proposals SET state = 'stale' WHERE id = ?", (row["id"],))
+                why = (
+                    f"controller model is now version {version}"
+                    if row["run_id"] == run_id
+                    else f"the controller started a new run ({run_id or 'unnamed'})"
+                )
                 c.execute(
                     "INSERT INTO decisions (proposal_id, action, who, at, note) "
                     "VALUES (?, 'stale', 'monitor', ?, ?)",
-                    (row["id"], now, f"controller model is now version {version}"),
+                    (row["id"], now, why),
                 )
         return new
 
-    def current_version(self, plant: str) -> int | None:
+    def current_version(self, plant: str, run_id: str = "") -> int | None:
         row = self.conn.execute(
-            "SELECT MAX(version) AS v FROM model_versions WHERE plant = ?", (plant,)
+            "SELECT MAX(version) AS v FROM model_versions WHERE plant = ? AND run_id = ?",
+            (plant, run_id),
         ).fetchone()
         return None if row["v"] is None else int(row["v"])
 
-    def model_versions(self, plant: str) -> list[dict[str, Any]]:
+    def model_versions(self, plant: str, run_id: str = "") -> list[dict[str, Any]]:
         rows = self.conn.execute(
             "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
-            "WHERE plant = ? ORDER BY version",
-            (plant,),
+            "WHERE plant = ? AND run_id = ? ORDER BY version",
+            (plant, run_id),
         )
         return [dict(r) for r in rows]
 
     # -- verdicts and resume position ------------------------------------------------
 
-    def record_verdict(self, plant: str, verdict: dict[str, Any]) -> bool:
+    def record_verdict(self, plant: str, verdict: dict[str, Any], run_id: str = "") -> bool:
         """Keep a published verdict (once per window); returns whether it was new."""
         with self.transaction() as c:
             cur = c.execute(
                 "INSERT INTO verdicts (plant, model_version, window_to_seq, window_from_seq, "
-                "t_h, status, flagged, body, created_at) VALUES (?,?,?,?,?,?,?,?,?) "
+                "t_h, status, flagged, body, created_at, run_id) VALUES (?,?,?,?,?,?,?,?,?,?) "
                 "ON CONFLICT DO NOTHING",
                 (
                     plant,
@@ -355,28 +395,35 @@ class Store:
                     ",".join(verdict.get("flagged", [])),
                     json.dumps(verdict),
                     time.time(),
+                    run_id,
                 ),
             )
             return cur.rowcount == 1
 
-    def verdicts(self, plant: str) -> list[dict[str, Any]]:
+    def verdicts(self, plant: str, run_id: str = "") -> list[dict[str, Any]]:
         rows = self.conn.execute(
-            "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",
-            (plant,),
+            "SELECT body FROM verdicts WHERE plant = ? AND run_id = ? "
+            "ORDER BY model_version, window_to_seq",
+            (plant, run_id),
         )
         return [json.loads(r["body"]) for r in rows]
 
-    def save_resume(self, plant: str, last_seq: int, last_analysed_seq: int) -> None:
+    def save_resume(
+        self, plant: str, last_seq: int, last_analysed_seq: int, run_id: str = ""
+    ) -> None:
         with self.transaction() as c:
             c.execute(
-                "INSERT INTO resume (plant, last_seq, last_analysed_seq, updated_at) "
-                "VALUES (?,?,?,?) ON CONFLICT (plant) DO UPDATE SET last_seq = excluded.last_seq,"
-                " last_analysed_seq = excluded.last_analysed_seq, updated_at = excluded.updated_at",
-                (plant, last_seq, last_analysed_seq, time.time()),
+                "INSERT INTO resume (plant, last_seq, last_analysed_seq, updated_at, run_id) "
+                "VALUES (?,?,?,?,?) ON CONFLICT (plant, run_id) DO UPDATE SET "
+                "last_seq = excluded.last_seq, last_analysed_seq = excluded.last_analysed_seq, "
+                "updated_at = excluded.updated_at",
+                (plant, last_seq, last_analysed_seq, time.time(), run_id),
             )
 
-    def resume(self, plant: str) -> dict[str, int] | None:
+    def resume(self, plant: str, run_id: str = "") -> dict[str, int] | None:
+        """Where the analysis of this run of the plant got to (``None``: a new run)."""
         row = self.conn.execute(
-            "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ?", (plant,)
+            "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ? AND run_id = ?",
+            (plant, run_id),
         ).fetchone()
         return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}

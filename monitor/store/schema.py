@@ -3,8 +3,12 @@
 :data:`SCHEMA` creates the tables of a new store (its version is
 :data:`SCHEMA_VERSION`, kept in ``PRAGMA user_version``); :class:`Proposal` is one
 row of ``proposals`` decoded, and :func:`proposal_id` the deterministic id of a
-finding, derived from its natural key (plant, base model version, flagged set), so a
-replayed window refreshes the same proposal rather than filing another.
+finding, derived from its natural key (plant, controller run, base model version,
+flagged set), so a replayed window refreshes the same proposal rather than filing
+another, and a new run of the controller files its own. Every row of a plant's
+analysis (proposals, verdicts, model versions, resume position) carries the run id the
+controller announced with its model (``''`` for a controller that announces none);
+:data:`MIGRATE_1_TO_2` gives a version-1 store's rows that empty run.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any
 
 __all__ = [
     "DB_NAME",
+    "MIGRATE_1_TO_2",
     "PROPOSAL_STATES",
     "SCHEMA",
     "SCHEMA_VERSION",
@@ -26,7 +31,7 @@ __all__ = [
     "proposal_id",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DB_NAME = "monitor.sqlite3"
 PROPOSAL_STATES = ("pending", "approved", "rejected", "stale", "applied", "refused")
 
@@ -46,7 +51,8 @@ CREATE TABLE proposals (
     elements TEXT NOT NULL,
     base_model TEXT NOT NULL,
     applied_version INTEGER,
-    UNIQUE (plant, base_version, flagged)
+    run_id TEXT NOT NULL DEFAULT '',
+    UNIQUE (plant, run_id, base_version, flagged)
 );
 CREATE TABLE evidence (
     proposal_id TEXT NOT NULL REFERENCES proposals(id),
@@ -74,7 +80,8 @@ CREATE TABLE verdicts (
     flagged TEXT NOT NULL,
     body TEXT NOT NULL,
     created_at REAL NOT NULL,
-    PRIMARY KEY (plant, model_version, window_to_seq)
+    run_id TEXT NOT NULL DEFAULT '',
+    PRIMARY KEY (plant, run_id, model_version, window_to_seq)
 );
 CREATE TABLE model_versions (
     plant TEXT NOT NULL,
@@ -83,20 +90,31 @@ CREATE TABLE model_versions (
     proposal_id TEXT,
     model TEXT NOT NULL,
     seen_at REAL NOT NULL,
-    PRIMARY KEY (plant, version)
+    run_id TEXT NOT NULL DEFAULT '',
+    PRIMARY KEY (plant, run_id, version)
 );
 CREATE TABLE resume (
-    plant TEXT PRIMARY KEY,
+    plant TEXT NOT NULL,
     last_seq INTEGER NOT NULL,
     last_analysed_seq INTEGER NOT NULL,
-    updated_at REAL NOT NULL
+    updated_at REAL NOT NULL,
+    run_id TEXT NOT NULL DEFAULT '',
+    PRIMARY KEY (plant, run_id)
 );
 """
 
+MIGRATE_1_TO_2 = [
+    (name, f"INSERT INTO {name}_v2 SELECT *, '' FROM {name}")
+    for name in ("proposals", "verdicts", "model_versions", "resume")
+]
+"""Per table: rows of a version-1 store copied into the version-2 table (run ``''``)."""
 
-def proposal_id(plant: str, base_version: int, flagged: Sequence[str]) -> str:
+
+def proposal_id(plant: str, base_version: int, flagged: Sequence[str], run_id: str = "") -> str:
     """The deterministic id of a finding: a short hash of its natural key."""
     key = f"{plant}\x00{base_version}\x00{','.join(sorted(flagged))}"
+    if run_id:  # a run's own proposals (no run: the ids of a version-1 store)
+        key += f"\x00{run_id}"
     return "p" + hashlib.sha256(key.encode()).hexdigest()[:10]
 
 
@@ -118,6 +136,7 @@ class Proposal:
     elements: dict[str, Any]
     base_model: dict[str, Any]
     applied_version: int | None
+    run_id: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -133,6 +152,7 @@ class Proposal:
             "t_h": self.t_h,
             "elements": self.elements,
             "applied_version": self.applied_version,
+            "run_id": self.run_id,
         }
 
 
@@ -152,4 +172,5 @@ def proposal_from_row(row: sqlite3.Row) -> Proposal:
         elements=json.loads(row["elements"]),
         base_model=json.loads(row["base_model"]),
         applied_version=row["applied_version"],
+        run_id=row["run_id"],
     )

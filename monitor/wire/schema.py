@@ -110,7 +110,9 @@ class ModelMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The controller's active model, as published on ``<prefix>/<plant>/model``.
 
     ``version`` 1 is the model the controller started with; ``active_from_seq`` is the
-    first sample computed with this model. ``limits`` holds ``[lo, hi]`` per CV (soft)
+    first sample computed with this model. ``run_id`` names the controller's run (new
+    at each fresh start, kept by a resumed one), so a monitor never takes one run's
+    analyses and proposals for another's. ``limits`` holds ``[lo, hi]`` per CV (soft)
     and per MV (hard).
     """
 
@@ -127,6 +129,7 @@ class ModelMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     units: dict[str, str] = msgspec.field(default_factory=dict)
     proposal_id: str | None = None
     approver: str | None = None
+    run_id: str = ""
 
 
 class ApprovedModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
