@@ -21,9 +21,12 @@ __all__ = ["add_gate_command"]
 
 
 def _cmd_proposals(args: argparse.Namespace) -> int:
-    from monitor.store.database import Store
+    from monitor.store.database import DB_NAME, Store
 
-    with Store(state_dir(args)) as store:
+    if not (state_dir(args) / DB_NAME).exists():  # read-only: nothing is created here
+        print(f"no proposals (no store in {state_dir(args)} yet)")
+        return 0
+    with Store(state_dir(args), readonly=True) as store:
         rows = store.proposals(plant=args.plant, all_states=args.all)
         if args.json:
             print(json.dumps([p.as_dict() for p in rows], indent=2))
@@ -43,7 +46,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from monitor.gate.approval import predicted_effect
     from monitor.store.database import Store
 
-    with Store(state_dir(args)) as store:
+    with Store(state_dir(args), readonly=True) as store:
         p = store.proposal(args.id)
         evidence = store.evidence(p.id)
         audit = store.decisions(p.id)

@@ -18,6 +18,7 @@ from monitor.cli.gate import add_gate_command
 from monitor.cli.plugins import add_plugins_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
+from monitor.cli.store import add_store_command
 from monitor.cli.study import add_scenarios_command, add_study_command
 from monitor.errors import MpmError
 from monitor.threads import limit_threads
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_command(sub)
     add_router_config_command(sub)
     add_certs_command(sub)
+    add_store_command(sub)
     return parser
 
 

@@ -20,11 +20,18 @@ import json
 import sqlite3
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from monitor.errors import MpmError
+from monitor.store.opening import (
+    APPLICATION_ID,
+    StoreError,
+    StoreIOError,
+    check_schema,
+    connect,
+    named,
+)
 from monitor.store.schema import (
     DB_NAME,
     PROPOSAL_STATES,
@@ -36,18 +43,16 @@ from monitor.store.schema import (
 )
 
 __all__ = [
+    "DB_NAME",
     "PROPOSAL_STATES",
     "SCHEMA_VERSION",
     "Proposal",
     "Store",
     "StoreError",
+    "StoreIOError",
     "default_state_dir",
     "proposal_id",
 ]
-
-
-class StoreError(MpmError):
-    """The store cannot do what was asked (unknown id, refused transition, bad file)."""
 
 
 def default_state_dir() -> Path:
@@ -64,36 +69,54 @@ class Store:
     transactions, so the daemon and the CLI can write the same file.
     """
 
-    def __init__(self, state_dir: str | Path) -> None:
+    def __init__(self, state_dir: str | Path, *, readonly: bool = False) -> None:
         self.dir = Path(state_dir)
+        self.path = self.dir / DB_NAME
+        self.readonly = readonly
+        if readonly:
+            self.conn = connect(self.path, readonly=True)
+            try:
+                check_schema(self.conn, self.path, readonly=True)
+            except BaseException:
+                self.conn.close()
+                raise
+            return
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise StoreError(f"{self.dir}: cannot create the state directory: {err}") from err
-        self.path = self.dir / DB_NAME
-        self.conn = sqlite3.connect(
-            self.path, timeout=10.0, isolation_level=None, check_same_thread=False
-        )
-        self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA busy_timeout=10000")
-        self.conn.execute("PRAGMA foreign_keys=ON")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self._migrate()
+        self.conn = connect(self.path)
+        try:
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA busy_timeout=10000")
+            self.conn.execute("PRAGMA foreign_keys=ON")
+            # FULL: a committed finding survives a power cut, not only a crash of the
+            # process (NORMAL in WAL mode may lose the last commits on power loss).
+            self.conn.execute("PRAGMA synchronous=FULL")
+            self._migrate()
+        except sqlite3.Error as err:
+            self.conn.close()
+            raise named(self.path, err) from err
+        except BaseException:
+            self.conn.close()
+            raise
 
     def _migrate(self) -> None:
+        version = check_schema(self.conn, self.path, readonly=False)
         with self.transaction():
-            version = self.conn.execute("PRAGMA user_version").fetchone()[0]
             if version == 0:
                 for stmt in SCHEMA.split(";"):
                     if stmt.strip():
                         self.conn.execute(stmt)
+                self.conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-            elif version != SCHEMA_VERSION:
-                raise StoreError(
-                    f"{self.path}: schema version {version}, this mpm-monitor knows "
-                    f"{SCHEMA_VERSION}; use a matching version or another --state-dir"
-                )
+
+    def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
+        """A read, its SQLite errors naming the file."""
+        try:
+            return self.conn.execute(sql, args)
+        except sqlite3.Error as err:
+            raise named(self.path, err) from err
 
     def close(self) -> None:
         self.conn.close()
@@ -106,14 +129,25 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on an exception)."""
-        self.conn.execute("BEGIN IMMEDIATE")
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on an exception).
+
+        An SQLite error (disk full, read-only file, I/O error) is raised as
+        :class:`StoreIOError` naming the file; nothing of the transaction is kept.
+        """
+        try:
+            self.conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as err:
+            raise named(self.path, err) from err
         try:
             yield self.conn
-        except BaseException:
-            self.conn.execute("ROLLBACK")
+            self.conn.execute("COMMIT")
+        except BaseException as err:
+            if self.conn.in_transaction:
+                with suppress(sqlite3.Error):
+                    self.conn.execute("ROLLBACK")
+            if isinstance(err, sqlite3.Error):
+                raise named(self.path, err) from err
             raise
-        self.conn.execute("COMMIT")
 
     # -- proposals ---------------------------------------------------------------
 
@@ -190,7 +224,7 @@ class Store:
         return self.proposal(pid), not existed
 
     def proposal(self, pid: str) -> Proposal:
-        row = self.conn.execute("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
+        row = self._q("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
         if row is None:
             raise StoreError(f"no proposal {pid!r} in {self.path}")
         return proposal_from_row(row)
@@ -205,10 +239,10 @@ class Store:
         if not all_states:
             sql += " AND state = 'pending'"
         sql += " ORDER BY created_at DESC, id"
-        return [proposal_from_row(r) for r in self.conn.execute(sql, args)]
+        return [proposal_from_row(r) for r in self._q(sql, args)]
 
     def evidence(self, pid: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
+        rows = self._q(
             "SELECT * FROM evidence WHERE proposal_id = ? ORDER BY window_to_seq", (pid,)
         )
         return [
@@ -228,7 +262,7 @@ class Store:
         if pid is not None:
             sql += " WHERE proposal_id = ?"
             args = (pid,)
-        rows = self.conn.execute(sql + " ORDER BY id", args)
+        rows = self._q(sql + " ORDER BY id", args)
         return [
             {k: r[k] for k in ("id", "proposal_id", "action", "who", "at", "note")} for r in rows
         ]
@@ -323,13 +357,13 @@ class Store:
         return new
 
     def current_version(self, plant: str) -> int | None:
-        row = self.conn.execute(
+        row = self._q(
             "SELECT MAX(version) AS v FROM model_versions WHERE plant = ?", (plant,)
         ).fetchone()
         return None if row["v"] is None else int(row["v"])
 
     def model_versions(self, plant: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
+        rows = self._q(
             "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
             "WHERE plant = ? ORDER BY version",
             (plant,),
@@ -360,7 +394,7 @@ class Store:
             return cur.rowcount == 1
 
     def verdicts(self, plant: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
+        rows = self._q(
             "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",
             (plant,),
         )
@@ -376,7 +410,7 @@ class Store:
             )
 
     def resume(self, plant: str) -> dict[str, int] | None:
-        row = self.conn.execute(
+        row = self._q(
             "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ?", (plant,)
         ).fetchone()
         return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}
