@@ -11,7 +11,9 @@ were batched) decides:
   the new model's ``active_from_seq``), the sample from which the model state is
   trusted (warm-up), and the sample after the last gap (an MV gap is never
   interpolated; a CV or set-point gap removes the samples before it as well, so the
-  span is the longest gap-free stretch ending at the boundary);
+  span is the longest gap-free stretch ending at the boundary), and the sample after
+  the last conflict (two values for one seq: :meth:`PlantSchedule.mark_conflict`;
+  never analysed, and an MV conflict restarts the state warm-up like an MV gap);
 * whether to analyse it: a set-point move inside the span, at least
   ``min_response_h`` of response after the last move (early windows mislead: a
   verdict 0.02-0.05 h after a move could not see the mismatch or names the wrong
@@ -85,6 +87,7 @@ class PlantSchedule:
         self.processed = -1  # last seq fed
         self.last_gap = -1
         self.gap_rows = 0
+        self.last_conflict = -1
         self.last_move = -1
         self.prev_sp: FloatArray | None = None
         self.last_analysed_move = -1
@@ -102,6 +105,18 @@ class PlantSchedule:
         if self.anchor is not None and self.model is not None:
             self.anchor = switch_model(self.anchor, self.model.model, model.model, self.warmup_n)
         self.model = model
+
+    def mark_conflict(self, last_seq: int, last_mv_seq: int) -> None:
+        """Rows up to ``last_seq`` hold a conflict (MV columns up to ``last_mv_seq``).
+
+        No window will hold them. An MV conflict poisons the state carried over it, so
+        the anchor restarts from the guess after it (as after an MV gap); rows not fed
+        yet are covered too, since the limit is a seq, not a row seen.
+        """
+        self.last_conflict = max(self.last_conflict, last_seq)
+        if last_mv_seq >= 0 and self.model is not None and self.anchor is not None:
+            seq = max(self.anchor.seq, last_mv_seq + 1)
+            self.anchor = Anchor.guess(self.model.model, seq, self.warmup_n)
 
     def start(self, first_seq: int) -> None:
         """The first row the daemon will be fed (backfill start, or a fresh stream)."""
@@ -184,12 +199,22 @@ class PlantSchedule:
             (self.model.active_from_seq, "model version"),
             (self.anchor.trusted_from, "state warm-up"),
             (self.last_gap + 1, "gap"),
+            (self.last_conflict + 1, "conflict"),
             (self.anchor.seq, "history held"),
         ]
         start, why = max(limits, key=lambda x: x[0])
         return max(start, 0), why
 
     def _check(self, end: int) -> Decision:
+        decision = self._decide(end)
+        if not decision.analyse and self.last_conflict >= end - self.window_n:
+            why = f"conflicting samples up to seq {self.last_conflict} are never analysed"
+            return Decision(
+                end, decision.from_seq, False, f"{why}: {decision.reason}", decision.last_move_seq
+            )
+        return decision
+
+    def _decide(self, end: int) -> Decision:
         if self.model is None or self.anchor is None:
             return Decision(end, end, False, "no model yet", self.last_move)
         start, bound_by = self.span_start(end)

@@ -13,7 +13,16 @@ reason, when:
 * its key is not one of the plant's signals (``unknown_key``);
 * its time is not its sequence number's slot, ``|t - n T| > T/2`` (``out_of_order``);
 * it is more than ``max_ahead`` samples ahead of the newest sample (``future``);
-* its row is already sealed (``late``) or it already holds this signal (``duplicate``).
+* its row is already sealed (``late``) or it already holds this signal with the same
+  value (``duplicate``);
+* it already holds this signal with *another* value (``conflict``): two sources
+  publish the same seq, and the stream cannot tell which one is the plant.
+
+On a conflict the first value stays (the ring is written once per cell, so rows
+already handed on are never changed behind the reader's back) and the second is kept
+in :attr:`PlantStreams.conflict_log`; :meth:`PlantStreams.take_conflicts` hands the
+conflicts seen since the last call to the main loop, which keeps every analysis off
+the rows they touch.
 
 Nothing here raises on bad input, and the ring is written only with accepted, finite
 values. The caller holds :attr:`PlantStreams.lock` around :meth:`offer` and
@@ -23,13 +32,14 @@ values. The caller holds :attr:`PlantStreams.lock` around :meth:`offer` and
 from __future__ import annotations
 
 import threading
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["DROP_REASONS", "PlantStreams", "RingOverrun", "signal_names"]
+__all__ = ["DROP_REASONS", "Conflicts", "PlantStreams", "RingOverrun", "signal_names"]
 
 DROP_REASONS = (
     "malformed",
@@ -42,8 +52,31 @@ DROP_REASONS = (
     "future",
     "late",
     "duplicate",
+    "conflict",
 )
+CONFLICT_LOG = 64  # the latest conflicting samples kept for health and events
 FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Conflicts:
+    """Conflicts seen since the last :meth:`PlantStreams.take_conflicts` (seq range)."""
+
+    count: int = 0
+    first_seq: int = -1
+    last_seq: int = -1
+    last_mv_seq: int = -1  # newest seq with an MV conflict (-1: none)
+    signals: set[str] | None = None
+
+    def add(self, seq: int, signal: str) -> None:
+        self.count += 1
+        self.first_seq = seq if self.first_seq < 0 else min(self.first_seq, seq)
+        self.last_seq = max(self.last_seq, seq)
+        if signal.startswith("mv/"):
+            self.last_mv_seq = max(self.last_mv_seq, seq)
+        if self.signals is None:
+            self.signals = set()
+        self.signals.add(signal)
 
 
 class RingOverrun(IndexError):
@@ -94,6 +127,9 @@ class PlantStreams:
         self.first = -1
         self.drops: Counter[str] = Counter()
         self.accepted = 0
+        self.conflicts = Conflicts()
+        # (seq, signal, value kept, value refused) of the latest conflicts
+        self.conflict_log: deque[tuple[int, str, float, float]] = deque(maxlen=CONFLICT_LOG)
         self.lock = threading.Lock()
 
     @property
@@ -135,20 +171,35 @@ class PlantStreams:
         if seq > self.head + self.max_ahead:
             return self.drop("future")
         slot = seq % self.capacity
+        cell = slot * self._width + col
         if seq <= self.sealed:
-            held = (
-                self._seqs[slot] == seq
-                and self._cells[slot * self._width + col] == (self._cells[slot * self._width + col])
-            )
-            return self.drop("duplicate" if held else "late")
+            held = self._seqs[slot] == seq and self._cells[cell] == self._cells[cell]
+            if not held:
+                return self.drop("late")
+            return self._again(seq, signal, self._cells[cell], value)
         if seq > self.head:
             self._advance_head(seq)
-        cell = slot * self._width + col
-        if self._cells[cell] == self._cells[cell]:  # not NaN: already held
-            return self.drop("duplicate")
+        old = self._cells[cell]
+        if old == old:  # not NaN: already held
+            return self._again(seq, signal, old, value)
         self._cells[cell] = value
         self.accepted += 1
         return None
+
+    def _again(self, seq: int, signal: str, held: float, value: float) -> str:
+        """A second sample for a held cell: a ``duplicate``, or a ``conflict``."""
+        if held == value:
+            return self.drop("duplicate")
+        self.conflicts.add(seq, signal)
+        self.conflict_log.append((seq, signal, held, value))
+        return self.drop("conflict")
+
+    def take_conflicts(self) -> Conflicts | None:
+        """The conflicts seen since the last call (``None``: none)."""
+        if not self.conflicts.count:
+            return None
+        taken, self.conflicts = self.conflicts, Conflicts()
+        return taken
 
     def write_rows(self, first_seq: int, rows: FloatArray) -> None:
         """Write whole rows ``first_seq ..`` (history backfill), newer than the head only."""
