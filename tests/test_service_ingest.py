@@ -51,7 +51,8 @@ def test_every_drop_is_counted_by_reason() -> None:
         for sig in SIGNALS:
             s.offer(sig, seq, seq * T, 1.0)
     s.seal()
-    assert s.offer("mv/CFF", 9, 9 * T, 2.0) == "duplicate"
+    assert s.offer("mv/CFF", 9, 9 * T, 1.0) == "duplicate"
+    assert s.offer("mv/CFF", 9, 9 * T, 2.0) == "conflict"  # same seq, another value
     assert s.offer("mv/XXX", 10, 10 * T, 2.0) == "unknown_key"
     assert s.offer("mv/CFF", 10, 3 * T, 2.0) == "out_of_order"
     assert s.offer("mv/CFF", 500, 500 * T, 2.0) == "future"
@@ -64,6 +65,7 @@ def test_every_drop_is_counted_by_reason() -> None:
     counts = s.counters()
     assert {k: v for k, v in counts.items() if v} == {
         "duplicate": 1,
+        "conflict": 1,
         "unknown_key": 1,
         "out_of_order": 1,
         "future": 1,

@@ -24,7 +24,7 @@ sys.path.insert(0, ".")
 from monitor.wire.transport import open_session
 from tests.zenoh_helpers import peer
 from monitor.wire import payload as pl
-endpoint, n = sys.argv[1], int(sys.argv[2])
+endpoint, n, cff0 = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 T = 10.0 / 3600.0
 bad = [
     b"", b"{", b"[1, 2]", b'{"schema": 1, "seq": "7", "t_h": 0.0, "value": 1.0}',
@@ -33,7 +33,7 @@ bad = [
     b'{"schema": 9, "seq": 5, "t_h": 0.0, "value": 1.0}',
     pl.encode_sample(3, 0.5, 442.0),            # time not its slot
     pl.encode_sample(10**7, 10**7 * T, 442.0),  # far future
-    pl.encode_sample(0, 0.0, 442.0),            # duplicate / late
+    pl.encode_sample(0, 0.0, cff0),             # duplicate / late (CFF's own value)
     b"\xff\xfe\x00garbage",
 ]
 big = b"x" * 10_000_000
@@ -127,7 +127,9 @@ def test_hostile_samples_are_counted_and_change_no_verdict(tmp_path: Path) -> No
             lines.wait(lambda i: i.get("event") == "plant")
             plant.publish(400)
             hostile = subprocess.run(
-                [sys.executable, "-c", HOSTILE, endpoint, "10000"],
+                # seq 0 with CFF's value: a true duplicate (another value for a held
+                # seq is a conflict, which keeps analyses off it: tests/test_conflicts.py)
+                [sys.executable, "-c", HOSTILE, endpoint, "10000", repr(float(rows[0, 0]))],
                 capture_output=True,
                 text=True,
                 timeout=60,

@@ -51,6 +51,7 @@ vals = [442.0, 100.0, 267.0, 0.8, 0.45, 30.0, 0.8, 0.45, 30.0]
 model = pl.encode_model(model_message_from_matrix(paper_model(), OP, plant="bench"))
 with open_session(ZenohSettings(connect=(endpoint,))) as s:
     q = s.declare_queryable(k.model, lambda query: query.reply(k.model, model))
+    token = s.liveliness().declare_token(k.alive_controller)
     empty = pl.encode_history(pl.HistoryReply(schema=1, plant="bench", seq_from=0, seq_to=0,
         sample_time_h=10.0 / 3600.0, mv={}, cv={}, sp={},
         model_versions=[pl.decode_model(model)]))

@@ -67,6 +67,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # A file-size limit reached must fail the write (the store keeps it for later), not
+    # kill the daemon (SIGXFSZ's default action).
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     monitor_id = ""
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
@@ -165,6 +169,14 @@ def _cmd_status(args: argparse.Namespace) -> int:
             f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
             f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {h['lag_s']} s"
         )
+        store = h.get("store") or {}
+        if store.get("state") == "degraded":
+            print(
+                f"  store DEGRADED: {store['queued']} writes held in memory "
+                f"({store['queued_proposals']} proposals), retrying: {store['error']}"
+            )
+        if h.get("conflicts"):
+            print(f"  conflicts: {h['conflicts']} samples differ from the values held")
     return 0
 
 

@@ -52,7 +52,8 @@ from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.results import Results
 from monitor.runtime.sealing import Sealing
 from monitor.runtime.sinks import Reporter, Sink
-from monitor.store.database import Store, StoreError
+from monitor.store.database import Store, StoreError, StoreIOError
+from monitor.store.outbox import Outbox
 from monitor.wire.transport import keys
 
 __all__ = ["Daemon"]
@@ -103,8 +104,11 @@ class Daemon:
         self.report = Reporter(session, sinks)
         self.sinks = self.report.sinks
         analysis = analysis or build_analysis(config.analysis, source=config.source)
+        # Every store write of the daemon: kept in memory while the store cannot take it.
+        self.outbox = Outbox(store)
+        self._store_state = "ok"
         self.ingest = Ingest(prefix, self.registry, self.events, self.faults)
-        self.sealing = Sealing(prefix, store, self.report, analysis)
+        self.sealing = Sealing(prefix, store, self.report, analysis, outbox=self.outbox)
         self.discovery = Discovery(session, prefix, store, self.report, self.sealing)
         self.results = Results(
             session,
@@ -113,8 +117,16 @@ class Daemon:
             self.report,
             approver=gate.approver_identity(config.monitor.approver),
             auto_approve=auto_approve,
+            outbox=self.outbox,
         )
-        self.health = Health(session, prefix, self.registry, self.faults)
+        self.health = Health(
+            session,
+            prefix,
+            self.registry,
+            self.faults,
+            outbox=self.outbox,
+            unadmitted=self.ingest.unadmitted,
+        )
         self._declared: list[Any] = []
 
     # -- start -------------------------------------------------------------------------
@@ -161,11 +173,25 @@ class Daemon:
                     if wanted:
                         self.discovery.discover(plant, refresh=False)
         self._collect()
+        self._store()
         if self.health.due(now):
+            unadmitted = self.ingest.unadmitted.report()
+            if unadmitted is not None:
+                self.report.event("", unadmitted)
             for plant in self.registry.served():
                 if plant.ready:
                     with self._guard(plant, "health"):
                         self.health.publish(plant)
+
+    def _store(self) -> None:
+        """Retry the writes the store refused; report when it degrades and recovers."""
+        self.outbox.flush()
+        self.results.approve_filed()
+        state = self.outbox.health()
+        if state["state"] != self._store_state:
+            self._store_state = state["state"]
+            event = "store_degraded" if state["state"] == "degraded" else "store_recovered"
+            self.report.event("", {"event": event, **state})
 
     @contextlib.contextmanager
     def _guard(self, plant: LivePlant | None, stage: str) -> Iterator[None]:
@@ -196,7 +222,7 @@ class Daemon:
         if kind == "members":
             self._rebalance()
             return
-        plant = self.registry.get(plant_id)
+        plant = self.registry.plants.get(plant_id)  # taken up on its controller's token
         if plant is None:
             return
         k = keys(self.prefix, plant_id)
@@ -223,14 +249,7 @@ class Daemon:
                 k.monitor_event,
             )
             if msg.kind == "refused" and msg.proposal_id:
-                with contextlib.suppress(StoreError):
-                    self.store.transition(
-                        msg.proposal_id,
-                        to="refused",
-                        who="controller",
-                        note=msg.reason,
-                        allowed_from=("approved",),
-                    )
+                self.outbox.write("decision", lambda s: _refused(s, msg.proposal_id, msg.reason))
 
     def _rebalance(self) -> None:
         """After a membership change: hand over the plants now assigned to another monitor,
@@ -275,7 +294,12 @@ class Daemon:
 
     def _save_resume(self, plant: LivePlant) -> None:
         if plant.streams is not None and plant.schedule is not None:
-            self.store.save_resume(plant.id, plant.streams.sealed, max(plant.resume_analysed, -1))
+            sealed, analysed = plant.streams.sealed, max(plant.resume_analysed, -1)
+            self.outbox.write(
+                "resume",
+                lambda s: s.save_resume(plant.id, sealed, analysed),
+                key=f"resume/{plant.id}",
+            )
 
     # -- stop --------------------------------------------------------------------------
 
@@ -296,6 +320,8 @@ class Daemon:
                     pass
         for plant in self.registry.served():
             self._save_resume(plant)
+        if not self.outbox.flush(force=True):  # the store still refuses: say what is lost
+            self.report.event("", {"event": "store_unsaved", **self.outbox.health()})
         for obj in self._declared:
             with contextlib.suppress(zenoh.ZError):
                 obj.undeclare()
@@ -316,3 +342,15 @@ class Daemon:
         deadline = time.monotonic() + timeout
         done = self.sealing.join(deadline) and self.discovery.join(deadline)
         return self.ingest.join(deadline) and done
+
+
+def _refused(store: Store, proposal: str, reason: str) -> None:
+    """Record the controller's refusal of an approved proposal (if it is approved)."""
+    try:
+        store.transition(
+            proposal, to="refused", who="controller", note=reason, allowed_from=("approved",)
+        )
+    except StoreIOError:
+        raise  # the outbox keeps it for later
+    except StoreError:
+        pass  # not approved (any more): nothing to record

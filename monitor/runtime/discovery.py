@@ -14,9 +14,11 @@ import time
 from concurrent.futures import Future
 from typing import Any
 
+import msgspec
 import numpy as np
 import zenoh
 
+from monitor.runtime.admission import announcement_trusted
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.sealing import Sealing
@@ -128,17 +130,25 @@ class Discovery:
         model = None
         for reply in self.session.get(k.model, timeout=2.0):
             if reply.ok is not None:
+                raw = reply.ok.payload.to_bytes()
                 try:
-                    model = decode_model(reply.ok.payload.to_bytes())
+                    found = decode_model(raw)
                 except PayloadError:
                     continue
+                if announcement_trusted(plant_id, found, raw):
+                    model = found
         history = None
         for reply in self.session.get(k.history, timeout=5.0):
             if reply.ok is not None:
+                raw = reply.ok.payload.to_bytes()
                 try:
-                    history = decode_history(reply.ok.payload.to_bytes())
+                    history = decode_history(raw)
                 except PayloadError:
                     continue
+                trusted = [
+                    m for m in history.model_versions if announcement_trusted(plant_id, m, raw)
+                ]
+                history = msgspec.structs.replace(history, model_versions=trusted)
         return model, history
 
     def _apply_discovery(

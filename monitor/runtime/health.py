@@ -12,8 +12,10 @@ from typing import Any
 
 import zenoh
 
+from monitor.runtime.admission import Unadmitted
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
+from monitor.store.outbox import Outbox
 from monitor.wire.transport import keys
 
 __all__ = ["Faults", "Health"]
@@ -38,23 +40,39 @@ class Health:
     prefix : first chunk of every key.
     registry : the served plants.
     faults : the daemon's fault counters, reported with every plant's health.
+    outbox : the store's writes: its state (``ok`` or ``degraded``) is reported too.
+    unadmitted : samples dropped under plant ids not taken up, by reason.
     """
 
     def __init__(
-        self, session: zenoh.Session, prefix: str, registry: PlantRegistry, faults: Faults
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        registry: PlantRegistry,
+        faults: Faults,
+        *,
+        outbox: Outbox | None = None,
+        unadmitted: Unadmitted | None = None,
     ) -> None:
         self.session = session
         self.prefix = prefix
         self.registry = registry
         self.faults = faults
+        self.outbox = outbox
+        self.unadmitted = unadmitted
         self._last = 0.0
 
     def of(self, plant: LivePlant) -> dict[str, Any]:
         """The plant's health, with the errors the daemon caught outside any plant."""
-        return {
+        out = {
             **plant.health(),
             "monitor_faults": {"loop": self.faults.loop, "ingest": self.faults.ingest},
         }
+        if self.outbox is not None:
+            out["store"] = self.outbox.health()
+        if self.unadmitted is not None:
+            out["unadmitted"] = dict(self.unadmitted.counts)
+        return out
 
     def due(self, now: float) -> bool:
         """Whether a second has passed since the last publication (``now`` monotonic, s)."""

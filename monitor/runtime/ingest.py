@@ -5,6 +5,10 @@ FIFO; it and the Zenoh callback threads only decode samples and write them into 
 plant's ring (under the plant's lock), or hand a model message, controller event,
 liveliness change or health query to the main loop's queue. Nothing here calls Zenoh
 (health queries are answered by the main loop).
+
+Admission: a plant id is taken into the registry when its controller's liveliness
+token appears, never on a sample; samples and messages under any other id are counted
+by reason in :attr:`Ingest.unadmitted` and dropped (:mod:`.admission`).
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ from typing import Any
 
 import zenoh
 
+from monitor.runtime.admission import Unadmitted, announcement_trusted
 from monitor.runtime.health import Faults
 from monitor.runtime.plant import LivePlant
-from monitor.runtime.registry import PlantRegistry
+from monitor.runtime.registry import MAX_PLANTS, PlantRegistry
 from monitor.wire.payload import PayloadError, decode_event, decode_model
 
 __all__ = ["Ingest"]
@@ -43,7 +48,7 @@ class Ingest:
     ----------
     fifo : samples through a FIFO drained by :meth:`drain` (else a Zenoh callback).
     timestamp_every : the Zenoh timestamp of every n-th sample is read (lag).
-    unknown_plant_drops : samples of a served plant id that could not be added.
+    unadmitted : samples dropped because their plant id is not taken up, by reason.
     """
 
     def __init__(
@@ -59,7 +64,7 @@ class Ingest:
         self.faults = faults
         self.fifo = True
         self.timestamp_every = 32
-        self.unknown_plant_drops = 0
+        self.unadmitted = Unadmitted()
         # key -> (plant, "kind/name", name) of the signals seen: the per-sample callback
         # skips parsing the key (cleared when plants are released to another monitor)
         self._routes: dict[str, tuple[LivePlant, str, str]] = {}
@@ -67,6 +72,11 @@ class Ingest:
         self._draining = True
         self._samples_sub: Any = None
         self._drainer: threading.Thread | None = None
+
+    @property
+    def unknown_plant_drops(self) -> int:
+        """Samples dropped under plant ids not taken up (every reason)."""
+        return self.unadmitted.total
 
     def start(self, session: zenoh.Session, plants: str) -> list[Any]:
         """Declare the samples subscriber (and its thread), the controllers' liveliness
@@ -145,10 +155,15 @@ class Ingest:
         parts = key[len(self.prefix) + 1 :].split("/")
         if len(parts) < 2 or parts[1] in IGNORED:
             return
-        plant = self.registry.get(parts[0])
-        if plant is None:
-            if self.registry.serves(parts[0]):
-                self.unknown_plant_drops += 1
+        plant = self.registry.plants.get(parts[0])
+        if plant is None:  # not taken up: counted, no memory spent on it
+            if not self.registry.serves(parts[0]):
+                reason = "not_served"
+            elif len(self.registry.plants) >= MAX_PLANTS:
+                reason = "registry_full"
+            else:
+                reason = "no_controller"
+            self.unadmitted.drop(parts[0], reason)
             return
         kind = parts[1:]
         if kind[0] in ("mv", "cv", "sp") and len(kind) == 2:
@@ -157,12 +172,18 @@ class Ingest:
             self._routes[key] = (plant, f"{kind[0]}/{kind[1]}", kind[1])
             self.on_sample(sample)
         elif kind == ["model"]:
+            raw = sample.payload.to_bytes()
             try:
-                plant.add_model(decode_model(sample.payload.to_bytes()))
+                msg = decode_model(raw)
             except PayloadError as err:
                 with plant.lock:
                     plant.early_drops[f"model_{err.reason}"] += 1
                 return
+            if not announcement_trusted(parts[0], msg, raw):
+                with plant.lock:
+                    plant.early_drops["model_untrusted"] += 1
+                return
+            plant.add_model(msg)
             self.events.put(("model", parts[0]))
         elif kind == ["model", "events"]:
             try:
@@ -175,8 +196,12 @@ class Ingest:
                 plant.early_drops["unknown_key"] += 1
 
     def on_alive(self, sample: zenoh.Sample) -> None:
+        """A controller's token appeared (the plant is taken up) or went away."""
         parts = str(sample.key_expr)[len(self.prefix) + 1 :].split("/")
-        self.events.put(("alive", parts[0], sample.kind == zenoh.SampleKind.PUT))
+        alive = sample.kind == zenoh.SampleKind.PUT
+        if alive:
+            self.registry.get(parts[0])  # added unless another monitor serves it, or full
+        self.events.put(("alive", parts[0], alive))
 
     def on_health(self, query: zenoh.Query) -> None:
         self.events.put(("health", "", query))  # answered by the main loop

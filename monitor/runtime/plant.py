@@ -55,6 +55,13 @@ class LivePlant:
     rows_skipped: int = 0  # sealed rows never analysed because of those overruns
     faults: Counter[str] = field(default_factory=Counter)  # errors caught, by stage
     last_fault: str = ""
+    conflicts: int = 0  # samples refused as conflicting with a held value
+    # seq ranges [first, last] holding conflicts, and the analyses published lately
+    # as (first seq the window's state used, to_seq, model version, proposal id)
+    conflict_ranges: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=256))
+    published: deque[tuple[int, int, int, str | None]] = field(
+        default_factory=lambda: deque(maxlen=64)
+    )
 
     @property
     def ready(self) -> bool:
@@ -157,6 +164,52 @@ class LivePlant:
         self.schedule.start(first)
         return first
 
+    def take_conflicts(self) -> dict[str, Any] | None:
+        """The ``conflict`` event for conflicts seen since the last call, or ``None``.
+
+        The schedule keeps every later window off the conflicting rows; analyses
+        already published whose rows (state included) hold one are listed under
+        ``withdrawn``, for the caller to withdraw. A conflict is a plant fault.
+        """
+        if self.streams is None:
+            return None
+        with self.lock:
+            found = self.streams.take_conflicts()
+            examples = list(self.streams.conflict_log)[-5:]
+        if found is None:
+            return None
+        if self.schedule is not None:
+            self.schedule.mark_conflict(found.last_seq, found.last_mv_seq)
+        self.conflicts += found.count
+        self.conflict_ranges.append((found.first_seq, found.last_seq))
+        self.faults["conflict"] += 1
+        self.last_fault = (
+            f"conflict: {found.count} samples at seq {found.first_seq}..{found.last_seq} "
+            "differ from the values held"
+        )
+        withdrawn = [
+            {"from_seq": a, "to_seq": b, "model_version": v, "proposal_id": pid}
+            for a, b, v, pid in self.published
+            if a <= found.last_seq and found.first_seq < b
+        ]
+        return {
+            "event": "conflict",
+            "count": found.count,
+            "first_seq": found.first_seq,
+            "last_seq": found.last_seq,
+            "signals": sorted(found.signals or ()),
+            "kept": "first",
+            "examples": [
+                {"seq": q, "signal": sig, "kept": a, "refused": b} for q, sig, a, b in examples
+            ],
+            "withdrawn": withdrawn,
+            "reason": "two values for one seq: no analysis uses these rows",
+        }
+
+    def poisoned(self, first_seq: int, to_seq: int) -> bool:
+        """Whether rows ``[first_seq, to_seq)`` hold a conflict seen so far."""
+        return any(a < to_seq and first_seq <= b for a, b in self.conflict_ranges)
+
     def fault(self, stage: str, err: BaseException) -> None:
         """Count an error caught in ``stage``; an analysis window in progress restarts."""
         self.faults[stage] += 1
@@ -203,6 +256,7 @@ class LivePlant:
                 "rows_skipped": self.rows_skipped,
                 "faults": dict(self.faults),
                 "last_fault": self.last_fault,
+                "conflicts": self.conflicts,
                 "state_trusted_from_seq": sch.anchor.trusted_from if sch and sch.anchor else None,
                 "publisher_alive": self.publisher_alive,
                 "lag_s": lag_s,

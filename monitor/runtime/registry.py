@@ -1,7 +1,8 @@
 """The plants one daemon serves, shared by its ingest thread and its main loop.
 
-A plant is added on its first key (the ingest thread) unless the membership assigns
-it to another monitor; the main loop releases plants the membership hands over.
+A plant is added when its controller's liveliness token appears (the ingest thread;
+see :mod:`.admission`) unless the membership assigns it to another monitor; the main
+loop releases plants the membership hands over.
 """
 
 from __future__ import annotations

@@ -3,7 +3,11 @@
 A verdict is stored, published and handed to the sinks; a finding with an update
 files a proposal, or refreshes the pending one for the same flagged set; with
 ``--auto-approve`` (the demo) the first proposal is approved and published on
-``model/approved``.
+``model/approved``. Every write goes through the :class:`~monitor.store.outbox.Outbox`:
+while the store cannot take it, the verdict and the proposal wait in memory and are
+written later (the proposal's id is its natural key's, so the verdict names it at
+once). An analysis whose rows turned out to hold a conflict while it ran is withdrawn,
+not published.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ from monitor.runtime.plant import LivePlant
 from monitor.runtime.scheduler import gate_verdicts
 from monitor.runtime.sinks import Reporter
 from monitor.runtime.workers import Task
-from monitor.store.database import Proposal, Store, StoreError
+from monitor.store.database import Proposal, Store, StoreError, proposal_id
+from monitor.store.outbox import Outbox
 from monitor.wire.payload import encode_approved
 from monitor.wire.transport import keys
 from sim.model_messages import message_operating_point
@@ -38,6 +43,7 @@ class Results:
     report : the sinks and the bus.
     approver : who the daemon approves as with ``auto_approve``.
     auto_approve : approve the first proposal (the demo).
+    outbox : the store's writes, kept while it cannot take them (default: its own).
     """
 
     def __init__(
@@ -49,8 +55,11 @@ class Results:
         *,
         approver: str,
         auto_approve: bool = False,
+        outbox: Outbox | None = None,
     ) -> None:
         self.session = session
+        self.outbox = outbox or Outbox(store)
+        self._to_approve: list[tuple[LivePlant, Proposal]] = []
         self.prefix = prefix
         self.store = store
         self.report = report
@@ -68,6 +77,18 @@ class Results:
         """Store, publish and report the verdict of ``task``; file its proposal if any."""
         d = task.decision
         T = task.model.sample_time_h
+        first = round(float(task.window.t_h[0]) / T) if task.window.n_samples else d.from_seq
+        if plant.poisoned(first, d.to_seq):
+            self.report.event(
+                plant.id,
+                {
+                    "event": "analysis_withdrawn",
+                    "from_seq": d.from_seq,
+                    "to_seq": d.to_seq,
+                    "reason": "its rows hold conflicting samples found while it ran",
+                },
+            )
+            return
         verdict: dict[str, Any] = {
             "schema": 1,
             "plant": plant.id,
@@ -92,19 +113,27 @@ class Results:
             verdict["elements"] = gate_verdicts(detection.result)
         else:
             verdict["error"] = detection.error
-        proposal = self._propose(plant, task, detection, update)
-        if proposal is not None:
-            verdict["proposal_id"] = proposal.id
+        verdict["proposal_id"] = self._propose(plant, task, detection, update)
         plant.analyses += 1
         plant.last_verdict = verdict
         plant.resume_analysed = max(plant.resume_analysed, d.to_seq)
-        self.store.record_verdict(plant.id, verdict)
+        plant.published.append((first, d.to_seq, task.model.version, verdict["proposal_id"]))
+        self.outbox.write("verdict", lambda s: s.record_verdict(plant.id, verdict))
         assert plant.streams is not None
-        self.store.save_resume(plant.id, plant.streams.sealed, plant.resume_analysed)
+        sealed, analysed = plant.streams.sealed, plant.resume_analysed
+        self.outbox.write(
+            "resume", lambda s: s.save_resume(plant.id, sealed, analysed), key=f"resume/{plant.id}"
+        )
         self.session.put(keys(self.prefix, plant.id).verdict, json.dumps(verdict).encode())
         self.report.analysis(plant.id, verdict, task.window, detection, update)
-        if proposal is not None and self.auto_approve and not self.auto_approved:
-            self._auto_approve(plant, proposal)
+        self.approve_filed()
+
+    def approve_filed(self) -> None:
+        """With ``auto_approve``: approve the first proposal once it is in the store."""
+        todo, self._to_approve = self._to_approve, []
+        for plant, proposal in todo:
+            if self.auto_approve and not self.auto_approved:
+                self._auto_approve(plant, proposal)
 
     def _propose(
         self,
@@ -112,7 +141,8 @@ class Results:
         task: Task,
         detection: DetectionOutcome,
         update: UpdateOutcome | None,
-    ) -> Proposal | None:
+    ) -> str | None:
+        """File the finding (now, or once the store takes it); its proposal id."""
         if update is None or update.result is None or not update.result.elements:
             return None
         op = message_operating_point(task.model)
@@ -122,20 +152,26 @@ class Results:
                 k: getattr(op, k).tolist() for k in ("u0", "u_min", "u_max", "y0", "y_min", "y_max")
             },
         }
-        proposal, created = self.store.upsert_proposal(
-            plant=plant.id,
-            base_version=task.model.version,
-            flagged=detection.flagged,
-            window=(task.decision.from_seq, task.decision.to_seq),
-            t_h=task.decision.to_seq * task.model.sample_time_h,
-            elements={n: e.as_dict() for n, e in update.result.elements.items()},
-            base_model=base,
-            detection=detection.as_dict(),
-            update=update.as_dict(),
-        )
-        body = {"event": "proposal", "created": created, **proposal.as_dict()}
-        self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
-        return proposal
+        finding: dict[str, Any] = {
+            "plant": plant.id,
+            "base_version": task.model.version,
+            "flagged": detection.flagged,
+            "window": (task.decision.from_seq, task.decision.to_seq),
+            "t_h": task.decision.to_seq * task.model.sample_time_h,
+            "elements": {n: e.as_dict() for n, e in update.result.elements.items()},
+            "base_model": base,
+            "detection": detection.as_dict(),
+            "update": update.as_dict(),
+        }
+
+        def filed(result: tuple[Proposal, bool]) -> None:
+            proposal, created = result
+            body = {"event": "proposal", "created": created, **proposal.as_dict()}
+            self.report.event(plant.id, body, keys(self.prefix, plant.id).proposal)
+            self._to_approve.append((plant, proposal))
+
+        self.outbox.write("proposal", lambda s: s.upsert_proposal(**finding), filed)
+        return proposal_id(plant.id, task.model.version, detection.flagged)
 
     def _auto_approve(self, plant: LivePlant, proposal: Proposal) -> None:
         try:

@@ -207,7 +207,8 @@ class PlantSchedule:
 
     def _check(self, end: int) -> Decision:
         decision = self._decide(end)
-        if not decision.analyse and self.last_conflict >= end - self.window_n:
+        conflict = self.last_conflict
+        if not decision.analyse and conflict >= 0 and conflict >= end - self.window_n:
             why = f"conflicting samples up to seq {self.last_conflict} are never analysed"
             return Decision(
                 end, decision.from_seq, False, f"{why}: {decision.reason}", decision.last_move_seq

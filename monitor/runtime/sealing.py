@@ -3,11 +3,14 @@ versions followed at the sample they take effect, analyses handed to the worker.
 
 The main loop calls :meth:`Sealing.advance` for every ready plant on every pass and
 takes the analyses back from :meth:`Sealing.finished`; an analysis the store says was
-already run (a restarted daemon) is not run again.
+already run (a restarted daemon) is not run again. Conflicts the ring found since the
+last pass are reported first (and published verdicts they touch withdrawn), so no
+window decided afterwards holds them.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from concurrent.futures import Future
 from typing import Any
@@ -19,6 +22,7 @@ from monitor.runtime.sinks import Reporter
 from monitor.runtime.streams import RingOverrun
 from monitor.runtime.workers import Pool, Ring, Task, analyse
 from monitor.store.database import Store
+from monitor.store.outbox import Outbox
 from monitor.window import Window
 from monitor.wire.payload import ModelMessage
 from monitor.wire.transport import keys
@@ -36,6 +40,7 @@ class Sealing:
     store : where model versions are recorded.
     report : the sinks and the bus.
     analysis : the detector and updater run on every window worth analysing.
+    outbox : the store's writes, kept while it cannot take them (default: its own).
 
     Attributes
     ----------
@@ -43,9 +48,18 @@ class Sealing:
     running : the analyses handed to it, oldest first.
     """
 
-    def __init__(self, prefix: str, store: Store, report: Reporter, analysis: Analysis) -> None:
+    def __init__(
+        self,
+        prefix: str,
+        store: Store,
+        report: Reporter,
+        analysis: Analysis,
+        *,
+        outbox: Outbox | None = None,
+    ) -> None:
         self.prefix = prefix
         self.store = store
+        self.outbox = outbox or Outbox(store)
         self.report = report
         self.analysis = analysis
         self.worker = Pool(1, "mpm-analysis")
@@ -53,20 +67,29 @@ class Sealing:
 
     def record_model(self, plant: LivePlant, m: ModelMessage) -> None:
         """Store a model version the plant now runs and announce it (once per version)."""
-        matrix = message_matrix(m)
-        if self.store.record_model(
-            plant.id, m.version, m.active_from_seq, matrix.as_dict(), m.proposal_id
-        ):
-            self.report.event(
-                plant.id,
-                {
-                    "event": "model",
-                    "version": m.version,
-                    "active_from_seq": m.active_from_seq,
-                    "proposal_id": m.proposal_id,
-                },
-                keys(self.prefix, plant.id).monitor_event,
-            )
+        matrix = message_matrix(m).as_dict()
+
+        def recorded(new: bool) -> None:
+            if new:
+                self._model_event(plant, m)
+
+        self.outbox.write(
+            "model",
+            lambda s: s.record_model(plant.id, m.version, m.active_from_seq, matrix, m.proposal_id),
+            recorded,
+        )
+
+    def _model_event(self, plant: LivePlant, m: ModelMessage) -> None:
+        self.report.event(
+            plant.id,
+            {
+                "event": "model",
+                "version": m.version,
+                "active_from_seq": m.active_from_seq,
+                "proposal_id": m.proposal_id,
+            },
+            keys(self.prefix, plant.id).monitor_event,
+        )
 
     def advance(self, plant: LivePlant) -> None:
         """Seal the rows written since the last pass and feed them to the schedule."""
@@ -75,6 +98,9 @@ class Sealing:
             s0, s1 = plant.streams.seal()
             models = sorted(plant.incoming_models, key=lambda m: m.version)
             plant.incoming_models.clear()
+        conflict = plant.take_conflicts()
+        if conflict is not None:
+            self.conflicted(plant, conflict)
         current = plant.model.version if plant.model else 0
         queue_ = [m for m in models if m.version > current]
         ring = Ring(plant)
@@ -106,6 +132,16 @@ class Sealing:
             if queue_:
                 with plant.lock:
                     plant.incoming_models[:0] = queue_
+
+    def conflicted(self, plant: LivePlant, conflict: dict[str, Any]) -> None:
+        """Report a conflict; withdraw the published verdicts (and pending proposals) it
+        touches: their windows held rows whose values are in doubt."""
+        self.report.event(plant.id, conflict, keys(self.prefix, plant.id).monitor_event)
+        note = f"window holds conflicting samples at seq {conflict['first_seq']}.."
+        note += str(conflict["last_seq"])
+        for w in conflict["withdrawn"]:
+            args = (plant.id, w["model_version"], w["to_seq"], w["proposal_id"], note)
+            self.outbox.write("withdraw", functools.partial(_withdraw, args=args))
 
     def decided(self, plant: LivePlant, decision: Decision, window: Window | None) -> None:
         """Hand an analysis to the worker, or report why the window is skipped."""
@@ -140,3 +176,7 @@ class Sealing:
     def join(self, deadline: float) -> bool:
         """Wait until ``deadline`` (``time.monotonic()``) for the analysis thread to end."""
         return self.worker.join(deadline)
+
+
+def _withdraw(store: Store, *, args: tuple[str, int, int, str | None, str]) -> None:
+    store.withdraw(*args)

@@ -393,6 +393,30 @@ class Store:
             )
             return cur.rowcount == 1
 
+    def withdraw(
+        self, plant: str, version: int, to_seq: int, proposal: str | None, note: str
+    ) -> None:
+        """Withdraw a verdict (its window held samples now in doubt) and, if still
+        pending, the proposal filed from it; the decision row says why."""
+        with self.transaction() as c:
+            c.execute(
+                "UPDATE verdicts SET status = 'withdrawn' "
+                "WHERE plant = ? AND model_version = ? AND window_to_seq = ?",
+                (plant, version, to_seq),
+            )
+            if proposal is not None:
+                cur = c.execute(
+                    "UPDATE proposals SET state = 'withdrawn', updated_at = ? "
+                    "WHERE id = ? AND state = 'pending'",
+                    (time.time(), proposal),
+                )
+                if cur.rowcount == 1:
+                    c.execute(
+                        "INSERT INTO decisions (proposal_id, action, who, at, note) "
+                        "VALUES (?, 'withdrawn', 'monitor', ?, ?)",
+                        (proposal, time.time(), note),
+                    )
+
     def verdicts(self, plant: str) -> list[dict[str, Any]]:
         rows = self._q(
             "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",

@@ -28,7 +28,15 @@ __all__ = [
 
 SCHEMA_VERSION = 1
 DB_NAME = "monitor.sqlite3"
-PROPOSAL_STATES = ("pending", "approved", "rejected", "stale", "applied", "refused")
+PROPOSAL_STATES = (
+    "pending",
+    "approved",
+    "rejected",
+    "stale",
+    "applied",
+    "refused",
+    "withdrawn",
+)
 
 SCHEMA = """
 CREATE TABLE proposals (
