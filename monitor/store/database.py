@@ -8,7 +8,8 @@ is ``PRAGMA user_version``; an unknown version is refused rather than guessed at
 Idempotency. A proposal's natural key is ``(plant, base model version, sorted flagged
 set)`` and its id is derived from that key, so replaying the same window after a
 restart refreshes the same row (``INSERT ... ON CONFLICT DO UPDATE``) instead of
-filing a second one; only a *pending* proposal takes the new evidence. Evidence and
+filing a second one; only a *pending* proposal takes the new evidence (a *withdrawn*
+one, whose window held conflicting samples, is refiled by a later finding). Evidence and
 verdicts are keyed by the window they came from, so a replay adds nothing twice.
 Approval and rejection are guarded state transitions (``UPDATE ... WHERE state =
 'pending'``) written in one transaction with the decision row (who, when, note).
@@ -174,25 +175,29 @@ class Store:
         key = ",".join(sorted(flagged))
         now = time.time()
         with self.transaction() as c:
-            existed = c.execute("SELECT 1 FROM proposals WHERE id = ?", (pid,)).fetchone()
+            existed = c.execute("SELECT state FROM proposals WHERE id = ?", (pid,)).fetchone()
             c.execute(
                 """INSERT INTO proposals (id, plant, base_version, flagged, state, created_at,
                        updated_at, window_from_seq, window_to_seq, t_h, elements, base_model)
                    VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (id) DO UPDATE SET
                        findings = findings + (excluded.window_to_seq > window_to_seq),
-                       updated_at = CASE WHEN state = 'pending'
+                       state = CASE WHEN state = 'withdrawn'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN 'pending' ELSE state END,
+                       updated_at = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.updated_at ELSE updated_at END,
-                       elements = CASE WHEN state = 'pending'
+                       elements = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.elements ELSE elements END,
-                       t_h = CASE WHEN state = 'pending' AND excluded.window_to_seq > window_to_seq
+                       t_h = CASE WHEN state IN ('pending', 'withdrawn')
+                           AND excluded.window_to_seq > window_to_seq
                            THEN excluded.t_h ELSE t_h END,
-                       window_from_seq = CASE WHEN state = 'pending'
+                       window_from_seq = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.window_from_seq ELSE window_from_seq END,
-                       window_to_seq = CASE WHEN state = 'pending'
+                       window_to_seq = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.window_to_seq ELSE window_to_seq END""",
                 (
@@ -215,11 +220,20 @@ class Store:
                    ON CONFLICT DO NOTHING""",
                 (pid, window[1], now, json.dumps(detection), json.dumps(update)),
             )
-            if not existed:
+            state = c.execute("SELECT state FROM proposals WHERE id = ?", (pid,)).fetchone()
+            refiled = (
+                existed is not None and existed["state"] == "withdrawn" and state[0] == "pending"
+            )
+            if not existed or refiled:  # a withdrawn finding found again on clean rows
                 c.execute(
                     "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                    "VALUES (?, 'filed', 'monitor', ?, ?)",
-                    (pid, now, f"flagged {key} against model version {base_version}"),
+                    "VALUES (?, ?, 'monitor', ?, ?)",
+                    (
+                        pid,
+                        "refiled" if refiled else "filed",
+                        now,
+                        f"flagged {key} against model version {base_version}",
+                    ),
                 )
         return self.proposal(pid), not existed
 
