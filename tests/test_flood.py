@@ -48,6 +48,10 @@ with open_session(ZenohSettings(connect=(endpoint,))) as s:
 """
 
 
+SIM = [sys.executable, "-m", "monitor.cli", "sim", "gain-g21", "--speed", "3000"]
+SIM += ["--duration-h", "3", "--linger"]
+
+
 def _cpu_s(p: psutil.Process) -> float:
     t = p.cpu_times()
     return float(t.user + t.system)
@@ -90,8 +94,7 @@ def test_a_flood_of_plant_ids_leaves_a_real_plant_served(tmp_path: Path, ids: in
                 cpu.append((now - last) / (t_now - t_last))
                 last, t_last = now, t_now
             sim = subprocess.Popen(
-                [sys.executable, "-m", "monitor.cli", "sim", "gain-g21", "--speed", "3000"]
-                + ["--duration-h", "3", "--linger", "--connect", endpoint],
+                [*SIM, "--connect", endpoint],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.DEVNULL,
                 text=True,

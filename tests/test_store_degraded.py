@@ -82,5 +82,6 @@ def test_a_full_disk_during_the_first_analysis_loses_nothing(tmp_path: Path) -> 
         assert [v["proposal_id"] for v in verdicts] == [proposal.id, proposal.id]
         assert [v["window"]["to_seq"] for v in s.verdicts("mill")] == [540, 900]
         assert [e["window_to_seq"] for e in s.evidence(proposal.id)] == [540, 900]
-        assert s.resume("mill") is not None and s.resume("mill")["last_analysed_seq"] == 900
+        resume = s.resume("mill")
+        assert resume is not None and resume["last_analysed_seq"] == 900
         assert [d["action"] for d in s.decisions(proposal.id)] == ["filed"]
