@@ -2,8 +2,12 @@
 
 One file (``monitor.sqlite3``) under a state directory, shared by the daemon (one
 writer connection) and the CLI (``mpm proposals``, ``approve``, ...), in WAL mode with
-a busy timeout so readers and the writer do not block each other. The schema version
-is ``PRAGMA user_version``; an unknown version is refused rather than guessed at.
+a busy timeout so readers and the writer do not block each other, ``synchronous=FULL``
+so a committed finding survives a power cut. The schema version is ``PRAGMA
+user_version``; an unknown version is refused rather than guessed at, and a file that
+is not a whole monitor store is refused by name before use (:mod:`.opening`). Every
+SQLite error is raised as :class:`StoreIOError` naming the file. Model versions,
+verdicts and resume positions are :mod:`.history`.
 
 Idempotency. A proposal's natural key is ``(plant, base model version, sorted flagged
 set)`` and its id is derived from that key, so replaying the same window after a
@@ -25,6 +29,7 @@ from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
+from monitor.store.history import History
 from monitor.store.opening import (
     APPLICATION_ID,
     StoreError,
@@ -63,7 +68,7 @@ def default_state_dir() -> Path:
     return Path(platformdirs.user_data_dir("mpm-monitor", appauthor=False))
 
 
-class Store:
+class Store(History):
     """A connection to the state directory's database (created on first use).
 
     Each process opens its own; all writes go through short ``BEGIN IMMEDIATE``
@@ -320,135 +325,3 @@ class Store:
                 (pid, action or to, who, time.time(), note),
             )
         return self.proposal(pid)
-
-    # -- model versions ------------------------------------------------------------
-
-    def record_model(
-        self,
-        plant: str,
-        version: int,
-        active_from_seq: int,
-        model: dict[str, Any],
-        proposal: str | None = None,
-    ) -> bool:
-        """Record a controller model version (once); mark older pending proposals stale.
-
-        A version published with a proposal id marks that proposal applied. Returns
-        whether the version was new.
-        """
-        now = time.time()
-        with self.transaction() as c:
-            cur = c.execute(
-                "INSERT INTO model_versions (plant, version, active_from_seq, proposal_id, "
-                "model, seen_at) VALUES (?,?,?,?,?,?) ON CONFLICT DO NOTHING",
-                (plant, version, active_from_seq, proposal, json.dumps(model), now),
-            )
-            new = cur.rowcount == 1
-            if proposal is not None:
-                cur = c.execute(
-                    "UPDATE proposals SET state = 'applied', applied_version = ?, updated_at = ? "
-                    "WHERE id = ? AND state IN ('approved', 'pending')",
-                    (version, now, proposal),
-                )
-                if cur.rowcount == 1:
-                    c.execute(
-                        "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                        "VALUES (?, 'applied', 'controller', ?, ?)",
-                        (proposal, now, f"controller model version {version}"),
-                    )
-            stale = c.execute(
-                "SELECT id FROM proposals WHERE plant = ? AND state = 'pending' "
-                "AND base_version < ?",
-                (plant, version),
-            ).fetchall()
-            for row in stale:
-                c.execute("UPDATE proposals SET state = 'stale' WHERE id = ?", (row["id"],))
-                c.execute(
-                    "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                    "VALUES (?, 'stale', 'monitor', ?, ?)",
-                    (row["id"], now, f"controller model is now version {version}"),
-                )
-        return new
-
-    def current_version(self, plant: str) -> int | None:
-        row = self._q(
-            "SELECT MAX(version) AS v FROM model_versions WHERE plant = ?", (plant,)
-        ).fetchone()
-        return None if row["v"] is None else int(row["v"])
-
-    def model_versions(self, plant: str) -> list[dict[str, Any]]:
-        rows = self._q(
-            "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
-            "WHERE plant = ? ORDER BY version",
-            (plant,),
-        )
-        return [dict(r) for r in rows]
-
-    # -- verdicts and resume position ------------------------------------------------
-
-    def record_verdict(self, plant: str, verdict: dict[str, Any]) -> bool:
-        """Keep a published verdict (once per window); returns whether it was new."""
-        with self.transaction() as c:
-            cur = c.execute(
-                "INSERT INTO verdicts (plant, model_version, window_to_seq, window_from_seq, "
-                "t_h, status, flagged, body, created_at) VALUES (?,?,?,?,?,?,?,?,?) "
-                "ON CONFLICT DO NOTHING",
-                (
-                    plant,
-                    int(verdict["model_version"]),
-                    int(verdict["window"]["to_seq"]),
-                    int(verdict["window"]["from_seq"]),
-                    float(verdict["t_h"]),
-                    str(verdict["status"]),
-                    ",".join(verdict.get("flagged", [])),
-                    json.dumps(verdict),
-                    time.time(),
-                ),
-            )
-            return cur.rowcount == 1
-
-    def withdraw(
-        self, plant: str, version: int, to_seq: int, proposal: str | None, note: str
-    ) -> None:
-        """Withdraw a verdict (its window held samples now in doubt) and, if still
-        pending, the proposal filed from it; the decision row says why."""
-        with self.transaction() as c:
-            c.execute(
-                "UPDATE verdicts SET status = 'withdrawn' "
-                "WHERE plant = ? AND model_version = ? AND window_to_seq = ?",
-                (plant, version, to_seq),
-            )
-            if proposal is not None:
-                cur = c.execute(
-                    "UPDATE proposals SET state = 'withdrawn', updated_at = ? "
-                    "WHERE id = ? AND state = 'pending'",
-                    (time.time(), proposal),
-                )
-                if cur.rowcount == 1:
-                    c.execute(
-                        "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                        "VALUES (?, 'withdrawn', 'monitor', ?, ?)",
-                        (proposal, time.time(), note),
-                    )
-
-    def verdicts(self, plant: str) -> list[dict[str, Any]]:
-        rows = self._q(
-            "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",
-            (plant,),
-        )
-        return [json.loads(r["body"]) for r in rows]
-
-    def save_resume(self, plant: str, last_seq: int, last_analysed_seq: int) -> None:
-        with self.transaction() as c:
-            c.execute(
-                "INSERT INTO resume (plant, last_seq, last_analysed_seq, updated_at) "
-                "VALUES (?,?,?,?) ON CONFLICT (plant) DO UPDATE SET last_seq = excluded.last_seq,"
-                " last_analysed_seq = excluded.last_analysed_seq, updated_at = excluded.updated_at",
-                (plant, last_seq, last_analysed_seq, time.time()),
-            )
-
-    def resume(self, plant: str) -> dict[str, int] | None:
-        row = self._q(
-            "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ?", (plant,)
-        ).fetchone()
-        return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}
