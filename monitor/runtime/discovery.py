@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -37,6 +38,8 @@ from monitor.wire.transport import keys
 __all__ = ["Discovery"]
 
 BACKFILL_CHUNK = 720
+
+_T = TypeVar("_T")
 
 
 class Discovery:
@@ -127,29 +130,25 @@ class Discovery:
 
     def _fetch(self, plant_id: str) -> tuple[ModelMessage | None, HistoryReply | None]:
         k = keys(self.prefix, plant_id)
-        model = None
-        for reply in self.session.get(k.model, timeout=2.0):
-            if reply.ok is not None:
-                raw = reply.ok.payload.to_bytes()
-                try:
-                    found = decode_model(raw)
-                except PayloadError:
-                    continue
-                if announcement_trusted(plant_id, found, raw):
-                    model = found
-        history = None
-        for reply in self.session.get(k.history, timeout=5.0):
-            if reply.ok is not None:
-                raw = reply.ok.payload.to_bytes()
-                try:
-                    history = decode_history(raw)
-                except PayloadError:
-                    continue
-                trusted = [
-                    m for m in history.model_versions if announcement_trusted(plant_id, m, raw)
-                ]
-                history = msgspec.structs.replace(history, model_versions=trusted)
+        model = self._last_reply(k.model, lambda raw: _trusted_model(plant_id, raw), 2.0)
+        history = self._last_reply(k.history, lambda raw: _trusted_history(plant_id, raw), 5.0)
         return model, history
+
+    def _last_reply(
+        self, key: str, decode: Callable[[bytes], _T | None], timeout: float
+    ) -> _T | None:
+        """The last reply to a query on ``key`` that decodes to something (bad or
+        untrusted replies are passed over)."""
+        found = None
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    value = decode(reply.ok.payload.to_bytes())
+                except PayloadError:
+                    continue
+                if value is not None:
+                    found = value
+        return found
 
     def _apply_discovery(
         self, plant: LivePlant, model: ModelMessage | None, history: HistoryReply | None
@@ -256,3 +255,16 @@ class Discovery:
                 except PayloadError:
                     continue
         return min(seqs) if seqs else None
+
+
+def _trusted_model(plant_id: str, raw: bytes) -> ModelMessage | None:
+    """A model reply, if its announcement is trusted (:mod:`.admission`)."""
+    model = decode_model(raw)
+    return model if announcement_trusted(plant_id, model, raw) else None
+
+
+def _trusted_history(plant_id: str, raw: bytes) -> HistoryReply:
+    """A history reply with only its trusted model versions."""
+    history = decode_history(raw)
+    versions = [m for m in history.model_versions if announcement_trusted(plant_id, m, raw)]
+    return msgspec.structs.replace(history, model_versions=versions)
