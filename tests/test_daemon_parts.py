@@ -107,7 +107,10 @@ def test_ingest_routes_signals_to_the_plant_and_messages_to_the_loop(
         plant_side.put(k.cv("LOAD"), pl.encode_sample(n, n * 10 / 3600, 0.45))
     plant_side.put(f"{k.root}/bogus/x", b"1")
     wait_for(lambda: len(plant.pending) == 5 and plant.early_drops["unknown_key"] == 1)
-    assert faults.ingest == 0 and ingest.unknown_plant_drops == 0
+    # model puts that came before the controller's token were counted (no_controller),
+    # never given a plant; nothing of the served plant was dropped
+    unadmitted = ingest.unadmitted.counts
+    assert faults.ingest == 0 and unadmitted["not_served"] == unadmitted["registry_full"] == 0
     token.undeclare()
     ingest.stop()
     for obj in declared:
