@@ -23,6 +23,7 @@ import zenoh
 from monitor.store.database import Store
 from monitor.wire.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
+from tests.test_secure_site import site  # noqa: F401  (the secured site fixture)
 from tests.zenoh_helpers import free_endpoint, wait_for
 
 RACE = r"""
@@ -239,3 +240,52 @@ def test_published_analyses_on_conflicting_rows_are_withdrawn(tmp_path: Path) ->
         assert again.state == "pending" and again.window_to_seq == 900
         actions = [d["action"] for d in store.decisions(p.id)]
         assert actions == ["filed", "withdrawn", "refiled"]
+
+
+def test_on_the_secured_site_another_identity_cannot_race_a_plant(
+    site: dict[str, Any],  # noqa: F811  (the fixture imported above)
+) -> None:
+    """The same race from the monitor's and the viewer's identities through the site
+    router: their puts on the plant's keys are refused, the monitor sees no conflict."""
+    from monitor.wire import payload as pl
+    from tests.secure_zenoh import MpmProcess, client_config, sessions
+    from tests.test_secure_site import COMPOSE
+
+    files, stack = site["files"], site["stack"]
+    monitor = MpmProcess(
+        stack, "monitor", "--config", str(files["monitor.toml"]), "--state-dir", str(site["state"])
+    )
+    monitor.lines.wait("ready")
+    sim = MpmProcess(
+        stack,
+        "sim",
+        *("gain-g21", "--plant", "mill", "--speed", "3000", "--duration-h", "2", "--linger"),
+        *("--wait-for-subscribers", "--config", str(files["sim.toml"])),
+    )
+    sim.lines.wait("ready")
+    monitor.lines.wait("plant")
+    creds = dict(x.split(":", 1) for x in (COMPOSE / "credentials.txt").read_text().split())
+    T = 10.0 / 3600.0
+    configs = [
+        client_config(site["endpoint"], site["certs"], name, name, creds[name])
+        for name in ("monitor-2", "viewer")
+    ]
+    with sessions(*configs) as forgers:
+        wait_for(lambda: _health(forgers[1]) is not None, timeout=30, what="health")
+        head = int((_health(forgers[1]) or {})["head_seq"])
+        for forger in forgers:
+            for seq in range(head + 1, head + 1 + RACED):
+                for sig in ("mv/CFF", "mv/MFS", "mv/SFW", "cv/PSE", "cv/LOAD", "cv/SLEV"):
+                    forger.put(f"mpm/mill/{sig}", pl.encode_sample(seq, seq * T, 1.0))
+        proposal = monitor.lines.wait("proposal", timeout=60.0)
+        wait_for(
+            lambda: (_health(forgers[1]) or {}).get("sealed_seq", 0) >= 700,
+            timeout=60,
+            what="the plant's 2 h sealed",
+        )
+        health = _health(forgers[1])
+    assert health is not None
+    print("secured site, after the race:", health["dropped"], "conflicts", health["conflicts"])
+    assert proposal["flagged"] == ["g21"]
+    assert health["conflicts"] == 0 and health["dropped_total"] == 0 and health["gaps"] == 0
+    assert not [e for e in monitor.lines.matching() if e.get("event") == "conflict"]

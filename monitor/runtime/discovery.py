@@ -236,7 +236,10 @@ class Discovery:
             plant.schedule = None
             plant.model = None
             plant.resume_analysed = -1
-            self.store.save_resume(plant.id, -1, -1)
+            pid = plant.id
+            self.sealing.outbox.write(
+                "resume", lambda s: s.save_resume(pid, -1, -1), key=f"resume/{pid}"
+            )
             self._apply_discovery(plant, None, history)
             return
         first = max(history.seq_from, streams.sealed + 1)
