@@ -21,6 +21,7 @@ from monitor.cli.keys import add_keys_command
 from monitor.cli.plugins import add_plugins_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
+from monitor.cli.store import add_store_command
 from monitor.cli.study import add_scenarios_command, add_study_command
 from monitor.errors import MpmError
 from monitor.threads import limit_threads
@@ -77,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_router_config_command(sub)
     add_certs_command(sub)
     add_keys_command(sub)
+    add_store_command(sub)
     parser.commands = dict(sub.choices)  # type: ignore[attr-defined]
     return parser
 

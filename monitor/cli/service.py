@@ -74,6 +74,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # A file-size limit reached must fail the write (the store keeps it for later), not
+    # kill the daemon (SIGXFSZ's default action).
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     monitor_id = ""
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
@@ -179,6 +183,14 @@ def _cmd_status(args: argparse.Namespace) -> int:
         return 1
     for h in found:
         print(status_line(h))
+        store = h.get("store") or {}
+        if store.get("state") == "degraded":
+            print(
+                f"  store DEGRADED: {store['queued']} writes held in memory "
+                f"({store['queued_proposals']} proposals), retrying: {store['error']}"
+            )
+        if h.get("conflicts"):
+            print(f"  conflicts: {h['conflicts']} samples differ from the values held")
     return 0
 
 

@@ -56,7 +56,8 @@ from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.results import Results, Signing
 from monitor.runtime.sealing import Sealing
 from monitor.runtime.sinks import Reporter, Sink
-from monitor.store.database import Store, StoreError
+from monitor.store.database import Store, StoreError, StoreIOError
+from monitor.store.outbox import Outbox
 from monitor.wire.transport import keys
 from sim.model import SAMPLE_TIME_H
 
@@ -111,8 +112,11 @@ class Daemon:
         # Controller messages are believed only when signed by a trusted controller key;
         # proposals are signed with this monitor's key (monitor/wire/signing.py).
         self.trust = trust_for(config.zenoh)
+        # Every store write of the daemon: kept in memory while the store cannot take it.
+        self.outbox = Outbox(store)
+        self._store_state = "ok"
         self.ingest = Ingest(prefix, self.registry, self.events, self.faults, self.trust)
-        self.sealing = Sealing(prefix, store, self.report, analysis)
+        self.sealing = Sealing(prefix, store, self.report, analysis, outbox=self.outbox)
         self.discovery = Discovery(session, prefix, store, self.report, self.sealing, self.trust)
         self.results = Results(
             session,
@@ -128,6 +132,7 @@ class Daemon:
                 max_change_factor=config.max_change_factor,
                 horizon_h=config.controller.prediction_horizon * SAMPLE_TIME_H,
             ),
+            outbox=self.outbox,
         )
         self._untrusted_reported: dict[str, float] = {}
         self.health = Health(
@@ -142,6 +147,8 @@ class Daemon:
                 "state_dir": str(store.dir.resolve()),
             },
             running=lambda plant_id: sum(t.plant == plant_id for t, _ in self.sealing.running),
+            outbox=self.outbox,
+            unadmitted=self.ingest.unadmitted,
         )
         self._declared: list[Any] = []
 
@@ -189,11 +196,25 @@ class Daemon:
                     if wanted:
                         self.discovery.discover(plant, refresh=False)
         self._collect()
+        self._store()
         if self.health.due(now):
+            unadmitted = self.ingest.unadmitted.report()
+            if unadmitted is not None:
+                self.report.event("", unadmitted)
             for plant in self.registry.served():
                 if plant.ready:
                     with self._guard(plant, "health"):
                         self.health.publish(plant)
+
+    def _store(self) -> None:
+        """Retry the writes the store refused; report when it degrades and recovers."""
+        self.outbox.flush()
+        self.results.approve_filed()
+        state = self.outbox.health()
+        if state["state"] != self._store_state:
+            self._store_state = state["state"]
+            event = "store_degraded" if state["state"] == "degraded" else "store_recovered"
+            self.report.event("", {"event": event, **state})
 
     @contextlib.contextmanager
     def _guard(self, plant: LivePlant | None, stage: str) -> Iterator[None]:
@@ -224,7 +245,7 @@ class Daemon:
         if kind == "members":
             self._rebalance()
             return
-        plant = self.registry.get(plant_id)
+        plant = self.registry.plants.get(plant_id)  # taken up on its controller's token
         if plant is None:
             return
         k = keys(self.prefix, plant_id)
@@ -264,15 +285,7 @@ class Daemon:
             if msg.kind == "refused" and msg.proposal_id:
                 # The controller's refusal (signed) sends the proposal back to pending,
                 # its reason in the audit trail: nothing it refuses can trap a proposal.
-                with contextlib.suppress(StoreError):
-                    self.store.transition(
-                        msg.proposal_id,
-                        to="pending",
-                        who="controller",
-                        note=f"refused by the controller: {msg.reason}",
-                        allowed_from=("approved",),
-                        action="controller_refused",
-                    )
+                self.outbox.write("decision", lambda s: _refused(s, msg.proposal_id, msg.reason))
 
     def _rebalance(self) -> None:
         """After a membership change: hand over the plants now assigned to another monitor,
@@ -317,8 +330,12 @@ class Daemon:
 
     def _save_resume(self, plant: LivePlant) -> None:
         if plant.streams is not None and plant.schedule is not None:
-            self.store.save_resume(
-                plant.id, plant.streams.sealed, max(plant.resume_analysed, -1), plant.run_id
+            sealed, analysed = plant.streams.sealed, max(plant.resume_analysed, -1)
+            run = plant.run_id
+            self.outbox.write(
+                "resume",
+                lambda s: s.save_resume(plant.id, sealed, analysed, run),
+                key=f"resume/{plant.id}",
             )
 
     # -- stop --------------------------------------------------------------------------
@@ -340,6 +357,8 @@ class Daemon:
                     pass
         for plant in self.registry.served():
             self._save_resume(plant)
+        if not self.outbox.flush(force=True):  # the store still refuses: say what is lost
+            self.report.event("", {"event": "store_unsaved", **self.outbox.health()})
         for obj in self._declared:
             with contextlib.suppress(zenoh.ZError):
                 obj.undeclare()
@@ -360,3 +379,21 @@ class Daemon:
         deadline = time.monotonic() + timeout
         done = self.sealing.join(deadline) and self.discovery.join(deadline)
         return self.ingest.join(deadline) and done
+
+
+def _refused(store: Store, proposal: str, reason: str) -> None:
+    """Record the controller's refusal of an approved proposal (if it is approved): back
+    to pending, the reason in its audit trail."""
+    try:
+        store.transition(
+            proposal,
+            to="pending",
+            who="controller",
+            note=f"refused by the controller: {reason}",
+            allowed_from=("approved",),
+            action="controller_refused",
+        )
+    except StoreIOError:
+        raise  # the outbox keeps it for later
+    except StoreError:
+        pass  # not approved (any more): nothing to record

@@ -13,8 +13,10 @@ from typing import Any
 
 import zenoh
 
+from monitor.runtime.admission import Unadmitted
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import PlantRegistry
+from monitor.store.outbox import Outbox
 from monitor.wire.transport import keys
 
 __all__ = ["Faults", "Health"]
@@ -43,6 +45,8 @@ class Health:
         tell apart several monitors serving plants of one name.
     running : how many analyses of a plant are handed over and not finished yet (a
         watcher knows the monitor has said all it will about the data it has).
+    outbox : the store's writes: its state (``ok`` or ``degraded``) is reported too.
+    unadmitted : samples dropped under plant ids not taken up, by reason.
     """
 
     def __init__(
@@ -53,6 +57,9 @@ class Health:
         faults: Faults,
         monitor: dict[str, Any] | None = None,
         running: Callable[[str], int] | None = None,
+        *,
+        outbox: Outbox | None = None,
+        unadmitted: Unadmitted | None = None,
     ) -> None:
         self.session = session
         self.monitor = dict(monitor or {})
@@ -60,16 +67,23 @@ class Health:
         self.prefix = prefix
         self.registry = registry
         self.faults = faults
+        self.outbox = outbox
+        self.unadmitted = unadmitted
         self._last = 0.0
 
     def of(self, plant: LivePlant) -> dict[str, Any]:
         """The plant's health, with the errors the daemon caught outside any plant."""
-        return {
+        out = {
             **plant.health(),
             "monitor_faults": {"loop": self.faults.loop, "ingest": self.faults.ingest},
             "monitor": self.monitor,
             "analyses_running": self.running(plant.id) if self.running else None,
         }
+        if self.outbox is not None:
+            out["store"] = self.outbox.health()
+        if self.unadmitted is not None:
+            out["unadmitted"] = dict(self.unadmitted.counts)
+        return out
 
     def due(self, now: float) -> bool:
         """Whether a second has passed since the last publication (``now`` monotonic, s)."""

@@ -33,7 +33,15 @@ __all__ = [
 
 SCHEMA_VERSION = 2
 DB_NAME = "monitor.sqlite3"
-PROPOSAL_STATES = ("pending", "approved", "rejected", "stale", "applied", "refused")
+PROPOSAL_STATES = (
+    "pending",
+    "approved",
+    "rejected",
+    "stale",
+    "applied",
+    "refused",
+    "withdrawn",
+)
 
 SCHEMA = """
 CREATE TABLE proposals (
