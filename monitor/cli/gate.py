@@ -23,12 +23,18 @@ __all__ = ["add_gate_command"]
 def _cmd_proposals(args: argparse.Namespace) -> int:
     from monitor.store.database import DB_NAME, Store
 
-    if not (state_dir(args) / DB_NAME).exists():  # read-only: nothing is created here
-        print(f"no proposals (no store in {state_dir(args)} yet)")
-        return 0
+    deadline = time.monotonic() + (args.wait or 0.0)
+    path = state_dir(args) / DB_NAME
+    while not path.exists() and time.monotonic() < deadline:  # --wait: for the monitor
+        time.sleep(0.25)
+    if not path.exists():  # read-only: nothing is created here
+        if args.json:
+            print("[]")
+        elif not args.quiet:
+            print(f"no proposals (no store in {state_dir(args)} yet)")
+        return 1 if args.quiet else 0
     with Store(state_dir(args), readonly=True) as store:
         rows = store.proposals(plant=args.plant, all_states=args.all)
-        deadline = time.monotonic() + (args.wait or 0.0)
         while not rows and time.monotonic() < deadline:  # --wait: until one is filed
             time.sleep(0.25)
             rows = store.proposals(plant=args.plant, all_states=args.all)

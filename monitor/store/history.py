@@ -27,6 +27,17 @@ class History:
         def transaction(self) -> AbstractContextManager[sqlite3.Connection]: ...
         def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor: ...
 
+    def latest_run(self, plant: str) -> str:
+        """The run of the plant's most recently recorded model version (``''``: none)."""
+        row = self._q(
+            "SELECT run_id FROM model_versions WHERE plant = ? ORDER BY seen_at DESC LIMIT 1",
+            (plant,),
+        ).fetchone()
+        return "" if row is None else str(row["run_id"])
+
+    def _run(self, plant: str, run_id: str | None) -> str:
+        return self.latest_run(plant) if run_id is None else run_id
+
     # -- model versions ------------------------------------------------------------
 
     def record_model(
@@ -83,18 +94,18 @@ class History:
                 )
         return new
 
-    def current_version(self, plant: str, run_id: str = "") -> int | None:
+    def current_version(self, plant: str, run_id: str | None = None) -> int | None:
         row = self._q(
             "SELECT MAX(version) AS v FROM model_versions WHERE plant = ? AND run_id = ?",
-            (plant, run_id),
+            (plant, self._run(plant, run_id)),
         ).fetchone()
         return None if row["v"] is None else int(row["v"])
 
-    def model_versions(self, plant: str, run_id: str = "") -> list[dict[str, Any]]:
+    def model_versions(self, plant: str, run_id: str | None = None) -> list[dict[str, Any]]:
         rows = self._q(
             "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
             "WHERE plant = ? AND run_id = ? ORDER BY version",
-            (plant, run_id),
+            (plant, self._run(plant, run_id)),
         )
         return [dict(r) for r in rows]
 
@@ -152,11 +163,11 @@ class History:
                         (proposal, time.time(), note),
                     )
 
-    def verdicts(self, plant: str, run_id: str = "") -> list[dict[str, Any]]:
+    def verdicts(self, plant: str, run_id: str | None = None) -> list[dict[str, Any]]:
         rows = self._q(
             "SELECT body FROM verdicts WHERE plant = ? AND run_id = ? "
             "ORDER BY model_version, window_to_seq",
-            (plant, run_id),
+            (plant, self._run(plant, run_id)),
         )
         return [json.loads(r["body"]) for r in rows]
 
@@ -172,10 +183,10 @@ class History:
                 (plant, last_seq, last_analysed_seq, time.time(), run_id),
             )
 
-    def resume(self, plant: str, run_id: str = "") -> dict[str, int] | None:
+    def resume(self, plant: str, run_id: str | None = None) -> dict[str, int] | None:
         """Where the analysis of this run of the plant got to (``None``: a new run)."""
         row = self._q(
             "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ? AND run_id = ?",
-            (plant, run_id),
+            (plant, self._run(plant, run_id)),
         ).fetchone()
         return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}
