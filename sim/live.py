@@ -13,7 +13,7 @@ controller's model at a sample boundary when an approved model passes
 from __future__ import annotations
 
 import math
-import uuid
+import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -145,6 +145,7 @@ class LiveLoop:
         )
         self.sample_time_h = model.sample_time_h
         self.seed = scenario.seed if seed is None else seed
+        self.run_id = secrets.token_hex(8)  # this run's name (a resumed run takes its own)
         self.signals = ScenarioSignals(self.scenario, self.seed, self.sample_time_h, noise_scale)
         n_cv, n_mv = model.shape
         empty = np.empty((0, n_cv))
@@ -156,8 +157,6 @@ class LiveLoop:
         self._r = np.empty((0, n_cv))
         self._r_first = 0
         self.n = 0
-        # This run's name on the bus (a resumed run takes its saved one, sim/resume.py).
-        self.run_id = uuid.uuid4().hex[:12]
 
     @property
     def model(self) -> ModelMatrix:

@@ -171,12 +171,12 @@ class SimPublisher:
         identity = run_identity(self.loop, self.options.scenario_source)
         saved = load_state(path, identity)
         if saved is not None:
-            if saved.run_id:  # the same run goes on under its name
-                self.loop.run_id = saved.run_id
             replay(self.loop, saved)
             self.resumed_from = self.loop.n
             for _, approved in saved.approvals:
                 self.gate.applied_now(approved.proposal_id)
+            if saved.run_id is None:  # a state file from before run ids: named now
+                saved.run_id = self.loop.run_id
         self.state = saved or RunState(identity=identity, run_id=self.loop.run_id)
 
     def _save(self) -> None:

@@ -33,7 +33,7 @@ class RunState:
 
     identity: dict[str, Any]
     next_seq: int = 0
-    run_id: str = ""
+    run_id: str | None = None
     approvals: list[tuple[int, ApprovedModel]] = field(default_factory=list)
 
 
@@ -82,8 +82,10 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
             for item in doc["approvals"]
         ]
         next_seq = int(doc["next_seq"])
+        run_id = doc.get("run_id")
+        if run_id is not None and not isinstance(run_id, str):
+            raise ValueError(f"run_id {run_id!r} is not a string")
         saved = doc["identity"]
-        run_id = str(doc.get("run_id", ""))
     except (OSError, ValueError, KeyError, TypeError, PayloadError, msgspec.MsgspecError) as err:
         raise ConfigError(f"{path}: not a usable mpm sim state file: {err}") from err
     # Compare as JSON would see them (tuples and lists alike).
@@ -98,7 +100,10 @@ def load_state(path: Path, identity: dict[str, Any]) -> RunState | None:
 
 def replay(loop: LiveLoop, state: RunState) -> None:
     """Step ``loop`` (fresh) silently to ``state.next_seq``, applying the approvals where
-    they were applied; afterwards it is where the previous process left off."""
+    they were applied; afterwards it is where the previous process left off (the same
+    run, under the same ``run_id``)."""
+    if state.run_id is not None:
+        loop.run_id = state.run_id
     for seq, approved in sorted(state.approvals, key=lambda item: item[0]):
         while loop.n < seq:
             loop.step()

@@ -189,7 +189,7 @@ class Discovery:
         start = history.seq_from if history is not None else int(first_live or 0)
         initial = [m for m in candidates if m.active_from_seq <= start] or candidates[:1]
         plant.build(initial[-1], history, start)
-        plant.run_id = initial[-1].run_id
+        plant.run_id = initial[-1].run_id or ""
         later = [m for m in candidates if m.version > initial[-1].version]
         with plant.lock:
             plant.incoming_models.extend(later)
@@ -248,7 +248,7 @@ class Discovery:
             same = bool(full.any()) and bool(np.array_equal(held[full], theirs[full]))
         # A controller that announces another run id is a new run even if its samples
         # happen to agree (the same scenario and seed restarted).
-        new_run = bool(history.model_versions) and history.model_versions[-1].run_id != (
+        new_run = bool(history.model_versions) and (history.model_versions[-1].run_id or "") != (
             plant.run_id
         )
         if (new_run or not same) and streams.sealed >= 0:

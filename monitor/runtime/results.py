@@ -198,12 +198,12 @@ class Results:
             "run_id": plant.run_id,
         }
         evidence = json.dumps(detection.as_dict(), sort_keys=True, default=str).encode()
-        signer = self.signing.monitor
+        signer, run = self.signing.monitor, task.model.run_id
 
         def file_and_sign(store: Store) -> tuple[Proposal, bool]:
             proposal, created = store.upsert_proposal(**finding)
             if proposal.state == "pending":  # signed as filed or refreshed, for the gate
-                gate.seal_proposal(store, proposal, signer, evidence)
+                gate.seal_proposal(store, proposal, signer, evidence, run)
             return proposal, created
 
         def filed(result: tuple[Proposal, bool]) -> None:

@@ -76,7 +76,7 @@ class Sealing:
         self.outbox.write(
             "model",
             lambda s: s.record_model(
-                plant.id, m.version, m.active_from_seq, matrix, m.proposal_id, m.run_id
+                plant.id, m.version, m.active_from_seq, matrix, m.proposal_id, m.run_id or ""
             ),
             recorded,
         )
