@@ -12,17 +12,21 @@ samples showed the conflict.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import zenoh
 
+from monitor.review.recorder import rolling_path
 from monitor.store.database import Store
 from monitor.wire.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
+from tests.test_review_daemon import _rows as _recorded
 from tests.test_secure_site import site  # noqa: F401  (the secured site fixture)
 from tests.zenoh_helpers import free_endpoint, wait_for
 
@@ -66,14 +70,17 @@ def _overlaps(v: dict[str, Any], a: int, b: int) -> bool:
     return bool(v["window"]["from_seq"] <= b and a < v["window"]["to_seq"])
 
 
-def test_raced_seqs_are_conflicts_reported_and_never_analysed(tmp_path: Path) -> None:
+def test_raced_seqs_are_conflicts_reported_and_never_analysed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("RERUN", raising=False)  # the monitor's recording is read back
     endpoint = free_endpoint()
     rows = trajectory_rows("gain-g21")
     first, last = HEAD + 1, HEAD + RACED
     frozen = rows[HEAD].tolist()
     with open_session(hub(endpoint)) as session:
         plant = RecordedPlant(session, "mill", rows)
-        proc, lines = start_monitor(tmp_path, endpoint)
+        proc, lines = start_monitor(tmp_path, endpoint, "--rrd", str(tmp_path / "live.rrd"))
         try:
             lines.wait(lambda i: i.get("event") == "plant")
             plant.publish(HEAD + 1)
@@ -103,9 +110,18 @@ def test_raced_seqs_are_conflicts_reported_and_never_analysed(tmp_path: Path) ->
             )
             health = _health(session)
             assert health is not None
+            proc.send_signal(signal.SIGTERM)  # the recording is closed on the way out
+            proc.wait(30)
         finally:
             reap(proc)
             plant.close()
+    texts = [
+        cell[0]
+        for _, cell in _recorded(
+            rolling_path(tmp_path / "live.rrd", "mill", 0), "/plants/mill/events", "TextLog:text"
+        )
+    ]
+    assert any(t.startswith("error: conflict: count") for t in texts), texts[-5:]
     genuine = rows[first : last + 1]
     differ = int((genuine != np.asarray(frozen)).sum())
     same = genuine.size - differ

@@ -212,6 +212,8 @@ class RerunSink:
             self._proposal(plant, event, time.time())
 
     def event(self, plant: str, event: dict[str, Any]) -> None:
+        if not plant:  # the monitor's own (store, unadmitted ids): no plant timeline
+            return
         self._flush(plant)
         kind = str(event.get("event", ""))
         now = time.time()
@@ -262,6 +264,13 @@ class RerunSink:
                 wall_s=now,
             )
             self._proposal_document(plant, t_h, status, f"Proposal {prop}.", now)
+        elif kind in ("conflict", "analysis_withdrawn"):
+            text = ", ".join(
+                f"{k} {event[k]}"
+                for k in ("count", "first_seq", "last_seq", "signals", "from_seq", "to_seq")
+                if k in event
+            )
+            self.log.event(plant, t_h, "error", f"{kind}: {text}: {event['reason']}", wall_s=now)
         elif kind in ("skip", "publisher_lost", "publisher_back", "publisher_restarted"):
             text = ", ".join(f"{k} {v}" for k, v in event.items() if k != "event")
             self.log.event(plant, t_h, "info", f"{kind}: {text}", wall_s=now)
