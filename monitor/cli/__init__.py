@@ -3,6 +3,7 @@
 ``main`` builds the parser and maps errors to exit codes; ``study``, ``compare``,
 ``bench``, ``sim``, ``service`` (``monitor``, ``status``), ``gate`` (``proposals``,
 ``show``, ``approve``, ``reject``), ``demo``, ``deploy`` (``router``, ``router-config``,
-``certs``) and ``plugins`` add their subcommands; ``zenoh_options`` holds the
+``certs``), ``store`` (``store check``, ``store backup``) and ``plugins`` add their
+subcommands; ``zenoh_options`` holds the
 ``--connect`` / ``--listen`` flags they share. ``python -m monitor.cli`` runs ``mpm``.
 """
