@@ -4,6 +4,6 @@
 ``bench``, ``sim``, ``service`` (``monitor``, ``status``), ``gate`` (``proposals``,
 ``show``, ``approve``, ``reject``), ``demo``, ``deploy`` (``router``, ``router-config``,
 ``certs``), ``store`` (``store check``, ``store backup``) and ``plugins`` add their
-subcommands; ``zenoh_options`` holds the
-``--connect`` / ``--listen`` flags they share. ``python -m monitor.cli`` runs ``mpm``.
+subcommands; ``zenoh_options`` holds the ``--connect`` / ``--listen`` flags they
+share. ``python -m monitor.cli`` runs ``mpm``.
 """

@@ -7,7 +7,8 @@ sealed, model versions followed, analyses scheduled on the ``workers``),
 proposals, auto-approval) and ``health``. They share ``registry`` (the served plants;
 ``membership`` when several monitors share them) and ``sinks`` (the Reporter: sinks
 and bus); ``admission`` decides which plant ids are taken up (a live controller
-token) and counts the samples of the others. Per plant: ``plant`` (what the daemon holds), ``streams`` (rings, alignment,
-payload hygiene), ``state`` (the model's element state) and ``scheduler`` (when a
-window is worth analysing and how its verdict is gated).
+token) and counts the samples of the others. Per plant: ``plant`` (what the daemon
+holds), ``streams`` (rings, alignment, payload hygiene, conflicts), ``state`` (the
+model's element state) and ``scheduler`` (when a window is worth analysing and how its
+verdict is gated).
 """
