@@ -95,8 +95,14 @@ def test_status_names_each_monitor_and_counts_samples(machine: Machine, tmp_path
     }
     for h in healths:  # nine signals a sample: samples are values / 9
         assert h["samples_in"] == h["values_in"] // 9 and h["samples_in"] > 0
-    text = machine.run("status").stdout.splitlines()
-    assert len(text) == 2 and text[0] != text[1]
+    text: list[str] = []
+
+    def two_lines() -> bool:
+        text[:] = machine.run("status").stdout.splitlines()
+        return len(text) == 2
+
+    wait_for(two_lines, timeout=START_BOUND_S, what="a status line per monitor")
+    assert text[0] != text[1]
     for line in text:
         m = re.match(r"mill \[monitor (\w+), pid (\d+) on .+, state dir (.+)\]: ", line)
         assert m and m.group(1) in ids, line

@@ -82,7 +82,9 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
     try:
-        with Store(state_dir(args)) as store, open_session(settings) as session:
+        with lock.opening():  # members starting together: one creates the store
+            store = Store(state_dir(args))
+        with store, open_session(settings) as session:
             membership = None
             if args.member:
                 from monitor.runtime.membership import Membership
@@ -158,9 +160,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
     with open_session(settings) as session:
         deadline = time.monotonic() + args.timeout
         while True:
-            replies = session.get(
+            replies = session.get(  # returns once every monitor reached has answered
                 f"{settings.prefix}/{args.plants}/monitor/health",
-                timeout=min(args.timeout, 2.0),
+                timeout=max(deadline - time.monotonic(), 0.5),
                 consolidation=zenoh.ConsolidationMode.NONE,
             )
             found = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]

@@ -12,11 +12,13 @@ pid, state dir, start time) so a refused monitor can say who holds the directory
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
 import socket
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -120,6 +122,17 @@ class StateDirLock:
         g = open(self.dir / f"{LOCK_NAME}.group-{self.group}", "a+", encoding="utf-8")  # noqa: SIM115
         fcntl.flock(g, fcntl.LOCK_SH)
         return g
+
+    @contextlib.contextmanager
+    def opening(self) -> Iterator[None]:
+        """Exclusive while the store is opened (and created): members of a group that
+        start together would otherwise see each other's half-made database file."""
+        with open(self.dir / f"{LOCK_NAME}.opening", "a+", encoding="utf-8") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)  # held for milliseconds by whoever opens
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     def _write(self) -> None:
         """The holder's identity in the lock file (one line per member in a group)."""
