@@ -192,3 +192,24 @@ def test_backup_is_a_whole_store_while_a_writer_is_open(tmp_path: Path) -> None:
     with Store(tmp_path, readonly=True) as copy:
         assert [q.id for q in copy.proposals()] == [p.id]
         assert counts(copy)["verdicts"] == 1
+
+
+def test_processes_creating_one_store_at_once_all_open_it(tmp_path: Path) -> None:
+    """A new store appears whole (built aside, linked in): a process opening it while
+    another creates it never sees the 0-byte file a bad store would be."""
+    code = "import sys; from monitor.store.database import Store; Store(sys.argv[1]).close()"
+    for round_ in range(5):
+        state = tmp_path / f"state{round_}"
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", code, str(state)], stderr=subprocess.PIPE, text=True
+            )
+            for _ in range(6)
+        ]
+        errors = [p.communicate(timeout=60)[1] for p in procs]
+        assert [p.returncode for p in procs] == [0] * 6, errors
+        assert sorted(f.name for f in state.iterdir() if not f.name.endswith(("-wal", "-shm"))) == [
+            DB_NAME
+        ]
+        with Store(state) as store:
+            assert store.proposals(all_states=True) == []

@@ -36,6 +36,7 @@ from monitor.store.opening import (
     StoreIOError,
     check_schema,
     connect,
+    create_new,
     named,
 )
 from monitor.store.schema import (
@@ -91,6 +92,7 @@ class Store(History):
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise StoreError(f"{self.dir}: cannot create the state directory: {err}") from err
+        create_new(self.path, _create_tables)
         self.conn = connect(self.path)
         try:
             self.conn.execute("PRAGMA journal_mode=WAL")
@@ -109,13 +111,9 @@ class Store(History):
 
     def _migrate(self) -> None:
         version = check_schema(self.conn, self.path, readonly=False)
-        with self.transaction():
-            if version == 0:
-                for stmt in SCHEMA.split(";"):
-                    if stmt.strip():
-                        self.conn.execute(stmt)
-                self.conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
-                self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        if version == 0:  # an empty database made by other means: give it the tables
+            with self.transaction() as c:
+                _tables(c)
 
     def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
         """A read, its SQLite errors naming the file."""
@@ -325,3 +323,18 @@ class Store(History):
                 (pid, action or to, who, time.time(), note),
             )
         return self.proposal(pid)
+
+
+def _tables(conn: sqlite3.Connection) -> None:
+    for stmt in SCHEMA.split(";"):
+        if stmt.strip():
+            conn.execute(stmt)
+    conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+    conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+
+def _create_tables(conn: sqlite3.Connection) -> None:
+    """A new store's tables, in one transaction (:func:`~.opening.create_new`)."""
+    conn.execute("BEGIN IMMEDIATE")
+    _tables(conn)
+    conn.execute("COMMIT")

@@ -14,7 +14,10 @@ A read-only store (a read-only mount, a copy kept for an audit) is opened with
 
 from __future__ import annotations
 
+import os
 import sqlite3
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from monitor.errors import MpmError
@@ -26,6 +29,7 @@ __all__ = [
     "check_file",
     "check_schema",
     "connect",
+    "create_new",
     "named",
 ]
 
@@ -70,6 +74,39 @@ def check_file(path: Path) -> None:
         raise named(path, err) from err
     if not head.startswith(HEADER) or len(head) < 100:
         raise StoreError(f"{path}: not an SQLite database (garbage or cut short); {ADVICE}")
+
+
+def create_new(path: Path, init: Callable[[sqlite3.Connection], None]) -> None:
+    """Create the store at ``path`` whole, if there is none: built aside, then linked in.
+
+    SQLite creates a database file empty and fills it on the first write, so a second
+    process opening the path meanwhile would find a 0-byte file, which :func:`check_file`
+    rightly refuses. Built under a temporary name (``init`` makes its tables) and
+    hard-linked into place, the store appears complete or not at all; a process that
+    loses the race to create it uses the winner's.
+    """
+    if path.exists():
+        return
+    tmp = path.with_name(f".{path.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        conn = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            conn.execute("PRAGMA journal_mode=WAL")
+            init(conn)
+        finally:
+            conn.close()  # the last connection: the WAL is checkpointed and removed
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            pass  # another process created it first
+        except OSError:  # no hard links here: a rename (it could replace a racing twin)
+            if not path.exists():
+                os.replace(tmp, path)
+    except (OSError, sqlite3.Error) as err:
+        raise named(path, err) from err
+    finally:
+        for leftover in (tmp, tmp.with_name(tmp.name + "-wal"), tmp.with_name(tmp.name + "-shm")):
+            leftover.unlink(missing_ok=True)
 
 
 def connect(path: Path, *, readonly: bool = False) -> sqlite3.Connection:
