@@ -47,9 +47,11 @@ with open_session(peer(connect=endpoint)) as s:
     while not all(p.matching_status.matching for p in pubs.values()):
         assert time.monotonic() < end, "the monitor never matched"
         time.sleep(0.01)
+    # the 10 MB put first: the small ones after it carry it through before the session
+    # closes (put last, it was lost once at the close, under load)
+    pubs["mpm/mill/cv/LOAD"].put(big)
     for i in range(n):
         pubs[names[i % len(names)]].put(bad[i % len(bad)])
-    pubs["mpm/mill/cv/LOAD"].put(big)
     print(json.dumps({"sent": n + 1}), flush=True)
 """
 
