@@ -82,9 +82,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
     try:
-        with lock.opening():  # members starting together: one creates the store
-            store = Store(state_dir(args))
-        with store, open_session(settings) as session:
+        with Store(state_dir(args)) as store, open_session(settings) as session:
             membership = None
             if args.member:
                 from monitor.runtime.membership import Membership
