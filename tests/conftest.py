@@ -30,6 +30,20 @@ from tests.run_seeds import SESSION_SEED
 # Fixtures shared by several test files (pytest finds them by name in any test module).
 pytest_plugins = ["tests.plugin_fixtures", "tests.updater_fixtures"]
 
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# A process given no endpoint joins the machine's local bus (monitor/wire/local_bus.py):
+# each test worker gets a bus of its own, so test runs never meet each other or a
+# user's live service on the machine.
+os.environ["MPM_ZENOH_LOCAL_PORT"] = str(_free_port())
+
 # Like the CLI: one BLAS/OpenMP thread unless MPM_BLAS_THREADS says otherwise (the
 # suite is small dense problems; see monitor/threads.py).
 limit_threads()

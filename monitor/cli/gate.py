@@ -21,10 +21,26 @@ __all__ = ["add_gate_command"]
 
 
 def _cmd_proposals(args: argparse.Namespace) -> int:
-    from monitor.store.database import Store
+    from monitor.store.database import DB_NAME, Store
 
-    with Store(state_dir(args)) as store:
+    deadline = time.monotonic() + (args.wait or 0.0)
+    path = state_dir(args) / DB_NAME
+    while not path.exists() and time.monotonic() < deadline:  # --wait: for the monitor
+        time.sleep(0.25)
+    if not path.exists():  # read-only: nothing is created here
+        if args.json:
+            print("[]")
+        elif not args.quiet:
+            print(f"no proposals (no store in {state_dir(args)} yet)")
+        return 1 if args.quiet else 0
+    with Store(state_dir(args), readonly=True) as store:
         rows = store.proposals(plant=args.plant, all_states=args.all)
+        while not rows and time.monotonic() < deadline:  # --wait: until one is filed
+            time.sleep(0.25)
+            rows = store.proposals(plant=args.plant, all_states=args.all)
+        if args.quiet:
+            print("\n".join(p.id for p in rows))
+            return 0 if rows else 1
         if args.json:
             print(json.dumps([p.as_dict() for p in rows], indent=2))
             return 0
@@ -33,7 +49,8 @@ def _cmd_proposals(args: argparse.Namespace) -> int:
         for p in rows:
             print(
                 f"{p.id}  {p.plant}  {p.state:8s}  against v{p.base_version}  "
-                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}"
+                f"elements {','.join(p.flagged)}  at {p.t_h:.2f} h  findings {p.findings}  "
+                f"run {p.run_id or '-'}"
             )
     return 0
 
@@ -61,7 +78,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from monitor.store.database import Store
 
     config = load_config(args.config)
-    with Store(state_dir(args)) as store:
+    with Store(state_dir(args), readonly=True) as store:
         p = store.proposal(args.id)
         evidence = store.evidence(p.id)
         audit = store.decisions(p.id)
@@ -84,7 +101,8 @@ def _cmd_show(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}")
+    run = f" of run {p.run_id}" if p.run_id else ""
+    print(f"proposal {p.id} for {p.plant}: {p.state}, against model version {p.base_version}{run}")
     if signature["trusted"]:
         print(f"  signed by the trusted monitor key {signature['key_id']}")
     else:
@@ -243,8 +261,25 @@ def _cmd_reject(args: argparse.Namespace) -> int:
     who = gate.approver_identity(config.monitor.approver or config.zenoh.user or "")
     with Store(state_dir(args)) as store:
         p = gate.reject(store, args.id, who=who, note=args.note)
+        audit = store.decisions(p.id)
+    if args.json:
+        print(json.dumps({**p.as_dict(), "audit": audit}, indent=2))
+        return 0
     print(f"rejected {p.id} for {p.plant} by {who}")
     return 0
+
+
+def _seconds(text: str) -> float:
+    """A ``--wait`` value: seconds, finite and >= 0."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return value
 
 
 def add_gate_command(subparsers: Any) -> None:
@@ -255,6 +290,15 @@ def add_gate_command(subparsers: Any) -> None:
     p.add_argument("--plant", help="only this plant")
     p.add_argument("--all", action="store_true", help="every state, not only pending")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "-q", "--quiet", action="store_true", help="only the ids, one a line (exit 1 if none)"
+    )
+    p.add_argument(
+        "--wait",
+        type=_seconds,
+        metavar="S",
+        help="wait up to S seconds for a proposal to list (scripts, walk-throughs)",
+    )
     add_state_dir(p)
     p.set_defaults(func=_cmd_proposals)
 
@@ -275,6 +319,8 @@ def add_gate_command(subparsers: Any) -> None:
         a.add_argument("--note", default="", help="why (kept in the audit trail)")
         a.add_argument("--config", help="mpm.toml overriding the bundled defaults")
         add_state_dir(a)
+        if name == "reject":
+            a.add_argument("--json", action="store_true", help="print the rejected proposal")
         if name == "approve":
             add_zenoh_arguments(a)
             a.add_argument(

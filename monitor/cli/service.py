@@ -47,6 +47,13 @@ def zenoh_config(args: argparse.Namespace) -> Any:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    from monitor.store.lock import StateDirLock
+
+    # First, before the heavy imports: a second monitor on a held directory is told at once.
+    lock = StateDirLock(
+        state_dir(args), group=args.group if args.member else None, member=args.member
+    )
+    lock.acquire()
     from dataclasses import replace
 
     from monitor.review.options import review_sink
@@ -67,6 +74,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # A file-size limit reached must fail the write (the store keeps it for later), not
+    # kill the daemon (SIGXFSZ's default action).
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     monitor_id = ""
     sink = JsonLinesSink(sys.stdout)
     review = review_sink(args, config)  # --rrd / --rerun: None when not asked for
@@ -95,6 +106,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                 review.attach(daemon)
             daemon.start()
             monitor_id = daemon.id
+            lock.name_monitor(daemon.id)
             sink.write(
                 {
                     "event": "ready",
@@ -104,6 +116,11 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
                     "auto_approve": args.auto_approve,
                     "member": args.member,
                     "group": args.group if args.member else None,
+                    "rrd": (
+                        str(args.rrd.with_name(f"{args.rrd.stem}.PLANT.dayNNNN.rrd"))
+                        if args.rrd
+                        else None
+                    ),
                 }
             )
             try:
@@ -137,35 +154,76 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
     _config, settings = zenoh_config(args)
     found: list[dict[str, Any]] = []
+    monitors: list[str] = []
     with open_session(settings) as session:
         deadline = time.monotonic() + args.timeout
         while True:
-            replies = session.get(
+            replies = session.get(  # returns once every monitor reached has answered
                 f"{settings.prefix}/{args.plants}/monitor/health",
-                timeout=min(args.timeout, 2.0),
+                timeout=max(deadline - time.monotonic(), 0.5),
                 consolidation=zenoh.ConsolidationMode.NONE,
             )
             found = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
             if found or time.monotonic() > deadline:
                 break
             time.sleep(0.1)
-    found.sort(key=lambda h: h["plant"])
+        if not found:  # is any monitor there at all (one serving no plant yet)?
+            tokens = session.liveliness().get(f"{settings.prefix}/@monitors/*", timeout=1.0)
+            monitors = sorted(
+                str(r.ok.key_expr).rsplit("/", 1)[-1] for r in tokens if r.ok is not None
+            )
+    # One line per plant and monitor (a reply that reached the asker twice counts once).
+    by_monitor = {(h["plant"], (h.get("monitor") or {}).get("id", "")): h for h in found}
+    found = [by_monitor[k] for k in sorted(by_monitor)]
     if args.json:
         print(json.dumps(found, indent=2))
         return 0 if found else 1
     if not found:
-        print("no monitor answered", file=sys.stderr)
+        print(_nobody_serves(monitors, args.plants), file=sys.stderr)
         return 1
     for h in found:
-        v = h.get("last_verdict") or {}
-        drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
-        print(
-            f"{h['plant']}: model v{h['model_version']}, samples {h['samples_in']}, "
-            f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
-            f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
-            f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {h['lag_s']} s"
-        )
+        print(status_line(h))
+        store = h.get("store") or {}
+        if store.get("state") == "degraded":
+            print(
+                f"  store DEGRADED: {store['queued']} writes held in memory "
+                f"({store['queued_proposals']} proposals), retrying: {store['error']}"
+            )
+        if h.get("conflicts"):
+            print(f"  conflicts: {h['conflicts']} samples differ from the values held")
     return 0
+
+
+def _nobody_serves(monitors: list[str], plants: str) -> str:
+    if not monitors:
+        return "no monitor answered (none is running on this bus)"
+    which = "plant" if plants == "*" else f"plant matching {plants!r}"
+    return (
+        f"{len(monitors)} monitor{'s' if len(monitors) > 1 else ''} running "
+        f"({', '.join(monitors)}) but serving no {which} yet: is a simulator or "
+        "controller publishing?"
+    )
+
+
+def status_line(h: dict[str, Any]) -> str:
+    """One plant's health in one line, naming the monitor that serves it."""
+    v = h.get("last_verdict") or {}
+    drops = ", ".join(f"{k} {n}" for k, n in h["dropped"].items() if n) or "none"
+    m = h.get("monitor") or {}
+    who = (
+        f" [monitor {m.get('id')}, pid {m.get('pid')} on {m.get('host')}, "
+        f"state dir {m.get('state_dir')}]"
+        if m
+        else ""
+    )
+    lag = "-" if h.get("lag_s") is None else f"{h['lag_s']:.2f}"
+    values = f" ({h['values_in']} values)" if "values_in" in h else ""
+    return (
+        f"{h['plant']}{who}: model v{h['model_version']}, samples {h['samples_in']}{values}, "
+        f"dropped {drops}, gaps {h['gaps']}, analyses {h['analyses_run']}, "
+        f"last verdict {v.get('flagged', '-')} at {v.get('t_h', '-')} h, "
+        f"publisher {'alive' if h['publisher_alive'] else 'gone'}, lag {lag} s"
+    )
 
 
 def add_monitor_command(subparsers: Any) -> None:
@@ -188,7 +246,7 @@ def add_monitor_command(subparsers: Any) -> None:
         help="share the plants with the other monitors of --group (this monitor's unique name)",
     )
     p.add_argument("--group", default="default", help="monitor group for --member (default)")
-    add_review_arguments(p)
+    add_review_arguments(p, per_plant=True)
     p.set_defaults(func=_cmd_monitor)
 
     s = subparsers.add_parser("status", help="health of every plant a monitor serves")

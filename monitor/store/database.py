@@ -2,13 +2,18 @@
 
 One file (``monitor.sqlite3``) under a state directory, shared by the daemon (one
 writer connection) and the CLI (``mpm proposals``, ``approve``, ...), in WAL mode with
-a busy timeout so readers and the writer do not block each other. The schema version
-is ``PRAGMA user_version``; an unknown version is refused rather than guessed at.
+a busy timeout so readers and the writer do not block each other, ``synchronous=FULL``
+so a committed finding survives a power cut. The schema version is ``PRAGMA
+user_version``; an unknown version is refused rather than guessed at, and a file that
+is not a whole monitor store is refused by name before use (:mod:`.opening`). Every
+SQLite error is raised as :class:`StoreIOError` naming the file. Model versions,
+verdicts and resume positions are :mod:`.history`.
 
 Idempotency. A proposal's natural key is ``(plant, base model version, sorted flagged
 set)`` and its id is derived from that key, so replaying the same window after a
 restart refreshes the same row (``INSERT ... ON CONFLICT DO UPDATE``) instead of
-filing a second one; only a *pending* proposal takes the new evidence. Evidence and
+filing a second one; only a *pending* proposal takes the new evidence (a *withdrawn*
+one, whose window held conflicting samples, is refiled by a later finding). Evidence and
 verdicts are keyed by the window they came from, so a replay adds nothing twice.
 Approval and rejection are guarded state transitions (``UPDATE ... WHERE state =
 'pending'``) written in one transaction with the decision row (who, when, note).
@@ -20,13 +25,23 @@ import json
 import sqlite3
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from monitor.errors import MpmError
+from monitor.store.history import History
+from monitor.store.opening import (
+    APPLICATION_ID,
+    StoreError,
+    StoreIOError,
+    check_schema,
+    connect,
+    create_new,
+    named,
+)
 from monitor.store.schema import (
     DB_NAME,
+    MIGRATE_1_TO_2,
     PROPOSAL_STATES,
     SCHEMA,
     SCHEMA_VERSION,
@@ -36,18 +51,16 @@ from monitor.store.schema import (
 )
 
 __all__ = [
+    "DB_NAME",
     "PROPOSAL_STATES",
     "SCHEMA_VERSION",
     "Proposal",
     "Store",
     "StoreError",
+    "StoreIOError",
     "default_state_dir",
     "proposal_id",
 ]
-
-
-class StoreError(MpmError):
-    """The store cannot do what was asked (unknown id, refused transition, bad file)."""
 
 
 def default_state_dir() -> Path:
@@ -57,43 +70,87 @@ def default_state_dir() -> Path:
     return Path(platformdirs.user_data_dir("mpm-monitor", appauthor=False))
 
 
-class Store:
+class Store(History):
     """A connection to the state directory's database (created on first use).
 
     Each process opens its own; all writes go through short ``BEGIN IMMEDIATE``
     transactions, so the daemon and the CLI can write the same file.
     """
 
-    def __init__(self, state_dir: str | Path) -> None:
+    def __init__(self, state_dir: str | Path, *, readonly: bool = False) -> None:
         self.dir = Path(state_dir)
+        self.path = self.dir / DB_NAME
+        self.readonly = readonly
+        if readonly:
+            self.conn = connect(self.path, readonly=True)
+            try:
+                check_schema(self.conn, self.path, readonly=True)
+            except BaseException:
+                self.conn.close()
+                raise
+            return
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise StoreError(f"{self.dir}: cannot create the state directory: {err}") from err
-        self.path = self.dir / DB_NAME
-        self.conn = sqlite3.connect(
-            self.path, timeout=10.0, isolation_level=None, check_same_thread=False
-        )
-        self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA busy_timeout=10000")
-        self.conn.execute("PRAGMA foreign_keys=ON")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self._migrate()
+        create_new(self.path, _create_tables)
+        self.conn = connect(self.path)
+        try:
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA busy_timeout=10000")
+            self.conn.execute("PRAGMA foreign_keys=ON")
+            # FULL: a committed finding survives a power cut, not only a crash of the
+            # process (NORMAL in WAL mode may lose the last commits on power loss).
+            self.conn.execute("PRAGMA synchronous=FULL")
+            self._migrate()
+        except sqlite3.Error as err:
+            self.conn.close()
+            raise named(self.path, err) from err
+        except BaseException:
+            self.conn.close()
+            raise
 
     def _migrate(self) -> None:
-        with self.transaction():
-            version = self.conn.execute("PRAGMA user_version").fetchone()[0]
-            if version == 0:
-                for stmt in SCHEMA.split(";"):
-                    if stmt.strip():
-                        self.conn.execute(stmt)
-                self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-            elif version != SCHEMA_VERSION:
-                raise StoreError(
-                    f"{self.path}: schema version {version}, this mpm-monitor knows "
-                    f"{SCHEMA_VERSION}; use a matching version or another --state-dir"
-                )
+        version = check_schema(self.conn, self.path, readonly=False)
+        if version == 0:  # an empty database made by other means: give it the tables
+            with self.transaction() as c:
+                _tables(c)
+        elif version == 1:
+            with self.transaction():
+                self._migrate_1_to_2()
+
+    def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
+        """A read, its SQLite errors naming the file."""
+        try:
+            return self.conn.execute(sql, args)
+        except sqlite3.Error as err:
+            raise named(self.path, err) from err
+
+    def _migrate_1_to_2(self) -> None:
+        """Rebuild the four per-plant tables with a run id (``''`` for the old rows).
+
+        Foreign keys are off meanwhile (a table is dropped and its copy renamed in its
+        place; ``PRAGMA foreign_keys`` does nothing inside a transaction), then checked.
+        """
+        self.conn.execute("COMMIT")
+        self.conn.execute("PRAGMA foreign_keys=OFF")
+        self.conn.execute("BEGIN IMMEDIATE")
+        tables = {
+            stmt.split("(", 1)[0].split()[-1]: stmt
+            for stmt in SCHEMA.split(";")
+            if stmt.strip().startswith("CREATE TABLE")
+        }
+        for name, copy in MIGRATE_1_TO_2:
+            self.conn.execute(tables[name].replace(f"TABLE {name} (", f"TABLE {name}_v2 (", 1))
+            self.conn.execute(copy)
+            self.conn.execute(f"DROP TABLE {name}")
+            self.conn.execute(f"ALTER TABLE {name}_v2 RENAME TO {name}")
+        if self.conn.execute("PRAGMA foreign_key_check").fetchall():
+            raise StoreError(f"{self.path}: the migration to schema 2 broke a reference")
+        self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self.conn.execute("COMMIT")
+        self.conn.execute("PRAGMA foreign_keys=ON")
+        self.conn.execute("BEGIN IMMEDIATE")  # the caller's transaction commits this one
 
     def close(self) -> None:
         self.conn.close()
@@ -106,14 +163,25 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on an exception)."""
-        self.conn.execute("BEGIN IMMEDIATE")
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rolled back on an exception).
+
+        An SQLite error (disk full, read-only file, I/O error) is raised as
+        :class:`StoreIOError` naming the file; nothing of the transaction is kept.
+        """
+        try:
+            self.conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as err:
+            raise named(self.path, err) from err
         try:
             yield self.conn
-        except BaseException:
-            self.conn.execute("ROLLBACK")
+            self.conn.execute("COMMIT")
+        except BaseException as err:
+            if self.conn.in_transaction:
+                with suppress(sqlite3.Error):
+                    self.conn.execute("ROLLBACK")
+            if isinstance(err, sqlite3.Error):
+                raise named(self.path, err) from err
             raise
-        self.conn.execute("COMMIT")
 
     # -- proposals ---------------------------------------------------------------
 
@@ -129,6 +197,7 @@ class Store:
         base_model: dict[str, Any],
         detection: dict[str, Any],
         update: dict[str, Any],
+        run_id: str = "",
     ) -> tuple[Proposal, bool]:
         """File a finding, or refresh the pending proposal with the same natural key.
 
@@ -136,29 +205,34 @@ class Store:
         pending (approved, rejected, stale, ...) keeps its parameters; the repeated
         finding only counts in ``findings``.
         """
-        pid = proposal_id(plant, base_version, flagged)
+        pid = proposal_id(plant, base_version, flagged, run_id)
         key = ",".join(sorted(flagged))
         now = time.time()
         with self.transaction() as c:
-            existed = c.execute("SELECT 1 FROM proposals WHERE id = ?", (pid,)).fetchone()
+            existed = c.execute("SELECT state FROM proposals WHERE id = ?", (pid,)).fetchone()
             c.execute(
                 """INSERT INTO proposals (id, plant, base_version, flagged, state, created_at,
-                       updated_at, window_from_seq, window_to_seq, t_h, elements, base_model)
-                   VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?)
+                       updated_at, window_from_seq, window_to_seq, t_h, elements, base_model,
+                       run_id)
+                   VALUES (?, ?, ?, ?, 'pending', ?, ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (id) DO UPDATE SET
                        findings = findings + (excluded.window_to_seq > window_to_seq),
-                       updated_at = CASE WHEN state = 'pending'
+                       state = CASE WHEN state = 'withdrawn'
+                           AND excluded.window_to_seq > window_to_seq
+                           THEN 'pending' ELSE state END,
+                       updated_at = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.updated_at ELSE updated_at END,
-                       elements = CASE WHEN state = 'pending'
+                       elements = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.elements ELSE elements END,
-                       t_h = CASE WHEN state = 'pending' AND excluded.window_to_seq > window_to_seq
+                       t_h = CASE WHEN state IN ('pending', 'withdrawn')
+                           AND excluded.window_to_seq > window_to_seq
                            THEN excluded.t_h ELSE t_h END,
-                       window_from_seq = CASE WHEN state = 'pending'
+                       window_from_seq = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.window_from_seq ELSE window_from_seq END,
-                       window_to_seq = CASE WHEN state = 'pending'
+                       window_to_seq = CASE WHEN state IN ('pending', 'withdrawn')
                            AND excluded.window_to_seq > window_to_seq
                            THEN excluded.window_to_seq ELSE window_to_seq END""",
                 (
@@ -173,6 +247,7 @@ class Store:
                     t_h,
                     json.dumps(elements),
                     json.dumps(base_model),
+                    run_id,
                 ),
             )
             c.execute(
@@ -181,16 +256,25 @@ class Store:
                    ON CONFLICT DO NOTHING""",
                 (pid, window[1], now, json.dumps(detection), json.dumps(update)),
             )
-            if not existed:
+            state = c.execute("SELECT state FROM proposals WHERE id = ?", (pid,)).fetchone()
+            refiled = (
+                existed is not None and existed["state"] == "withdrawn" and state[0] == "pending"
+            )
+            if not existed or refiled:  # a withdrawn finding found again on clean rows
                 c.execute(
                     "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                    "VALUES (?, 'filed', 'monitor', ?, ?)",
-                    (pid, now, f"flagged {key} against model version {base_version}"),
+                    "VALUES (?, ?, 'monitor', ?, ?)",
+                    (
+                        pid,
+                        "refiled" if refiled else "filed",
+                        now,
+                        f"flagged {key} against model version {base_version}",
+                    ),
                 )
         return self.proposal(pid), not existed
 
     def proposal(self, pid: str) -> Proposal:
-        row = self.conn.execute("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
+        row = self._q("SELECT * FROM proposals WHERE id = ?", (pid,)).fetchone()
         if row is None:
             raise StoreError(f"no proposal {pid!r} in {self.path}")
         return proposal_from_row(row)
@@ -205,10 +289,10 @@ class Store:
         if not all_states:
             sql += " AND state = 'pending'"
         sql += " ORDER BY created_at DESC, id"
-        return [proposal_from_row(r) for r in self.conn.execute(sql, args)]
+        return [proposal_from_row(r) for r in self._q(sql, args)]
 
     def evidence(self, pid: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
+        rows = self._q(
             "SELECT * FROM evidence WHERE proposal_id = ? ORDER BY window_to_seq", (pid,)
         )
         return [
@@ -228,7 +312,7 @@ class Store:
         if pid is not None:
             sql += " WHERE proposal_id = ?"
             args = (pid,)
-        rows = self.conn.execute(sql + " ORDER BY id", args)
+        rows = self._q(sql + " ORDER BY id", args)
         return [
             {k: r[k] for k in ("id", "proposal_id", "action", "who", "at", "note")} for r in rows
         ]
@@ -273,110 +357,17 @@ class Store:
             )
         return self.proposal(pid)
 
-    # -- model versions ------------------------------------------------------------
 
-    def record_model(
-        self,
-        plant: str,
-        version: int,
-        active_from_seq: int,
-        model: dict[str, Any],
-        proposal: str | None = None,
-    ) -> bool:
-        """Record a controller model version (once); mark older pending proposals stale.
+def _tables(conn: sqlite3.Connection) -> None:
+    for stmt in SCHEMA.split(";"):
+        if stmt.strip():
+            conn.execute(stmt)
+    conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+    conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
-        A version published with a proposal id marks that proposal applied. Returns
-        whether the version was new.
-        """
-        now = time.time()
-        with self.transaction() as c:
-            cur = c.execute(
-                "INSERT INTO model_versions (plant, version, active_from_seq, proposal_id, "
-                "model, seen_at) VALUES (?,?,?,?,?,?) ON CONFLICT DO NOTHING",
-                (plant, version, active_from_seq, proposal, json.dumps(model), now),
-            )
-            new = cur.rowcount == 1
-            if proposal is not None:
-                cur = c.execute(
-                    "UPDATE proposals SET state = 'applied', applied_version = ?, updated_at = ? "
-                    "WHERE id = ? AND state IN ('approved', 'pending')",
-                    (version, now, proposal),
-                )
-                if cur.rowcount == 1:
-                    c.execute(
-                        "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                        "VALUES (?, 'applied', 'controller', ?, ?)",
-                        (proposal, now, f"controller model version {version}"),
-                    )
-            stale = c.execute(
-                "SELECT id FROM proposals WHERE plant = ? AND state = 'pending' "
-                "AND base_version < ?",
-                (plant, version),
-            ).fetchall()
-            for row in stale:
-                c.execute("UPDATE proposals SET state = 'stale' WHERE id = ?", (row["id"],))
-                c.execute(
-                    "INSERT INTO decisions (proposal_id, action, who, at, note) "
-                    "VALUES (?, 'stale', 'monitor', ?, ?)",
-                    (row["id"], now, f"controller model is now version {version}"),
-                )
-        return new
 
-    def current_version(self, plant: str) -> int | None:
-        row = self.conn.execute(
-            "SELECT MAX(version) AS v FROM model_versions WHERE plant = ?", (plant,)
-        ).fetchone()
-        return None if row["v"] is None else int(row["v"])
-
-    def model_versions(self, plant: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
-            "SELECT version, active_from_seq, proposal_id, seen_at FROM model_versions "
-            "WHERE plant = ? ORDER BY version",
-            (plant,),
-        )
-        return [dict(r) for r in rows]
-
-    # -- verdicts and resume position ------------------------------------------------
-
-    def record_verdict(self, plant: str, verdict: dict[str, Any]) -> bool:
-        """Keep a published verdict (once per window); returns whether it was new."""
-        with self.transaction() as c:
-            cur = c.execute(
-                "INSERT INTO verdicts (plant, model_version, window_to_seq, window_from_seq, "
-                "t_h, status, flagged, body, created_at) VALUES (?,?,?,?,?,?,?,?,?) "
-                "ON CONFLICT DO NOTHING",
-                (
-                    plant,
-                    int(verdict["model_version"]),
-                    int(verdict["window"]["to_seq"]),
-                    int(verdict["window"]["from_seq"]),
-                    float(verdict["t_h"]),
-                    str(verdict["status"]),
-                    ",".join(verdict.get("flagged", [])),
-                    json.dumps(verdict),
-                    time.time(),
-                ),
-            )
-            return cur.rowcount == 1
-
-    def verdicts(self, plant: str) -> list[dict[str, Any]]:
-        rows = self.conn.execute(
-            "SELECT body FROM verdicts WHERE plant = ? ORDER BY model_version, window_to_seq",
-            (plant,),
-        )
-        return [json.loads(r["body"]) for r in rows]
-
-    def save_resume(self, plant: str, last_seq: int, last_analysed_seq: int) -> None:
-        with self.transaction() as c:
-            c.execute(
-                "INSERT INTO resume (plant, last_seq, last_analysed_seq, updated_at) "
-                "VALUES (?,?,?,?) ON CONFLICT (plant) DO UPDATE SET last_seq = excluded.last_seq,"
-                " last_analysed_seq = excluded.last_analysed_seq, updated_at = excluded.updated_at",
-                (plant, last_seq, last_analysed_seq, time.time()),
-            )
-
-    def resume(self, plant: str) -> dict[str, int] | None:
-        row = self.conn.execute(
-            "SELECT last_seq, last_analysed_seq FROM resume WHERE plant = ?", (plant,)
-        ).fetchone()
-        return None if row is None else {k: int(row[k]) for k in ("last_seq", "last_analysed_seq")}
+def _create_tables(conn: sqlite3.Connection) -> None:
+    """A new store's tables, in one transaction (:func:`~.opening.create_new`)."""
+    conn.execute("BEGIN IMMEDIATE")
+    _tables(conn)
+    conn.execute("COMMIT")

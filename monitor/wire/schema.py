@@ -112,7 +112,8 @@ class ModelMessage(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ``version`` 1 is the model the controller started with; ``active_from_seq`` is the
     first sample computed with this model. ``limits`` holds ``[lo, hi]`` per CV (soft)
     and per MV (hard). ``run_id`` names the controller's run (random, kept across its
-    restarts): a proposal made against it is refused by any other run.
+    restarts): a proposal made against it is refused by any other run, and the
+    monitor keeps each run's analyses and proposals apart.
     """
 
     schema: int
