@@ -47,6 +47,7 @@ validation:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Your first day: first-day.md
   - Guides:
       - Connect your plant: connect-your-plant.md
       - The live service: live-service.md
