@@ -3,7 +3,7 @@ exit code, a bounded time; two demos at once; a failing child's last lines.
 
 Exit codes as ``mpm demo --help`` states them: 0 when a proposal was approved and the
 analysis after the redesign flags nothing, 1 otherwise (nothing detected, not
-excited, a failure). Which outcome a scenario must reach is read from its file, not
+excited, an approval the gate or the controller refused, a failure). Which outcome a scenario must reach is read from its file, not
 from the detector: without a set-point move there is nothing to excite the plant.
 """
 
@@ -47,13 +47,18 @@ def finish(proc: subprocess.Popen[str]) -> tuple[int, dict[str, Any], str]:
 def test_demo_answers_on_every_bundled_scenario(tmp_path: Path, name: str) -> None:
     code, report, err = finish(demo(tmp_path, name))
     assert report["scenario"] == name, err[-2000:]
-    assert report["outcome"] in ("detected", "nothing-detected", "not-excited"), err[-2000:]
+    outcomes = ("detected", "nothing-detected", "not-excited", "approval-refused")
+    assert report["outcome"] in outcomes, err[-2000:]
     ok = report["approved"] and not report.get("after_redesign_flagged")
     assert code == (0 if ok else 1), err[-2000:]
     if not load_scenario(name).setpoints:
         assert report["outcome"] == "not-excited" and report["analyses"] == 0
         assert "set-point" in report["reason"]
-    if report["outcome"] != "detected":
+    if report["outcome"] == "approval-refused":  # flagged, but the checks refused it
+        assert report["approved"] is False and report["detected"] and report["proposal"]["id"]
+        assert "refused" in report["reason"] and code == 1
+        assert f"demo: {report['outcome']}: {report['reason']}" in err
+    elif report["outcome"] != "detected":
         assert report["approved"] is False and report["detected"] == []
         assert f"demo: {report['outcome']}: {report['reason']}" in err
 

@@ -9,6 +9,7 @@ import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -82,12 +83,19 @@ def test_status_names_each_monitor_and_counts_samples(machine: Machine, tmp_path
     two = machine.monitor(state=tmp_path / "other", output=True)
     ids = {ready(one)["monitor"], ready(two)["monitor"]}
 
+    answers: list[list[dict[str, Any]]] = []
+
     def both() -> bool:
+        # Keep the answer that named both: a later query on a loaded machine can miss a
+        # monitor's reply within status's timeout, which says nothing about the monitors.
         done = machine.run("status", "--json")
-        return done.returncode == 0 and {h["monitor"]["id"] for h in json.loads(done.stdout)} == ids
+        if done.returncode != 0:
+            return False
+        answers.append(json.loads(done.stdout))
+        return {h["monitor"]["id"] for h in answers[-1]} == ids
 
     wait_for(both, timeout=START_BOUND_S, what="both monitors' health")
-    healths = json.loads(machine.run("status", "--json").stdout)
+    healths = answers[-1]
     assert sorted(h["monitor"]["id"] for h in healths) == sorted(ids)
     assert {h["monitor"]["state_dir"] for h in healths} == {
         str(machine.state.resolve()),

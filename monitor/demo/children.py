@@ -10,6 +10,7 @@ safe to call twice.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -89,6 +90,11 @@ class Child:
             return self.lines.wait(pred, timeout)
         except TimeoutError:
             pass
+        if not self.lines.thread.is_alive():
+            # Its stdout ended: the child is exiting, but its exit status may not be
+            # there yet; give it a moment so the error says how it ended.
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(5)
         state = (
             f"exited with code {self.proc.returncode}"
             if self.proc.poll() is not None

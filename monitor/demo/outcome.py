@@ -20,9 +20,18 @@ import zenoh
 
 from monitor.demo.children import Child, ChildError
 
-__all__ = ["DETECTED", "NOTHING_DETECTED", "NOT_EXCITED", "Outcome", "wait_for_outcome"]
+__all__ = [
+    "APPROVAL_REFUSED",
+    "DETECTED",
+    "NOTHING_DETECTED",
+    "NOT_EXCITED",
+    "Outcome",
+    "wait_for_outcome",
+]
 
 DETECTED, NOTHING_DETECTED, NOT_EXCITED = "detected", "nothing-detected", "not-excited"
+APPROVAL_REFUSED = "approval-refused"
+"""Detected, but the gate or the controller refused the proposal (the reason says which)."""
 POLL_S = 0.2
 
 
