@@ -24,7 +24,6 @@ second move is reported next to them.
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import threading
 import time
@@ -38,6 +37,7 @@ import numpy as np
 from monitor.demo.children import Child, ChildError, free_endpoint, stop_all
 from monitor.demo.outcome import DETECTED, Outcome, wait_for_outcome
 from monitor.demo.progress import Progress, say
+from monitor.demo.routers import approve_as, client_toml, start_router, start_secure_router
 from sim.model_messages import message_matrix
 
 __all__ = ["DemoOptions", "run_demo", "settling_text"]
@@ -79,60 +79,10 @@ class _Seen:
     sp_wall: dict[int, float] = field(default_factory=dict)
 
 
-def _zenoh_toml(path: Path, router: str) -> Path:
-    path.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{router}"]\n')
-    return path
-
-
-def _start_router(state: Path) -> tuple[Child, str]:
-    from monitor.operations.router_config import render_json5, router_config
-
-    endpoint = free_endpoint()
-    cfg = state / "demo-router.json5"
-    cfg.write_text(render_json5(router_config("dev", listen=[endpoint]), "mpm demo router (dev)"))
-    router = Child("router", ["router", "--config", str(cfg)])
-    router.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
-    return router, endpoint
-
-
 def _transport(opts: DemoOptions) -> str:
     if opts.secure:
         return "through a secured mpm router: mTLS, passwords, access control"
     return "through mpm router" if opts.router else "peers on loopback"
-
-
-def _start_secure_router(directory: Path, plant: str) -> tuple[Any, Child]:
-    from monitor.operations.trial_site import make_trial_site
-
-    port = int(free_endpoint().rsplit(":", 1)[1])
-    site = make_trial_site(directory, port, plant=plant)
-    say(f"trial site with TEST certificates in {directory}")
-    router = Child("router", ["router", "--config", str(site.router_config)])
-    router.wait(lambda i: i.get("event") == "ready", READY_S, "its ready line")
-    return site, router
-
-
-def _approve_as(site: Any, proposal_id: str, state_dir: Path) -> dict[str, Any]:
-    """``mpm approve`` as the approver identity (a child process, bounded)."""
-    import subprocess
-
-    argv = ["approve", proposal_id, "--state-dir", str(state_dir)]
-    argv += ["--config", str(site.configs["approver"]), "--note", "mpm demo --secure"]
-    argv += ["--confirm", "--timeout", f"{STORY_S:g}"]
-    try:
-        run = subprocess.run(
-            [sys.executable, "-m", "monitor.cli", *argv],
-            capture_output=True,
-            text=True,
-            timeout=2 * STORY_S,
-            check=False,
-        )
-    except subprocess.TimeoutExpired as err:
-        raise ChildError(f"mpm approve {proposal_id}: no answer in {STORY_S:g} s") from err
-    if run.returncode != 0:
-        raise ChildError(f"mpm approve {proposal_id} failed: {run.stderr.strip()[-500:]}")
-    say(f"approver: {run.stdout.strip()}")
-    return {"event": "approved", "proposal_id": proposal_id, "by": "approver"}
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -191,15 +141,15 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
             mon_args.append("--auto-approve")
         site = None
         if opts.secure:
-            site, router = _start_secure_router(run_dir / "site", opts.plant)
+            site, router = start_secure_router(run_dir / "site", opts.plant, READY_S)
             children.append(router)
             sim_args += ["--config", str(site.configs[f"controller.{opts.plant}"])]
             mon_args += ["--config", str(site.configs["monitor-1"])]
             demo_settings = site.settings["viewer"]
         elif opts.router:
-            router, hub = _start_router(run_dir)
+            router, hub = start_router(run_dir, READY_S)
             children.append(router)
-            toml = str(_zenoh_toml(run_dir / "demo-mpm.toml", hub))
+            toml = str(client_toml(run_dir / "demo-mpm.toml", hub))
             sim_args += ["--config", toml]
             mon_args += ["--config", toml]
             demo_settings = replace(config.zenoh, mode="client", connect=(hub,), listen=())
@@ -248,7 +198,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
                 "a proposal",
             )
             if site is not None:
-                approved = _approve_as(site, proposal["id"], run_dir)
+                approved = approve_as(site, proposal["id"], run_dir, STORY_S)
             else:
                 approved = mon.wait(
                     lambda i: i.get("event") in ("approved", "auto_approve_refused"),
