@@ -25,9 +25,9 @@ BACKEND_WARNING = re.compile(r"Warning\b|meta path finder")
 def test_a_fresh_editable_install_prints_no_warning(tmp_path: Path) -> None:
     target = tmp_path / "venv"
     venv.create(target, with_pip=False)
+    pip = [sys.executable, "-m", "pip", "--python", str(target / "bin" / "python")]
     done = subprocess.run(
-        [sys.executable, "-m", "pip", "--python", str(target / "bin" / "python")]
-        + ["install", "--no-deps", "--verbose", "--editable", str(ROOT)],
+        [*pip, "install", "--no-deps", "--verbose", "--editable", str(ROOT)],
         capture_output=True,
         text=True,
         timeout=300,
