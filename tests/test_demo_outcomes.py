@@ -3,8 +3,9 @@ exit code, a bounded time; two demos at once; a failing child's last lines.
 
 Exit codes as ``mpm demo --help`` states them: 0 when a proposal was approved and the
 analysis after the redesign flags nothing, 1 otherwise (nothing detected, not
-excited, an approval the gate or the controller refused, a failure). Which outcome a scenario must reach is read from its file, not
-from the detector: without a set-point move there is nothing to excite the plant.
+excited, an approval the gate or the controller refused, a failure). Which outcome a
+scenario must reach is read from its file, not from the detector: without a set-point
+move there is nothing to excite the plant.
 """
 
 from __future__ import annotations

@@ -97,7 +97,8 @@ def add_demo_command(subparsers: Any) -> None:
             "processes over Zenoh on loopback, show the excitation, detection, proposal, "
             "approval and redesign on stderr, and the LOAD settling before and after. A "
             "scenario with nothing to detect, or not excited, ends as soon as the monitor has "
-            "analysed what the simulator holds, saying which. Exit 1 if nothing was approved "
+            "analysed what the simulator holds, saying which; a proposal the gate or the "
+            "controller refuses ends the run with the reason. Exit 1 if nothing was approved "
             "(also then, and when a child fails: with --json still one object), or the "
             "analysis after the redesign flags something."
         ),

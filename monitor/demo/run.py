@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from monitor.demo.children import Child, ChildError, free_endpoint, stop_all
-from monitor.demo.outcome import DETECTED, Outcome, wait_for_outcome
+from monitor.demo.outcome import APPROVAL_REFUSED, DETECTED, Outcome, wait_for_outcome
 from monitor.demo.progress import Progress, say
 from monitor.demo.routers import approve_as, client_toml, start_router, start_secure_router
 from sim.model_messages import message_matrix
@@ -205,13 +205,17 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
                     STORY_S,
                     "the approval",
                 )
+            if approved.get("event") == "auto_approve_refused":
+                why = f"the gate refused to approve {proposal['id']}: {approved['reason']}"
+                return _refused_report(opts, scenario.name, detected, proposal, why, run_dir, t0)
             applied = sim.wait(
                 lambda i: i.get("event") in ("applied", "refused"),
                 STORY_S,
                 "the controller's answer to the approval",
             )
             if applied["event"] != "applied":
-                raise ChildError(f"mpm sim refused the approved model: {applied['reason']}")
+                why = f"the controller refused {proposal['id']}: {applied['reason']}"
+                return _refused_report(opts, scenario.name, detected, proposal, why, run_dir, t0)
             v2 = applied["version"]
             final = mon.wait(
                 lambda i: (
@@ -351,6 +355,34 @@ def _undetected_report(
         ],
         "state_dir": str(run_dir),
         "rrd": sorted(str(p) for p in rrd.parent.glob(f"{rrd.stem}.*.rrd")),
+        "wall_s": time.monotonic() - t0,
+    }
+
+
+def _refused_report(
+    opts: DemoOptions,
+    scenario: str,
+    detected: dict[str, Any],
+    proposal: dict[str, Any],
+    reason: str,
+    run_dir: Path,
+    t0: float,
+) -> dict[str, Any]:
+    """The summary when an element was flagged but its proposal could not be approved
+    (the gate's or the controller's checks refused it): the reason, nothing applied."""
+    say(f"{APPROVAL_REFUSED}: {reason}")
+    return {
+        "schema": 1,
+        "scenario": scenario,
+        "plant": opts.plant,
+        "transport": "secure-router" if opts.secure else "router" if opts.router else "peer",
+        "outcome": APPROVAL_REFUSED,
+        "reason": reason,
+        "detected": list(detected.get("flagged", [])),
+        "proposal": {"id": proposal["id"]},
+        "approved": False,
+        "analyses": 1,
+        "state_dir": str(run_dir),
         "wall_s": time.monotonic() - t0,
     }
 
