@@ -41,7 +41,7 @@ from monitor.wire.payload import (
     encode_sample,
 )
 from monitor.wire.signing import Signer, seal
-from monitor.wire.transport import Keys, ZenohSettings, keys, open_session
+from monitor.wire.transport import Keys, ZenohSettings, history_range, keys, open_session
 from sim.approval_gate import ControllerGate
 from sim.live import LiveLoop
 from sim.resume import RunState, load_state, replay, run_identity, save_state
@@ -76,19 +76,6 @@ class SimOptions:
     state_file: Path | None = None
     scenario_source: str = ""
     hold_at_h: float | None = None
-
-
-def _history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
-    def get(name: str, default: int) -> int:
-        value = parameters.get(name)
-        if value is None or value == "":
-            return default
-        try:
-            return int(value)
-        except ValueError:
-            raise ValueError(f"{name}={value!r} is not an integer") from None
-
-    return get("from_seq", 0), get("to_seq", 2**62)
 
 
 WAIT_NOTE_S = 10.0
@@ -332,7 +319,7 @@ class SimPublisher:
     def _answer_history(self, query: zenoh.Query) -> None:
         with query:
             try:
-                lo, hi = _history_range(query.parameters)
+                lo, hi = history_range(query.parameters)
             except ValueError as err:
                 query.reply_err(f"history: {err}")
                 return

@@ -27,6 +27,7 @@ __all__ = [
     "Keys",
     "ZenohSettings",
     "check_endpoint",
+    "history_range",
     "keys",
     "open_session",
     "parse_signal_key",
@@ -295,3 +296,19 @@ def parse_signal_key(key: str, prefix: str = DEFAULT_PREFIX) -> tuple[str, str, 
     if len(parts) != 4 or parts[0] != prefix or parts[2] not in ("mv", "cv", "sp"):
         return None
     return parts[1], parts[2], parts[3]
+
+
+def history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
+    """The seqs a history query asks for: its ``from_seq`` and ``to_seq`` parameters
+    (the whole history without them); :class:`ValueError` names a bad one."""
+
+    def get(name: str, default: int) -> int:
+        value = parameters.get(name)
+        if value is None or value == "":
+            return default
+        try:
+            return int(value)
+        except ValueError:
+            raise ValueError(f"{name}={value!r} is not an integer") from None
+
+    return get("from_seq", 0), get("to_seq", 2**62)
