@@ -6,6 +6,15 @@ from), at a fixed rate; every ``--bad-every``-th write of the first tag is
 BadSensorFailure and the one after it UncertainLastUsableValue. With ``--secure DIR
 --trust DIR`` it serves Basic256Sha256 SignAndEncrypt only and accepts only the client
 certificates in the trust directory. Prints ``READY`` when serving.
+
+With ``--replay FILE`` (an ``.npz`` of ``names`` and ``rows``, one column per tag, one
+row per sample of period ``--sample-s``) it replays a recorded run ``--speed`` times
+faster than it ran instead: row ``i`` is written at wall time ``--epoch + i T/speed``
+with its source timestamp jittered by up to ``--jitter`` of a (scaled) period, and a
+seeded ``--bad`` / ``--uncertain`` fraction of writes carries BadSensorFailure /
+UncertainLastUsableValue. A restarted replay server with the same ``--epoch`` resumes
+at the row due now (the rows of its outage are never served). Before its first row a
+tag is BadWaitingForInitialData.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 from asyncua import Server, ua
 from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.truststore import TrustStore
@@ -96,17 +106,76 @@ async def serve(
             await asyncio.sleep(max(0.0, due - time.monotonic()))
 
 
+async def replay(port: int, args: argparse.Namespace) -> None:
+    """Serve the recorded rows of ``args.replay`` in scaled time (see the module docstring)."""
+    data = np.load(args.replay)
+    names, rows = [str(x) for x in data["names"]], np.asarray(data["rows"], dtype=np.float64)
+    period = args.sample_s / args.speed
+    rng = np.random.default_rng(args.seed)
+    # Per-write draws for the whole run, so a restarted server writes what it would have.
+    draw = rng.random(rows.shape)
+    jitter = (rng.random(rows.shape[0]) * 2.0 - 1.0) * args.jitter * period
+    server = Server()
+    await server.init()
+    server.set_endpoint(f"opc.tcp://127.0.0.1:{port}/mpm/")
+    idx = await server.register_namespace(NAMESPACE)
+    folder = await server.nodes.objects.add_folder(ua.NodeId("plant", idx), f"{idx}:plant")
+    nodes = []
+    waiting = ua.DataValue(
+        ua.Variant(None, ua.VariantType.Null),
+        StatusCode=ua.StatusCode(ua.StatusCodes.BadWaitingForInitialData),
+    )
+    for name in names:
+        var = await folder.add_variable(
+            ua.NodeId(f"plant.{name}", idx), f"{idx}:{name}", 0.0, varianttype=ua.VariantType.Double
+        )
+        await server.write_attribute_value(var.nodeid, waiting)
+        nodes.append(var.nodeid)
+    good, bad = ua.StatusCode(ua.StatusCodes.Good), ua.StatusCode(ua.StatusCodes.BadSensorFailure)
+    uncertain = ua.StatusCode(ua.StatusCodes.UncertainLastUsableValue)
+    async with server:
+        first = max(0, int(np.ceil((time.time() - args.epoch) / period)))
+        print("READY", idx, first, flush=True)
+        for i in range(first, rows.shape[0]):
+            due = args.epoch + i * period
+            await asyncio.sleep(max(0.0, due - time.time()))
+            stamp = datetime.fromtimestamp(due + jitter[i], UTC)
+            for j, nid in enumerate(nodes):
+                u = draw[i, j]
+                code = bad if u < args.bad else uncertain if u < args.bad + args.uncertain else good
+                dv = ua.DataValue(
+                    ua.Variant(float(rows[i, j]), ua.VariantType.Double),
+                    StatusCode=code,
+                    SourceTimestamp=stamp,
+                    ServerTimestamp=stamp,
+                )
+                await server.write_attribute_value(nid, dv)
+        print("DONE", flush=True)
+        await asyncio.Event().wait()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--port", type=int, required=True)
-    parser.add_argument("--tags", required=True, help="comma-separated tag names")
+    parser.add_argument("--tags", default="", help="comma-separated tag names")
     parser.add_argument("--period", type=float, default=0.1)
     parser.add_argument("--step", type=float, default=1e-3)
     parser.add_argument("--bad-every", type=int, default=0)
     parser.add_argument("--secure", type=Path, help="PKI directory: serve Basic256Sha256 only")
     parser.add_argument("--trust", type=Path, help="directory of trusted client certificates")
+    parser.add_argument("--replay", type=Path, help=".npz of names and rows to replay")
+    parser.add_argument("--sample-s", type=float, default=10.0, help="replayed run's period, s")
+    parser.add_argument("--speed", type=float, default=100.0)
+    parser.add_argument("--epoch", type=float, default=0.0, help="wall time of row 0, s")
+    parser.add_argument("--jitter", type=float, default=0.2, help="fraction of a period")
+    parser.add_argument("--bad", type=float, default=0.01)
+    parser.add_argument("--uncertain", type=float, default=0.01)
+    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     logging.getLogger("asyncua").setLevel(logging.ERROR)
+    if args.replay is not None:
+        asyncio.run(replay(args.port, args))
+        return
     asyncio.run(
         serve(
             args.port,

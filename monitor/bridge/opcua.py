@@ -8,11 +8,20 @@ controller liveliness token, and publishes one sample per signal per grid point.
 
 Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds; its value is a tag's last
 good value stamped no later than ``t_n + T/2`` (so the bridge publishes at ``t_n +
-T/2``), held for at most ``max_hold_s``. Bad and uncertain values are counted and
+T/2``). A subscription reports changes only, so a tag's latest good value holds until
+the next report; a value superseded by a later one is held for at most ``max_hold_s``
+after its stamp, one followed by a bad or uncertain report at most ``max_hold_s`` after
+that report. Bad and uncertain values are counted and
 dropped, never published. When the connection drops every tag is marked stale and
 nothing is published for it until its next good value: an outage is a gap in the
 stream, never a run of invented samples. Source timestamps are clamped to
 ``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+
+Plant time is wall time on a live plant (``clock_rate = 1``, the default). A server
+replaying a recorded run N times faster than it ran is bridged with ``clock_rate = N``
+and ``clock_origin_s``, the wall time at which the run's clock reads 0: plant time is
+then ``(wall - origin) N`` (without an origin, it runs N times as fast from the
+bridge's start). Every timestamp, the server's and the bridge's own, is mapped alike.
 """
 
 from __future__ import annotations
@@ -51,9 +60,16 @@ class OpcUaBridge:
         self.site = site
         self.out = out
         self.T = site.model.model.sample_time_h * 3600.0
+        self.rate = site.clock_rate
+        start = math.floor(time.time() / self.T) * self.T
+        # plant time = zero + (wall - origin) * rate
+        self.origin = start if site.clock_origin_s is None else site.clock_origin_s
+        self.zero = start if site.clock_origin_s is None else 0.0
         self.by_node = {t.node: k for k, t in enumerate(site.tags)}
         self.recent: list[deque[tuple[float, float]]] = [deque(maxlen=HISTORY) for _ in site.tags]
         self.stale = [True] * len(site.tags)
+        # plant time of the first bad/uncertain report since the last good value, if any
+        self.doubted: list[float | None] = [None] * len(site.tags)
         self.counts: Counter[str] = Counter()
         self.stop = asyncio.Event()
 
@@ -77,20 +93,31 @@ class OpcUaBridge:
         status = dv.StatusCode
         if not status.is_good():
             self.counts["bad" if status.is_bad() else "uncertain"] += 1
+            if self.doubted[k] is None:
+                self.doubted[k] = self.clock()
             return
         if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
             self.counts["not_a_number"] += 1
             return
         stamp = dv.SourceTimestamp or dv.ServerTimestamp
-        now = time.time()
-        ts = stamp.timestamp() if stamp is not None else now
+        now = self.clock()
+        ts = self.plant_time(stamp.timestamp()) if stamp is not None else now
         recent = self.recent[k]
         lo = recent[-1][0] if recent else -math.inf
         ts = min(max(ts, lo), now + self.T / 2)
         tag = self.site.tags[k]
         recent.append((ts, tag.scale * float(val) + tag.offset))
         self.stale[k] = False
+        self.doubted[k] = None
         self.counts["good"] += 1
+
+    def plant_time(self, wall: float) -> float:
+        """The plant time (epoch s) of wall time ``wall`` (epoch s)."""
+        return self.zero + (wall - self.origin) * self.rate
+
+    def clock(self) -> float:
+        """Plant time now, epoch s."""
+        return self.plant_time(time.time())
 
     def status_change_notification(self, status: Any) -> None:
         self.counts["status_changes"] += 1
@@ -105,9 +132,13 @@ class OpcUaBridge:
         """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any."""
         if self.stale[k]:
             return None
-        for ts, value in reversed(self.recent[k]):
+        doubted = self.doubted[k]
+        for n, (ts, value) in enumerate(reversed(self.recent[k])):
             if ts <= cutoff:
-                return value if cutoff - ts <= self.site.max_hold_s + self.T / 2 else None
+                if n == 0 and (doubted is None or doubted > cutoff):
+                    return value  # unchanged since: a subscription reports changes only
+                known = doubted if n == 0 and doubted is not None else ts
+                return value if cutoff - known <= self.site.max_hold_s + self.T / 2 else None
         return None
 
     # -- main ------------------------------------------------------------------------------
@@ -206,11 +237,12 @@ class OpcUaBridge:
 
     async def _grid(self, pubs: list[zenoh.Publisher], session: zenoh.Session) -> None:
         T = self.T
-        n = math.floor(time.time() / T) + 1
+        n = math.floor(self.clock() / T) + 1
         while not self.stop.is_set():
             cutoff = n * T + T / 2
             try:
-                await asyncio.wait_for(self.stop.wait(), max(0.0, cutoff - time.time()))
+                wait_s = max(0.0, (cutoff - self.clock()) / self.rate)
+                await asyncio.wait_for(self.stop.wait(), wait_s)
                 return
             except TimeoutError:
                 pass
@@ -223,4 +255,6 @@ class OpcUaBridge:
                     continue
                 pub.put(encode_sample(n, t_h, value), timestamp=ts)
                 self.counts["published"] += 1
-            n = max(n + 1, math.floor((time.time() - T / 2) / T) + 1)
+            # A late loop catches up on the grid points whose values it still holds,
+            # and skips those older than the hold.
+            n = max(n + 1, math.floor((self.clock() - self.site.max_hold_s) / T))

@@ -5,6 +5,8 @@
     [plant]
     name = "mill"                       # the plant's Zenoh key chunk
     model = "mill-model.toml"           # model file, relative to this file
+    clock_rate = 1.0                    # plant seconds per wall second (>1: replays only)
+    clock_origin_s = 1.8e9              # replays: wall epoch s at which the run's clock is 0
     [opcua]
     endpoint = "opc.tcp://dcs.example:4840/"
     security = "Basic256Sha256,SignAndEncrypt"   # or "None" (the default)
@@ -75,6 +77,8 @@ class Site:
     zenoh: ZenohSettings
     max_hold_s: float
     source: str
+    clock_rate: float = 1.0
+    clock_origin_s: float | None = None
 
 
 def _path(base: Path, tab: TableReader, name: str) -> str | None:
@@ -175,6 +179,12 @@ def load_site(path: Path | str) -> Site:
         )
     sample_s = model_file.model.sample_time_h * 3600.0
     max_hold = plant_tab.number("max_hold_s", 3.0 * sample_s, exclusive_minimum=0.0)
+    clock_rate = plant_tab.number("clock_rate", 1.0, exclusive_minimum=0.0, maximum=1e4)
+    origin = (
+        plant_tab.number("clock_origin_s", -1.0, minimum=0.0)
+        if "clock_origin_s" in plant_tab.data
+        else None
+    )
     plant_tab.done()
     opcua = _opcua(root.table("opcua"), base)
     tags = _tags(root.array_of_tables("tag"), model_file, source)
@@ -182,4 +192,6 @@ def load_site(path: Path | str) -> Site:
     defaults = read_toml("<bundled>/mpm.toml", text=default_config_text())["zenoh"]
     zenoh_settings = parse_zenoh_table(TableReader({**defaults, **zenoh_tab.data}, source, "zenoh"))
     root.done()
-    return Site(plant, model_file, opcua, tags, zenoh_settings, max_hold, source)
+    return Site(
+        plant, model_file, opcua, tags, zenoh_settings, max_hold, source, clock_rate, origin
+    )
