@@ -13,6 +13,7 @@ alone, its gain) must not.
 
 from __future__ import annotations
 
+import itertools
 import signal
 import time
 from contextlib import ExitStack
@@ -21,8 +22,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
 from monitor.store.database import Store
+from monitor.wire.payload import decode_sample
 from monitor.wire.transport import open_session
 from sim.model import CV_NAMES, MV_NAMES
 from tests.live_helpers import RecordedPlant, hub, trajectory_rows
@@ -41,9 +44,9 @@ TAGS = [*MV_NAMES, *CV_NAMES, *(f"{c}_SP" for c in CV_NAMES)]
 
 
 class Monitor(MpmProcess):
-    def __init__(self, stack: ExitStack, endpoint: str, state: Path) -> None:
+    def __init__(self, stack: ExitStack, endpoint: str, state: Path, extra: str = "") -> None:
         config = state.parent / "monitor.toml"
-        config.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n')
+        config.write_text(f'[zenoh]\nmode = "client"\nconnect = ["{endpoint}"]\n{extra}')
         super().__init__(stack, "monitor", "--config", str(config), "--state-dir", str(state))
 
     def verdicts(self) -> list[dict[str, Any]]:
@@ -114,9 +117,11 @@ def replay_epoch(lead_s: float) -> tuple[float, float]:
     return epoch, epoch + 0.5 * T / SPEED
 
 
-def opcua_run(tmp: Path, rows: np.ndarray, kill_at: int | None = None) -> dict[str, Any]:
+def opcua_run(
+    tmp: Path, rows: np.ndarray, kill_at: int | None = None, monitor_extra: str = ""
+) -> dict[str, Any]:
     """The replay through the bridge; ``kill_at``: SIGKILL the server at that row and
-    restart it 2 s (wall) later."""
+    restart it 2 s (wall) later. The result has the bridge's published seqs of LOAD."""
     endpoint = free_endpoint()
     port = free_opcua_port()
     work = tmp / "opcua"
@@ -126,11 +131,18 @@ def opcua_run(tmp: Path, rows: np.ndarray, kill_at: int | None = None) -> dict[s
     epoch, origin = replay_epoch(8.0)
     argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
     argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
-    with ExitStack() as stack, open_session(hub(endpoint)):
+    load: dict[int, float] = {}
+    with ExitStack() as stack, open_session(hub(endpoint)) as session:
+
+        def on_load(sample: zenoh.Sample) -> None:
+            got = decode_sample(sample.payload.to_bytes())
+            load[got.seq] = got.value
+
+        session.declare_subscriber("mpm/mill/cv/LOAD", on_load)
         server = Process(*argv)
         stack.callback(lambda: server.end(signal.SIGKILL))
         server.wait_line("READY")
-        mon = Monitor(stack, endpoint, state)
+        mon = Monitor(stack, endpoint, state, monitor_extra)
         mon.lines.wait("ready")
         bridge = Process(
             "-m",
@@ -159,6 +171,7 @@ def opcua_run(tmp: Path, rows: np.ndarray, kill_at: int | None = None) -> dict[s
         stopped = bridge.events()[-1]
     result = outcome(mon, state, first_seq)
     result["bridge"] = stopped
+    result["load"] = load
     return result
 
 
@@ -184,3 +197,31 @@ def test_the_opcua_replay_gives_the_verdicts_and_proposal_of_the_zenoh_stream(
     change = want["g21"]["k"] - want["g21"]["before"]["k"]
     print(f"g21 k: zenoh {want['g21']['k']:.6g}, opcua {got['g21']['k']:.6g}")
     assert abs(got["g21"]["k"] - want["g21"]["k"]) < 0.1 * abs(change)
+
+
+KILL_AT = 20  # early: the gap and the warm-up after it end before the LOAD step at 360
+
+
+@pytest.mark.slow
+def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sample(
+    rows: np.ndarray, tmp_path: Path
+) -> None:
+    """SIGKILL the replay server at row 20 and restart it 2 s (400 plant s) later: the
+    stream has one gap and no invented value, and the monitor (15 min warm-up after the
+    gap) still analyses at 540 and 900 and proposes g21 alone."""
+    opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n")
+    print("opcua:", opc["verdicts"], "\nbridge:", opc["bridge"])
+    assert opc["bridge"]["outages"] >= 1
+    seqs = sorted(s for s in opc["load"] if 0 <= s < ROWS)
+    holes = [(a, b) for a, b in itertools.pairwise(seqs) if b - a > 1]
+    assert len(holes) == 1, f"one gap, the outage: {holes}"
+    (a, b) = holes[0]
+    assert a >= KILL_AT - 1 and b - a > 1.0 * SPEED / T / 2, holes  # at least 1 s of 2 s
+    # nothing invented: every published LOAD is the row's value or, held over a bad or
+    # uncertain write, a value of the three rows before it
+    col = TAGS.index("LOAD")
+    for s in seqs:
+        assert opc["load"][s] in rows[max(0, s - 3) : s + 1, col], s
+    assert [to for _, to, _ in opc["verdicts"]] == [540, 900]
+    assert all(frm > b and flagged == ("g21",) for frm, _, flagged in opc["verdicts"])
+    assert [f for f, _ in opc["proposals"]] == [("g21",)]
