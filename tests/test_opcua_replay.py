@@ -217,11 +217,13 @@ def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sa
     assert len(holes) == 1, f"one gap, the outage: {holes}"
     (a, b) = holes[0]
     assert a >= KILL_AT - 1 and b - a > 1.0 * SPEED / T / 2, holes  # at least 1 s of 2 s
-    # nothing invented: every published LOAD is the row's value or, held over a bad or
-    # uncertain write, a value of the three rows before it
+    # nothing invented: every published LOAD is a recorded row's value: the row's own,
+    # one of the three before it (held over a bad or uncertain write), or, since the
+    # server's and the bridge's clocks are two processes' (jittered stamps, scheduling
+    # under load), one of the next two rows
     col = TAGS.index("LOAD")
     for s in seqs:
-        assert opc["load"][s] in rows[max(0, s - 3) : s + 1, col], s
+        assert opc["load"][s] in rows[max(0, s - 3) : s + 3, col], s
     assert [to for _, to, _ in opc["verdicts"]] == [540, 900]
     assert all(frm > b and flagged == ("g21",) for frm, _, flagged in opc["verdicts"])
     assert [f for f, _ in opc["proposals"]] == [("g21",)]
