@@ -8,7 +8,7 @@ any subset of keys. Every key is checked: unknown keys and wrong types raise
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -82,6 +82,16 @@ class Config:
     max_change_factor: float = 10.0
     """``[controller] max_change_factor``: the largest factor an approved gain, pole or
     delay may move by from the model in force unless the approval says ``large``."""
+
+    def with_plugins(self, detector: str | None, updater: str | None) -> tuple[Config, list[str]]:
+        """This configuration with the ``--detector``/``--updater`` flags given applied,
+        and the names of the flags that were (so errors can point at them)."""
+        given: dict[str, Any] = {
+            k: v for k, v in (("detector", detector), ("updater", updater)) if v
+        }
+        if not given:
+            return self, []
+        return replace(self, analysis=replace(self.analysis, **given)), list(given)
 
 
 def default_config_text() -> str:

@@ -41,7 +41,14 @@ from monitor.wire.payload import (
     encode_sample,
 )
 from monitor.wire.signing import Signer, seal
-from monitor.wire.transport import Keys, ZenohSettings, history_range, keys, open_session
+from monitor.wire.transport import (
+    Keys,
+    ZenohSettings,
+    history_range,
+    keys,
+    open_session,
+    stream_publisher,
+)
 from sim.approval_gate import ControllerGate
 from sim.live import LiveLoop
 from sim.resume import RunState, load_state, replay, run_identity, save_state
@@ -177,12 +184,7 @@ class SimPublisher:
         put = self.inbox.put
 
         def publisher(key: str) -> zenoh.Publisher:
-            return session.declare_publisher(
-                key,
-                encoding=JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE,
-            )
+            return stream_publisher(session, key)
 
         m = loop.model
         mv_pubs = [publisher(k.mv(name)) for name in m.mv_names]

@@ -43,7 +43,7 @@ from monitor.bridge.site import Site
 from monitor.operations.keys import signer_for
 from monitor.wire.payload import encode_model, encode_sample
 from monitor.wire.signing import seal
-from monitor.wire.transport import keys, open_session
+from monitor.wire.transport import keys, open_session, stream_publisher
 from sim.model_messages import model_message_from_matrix
 
 __all__ = ["OpcUaBridge"]
@@ -163,12 +163,7 @@ class OpcUaBridge:
         with open_session(site.zenoh) as session:
 
             def publisher(key: str) -> zenoh.Publisher:
-                return session.declare_publisher(
-                    key,
-                    encoding=JSON,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE,
-                )
+                return stream_publisher(session, key)
 
             def answer_model(query: zenoh.Query) -> None:
                 with query:

@@ -7,7 +7,6 @@ file ends in one line naming the file, row and column (exit 2).
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from typing import Any
 
 from monitor.review.options import add_review_arguments, review_sinks
@@ -25,10 +24,7 @@ def _cmd_analyse(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_path(args.out)
-    config = load_config(args.config)
-    overrides = {k: v for k, v in (("detector", args.detector), ("updater", args.updater)) if v}
-    if overrides:
-        config = replace(config, analysis=replace(config.analysis, **overrides))
+    config, overrides = load_config(args.config).with_plugins(args.detector, args.updater)
     analysis = build_analysis(
         config.analysis, source=config.source, where={k: f"--{k}" for k in overrides}
     )

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import replace
 
 from monitor.review.options import add_review_arguments, review_sinks, review_study
 from sim import limits
@@ -49,10 +48,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_path(args.out)
-    config = load_config(args.config)
-    overrides = {k: v for k, v in (("detector", args.detector), ("updater", args.updater)) if v}
-    if overrides:
-        config = replace(config, analysis=replace(config.analysis, **overrides))
+    config, overrides = load_config(args.config).with_plugins(args.detector, args.updater)
     scenario = load_scenario(args.scenario)
     review = review_sinks(args)
 

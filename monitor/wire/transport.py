@@ -32,6 +32,7 @@ __all__ = [
     "open_session",
     "parse_signal_key",
     "parse_zenoh_table",
+    "stream_publisher",
     "zenoh_config",
 ]
 
@@ -312,3 +313,14 @@ def history_range(parameters: zenoh.Parameters) -> tuple[int, int]:
             raise ValueError(f"{name}={value!r} is not an integer") from None
 
     return get("from_seq", 0), get("to_seq", 2**62)
+
+
+def stream_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher as the contract wants every plant stream and model key: JSON, reliable,
+    blocking congestion control (a slow subscriber slows the publisher, never loses a put)."""
+    return session.declare_publisher(
+        key,
+        encoding=zenoh.Encoding.APPLICATION_JSON,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
