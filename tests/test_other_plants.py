@@ -56,7 +56,12 @@ def model_doc(n: int, sample_s: float) -> dict[str, Any]:
     }
 
 
-def export(path: Path, model_path: Path, duration_h: float, rng: np.random.Generator) -> None:
+def closed_loop(
+    model_path: Path, duration_h: float, rng: np.random.Generator
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The plant of ``model_path`` with g21 50% high under the MPC, one set-point step per
+    CV spread over the run: the tag names (CVs, MVs, set-points), sample times (h) and
+    rows (one column per tag)."""
     mf = read_model_file(model_path)
     model, op = mf.model, mf.operating_point
     assert op is not None
@@ -85,12 +90,15 @@ def export(path: Path, model_path: Path, duration_h: float, rng: np.random.Gener
         r[len(t_h) * (i + 1) // (n_cv + 2) :, i] += 5.0
     traj = run_closed_loop(plant, MPC(model, settings, op), r, t_h)
     names = [*model.cv_names, *model.mv_names, *(f"{c}_SP" for c in model.cv_names)]
+    return names, traj.t_h, np.column_stack([traj.y, traj.u, traj.r])
+
+
+def export(path: Path, model_path: Path, duration_h: float, rng: np.random.Generator) -> None:
+    names, t_h, rows = closed_loop(model_path, duration_h, rng)
     with path.open("w", newline="") as handle:
         w = csv.writer(handle)
         w.writerow(["timestamp", *names])
-        for t, row in zip(
-            T0 + traj.t_h * 3600, np.column_stack([traj.y, traj.u, traj.r]), strict=True
-        ):
+        for t, row in zip(T0 + t_h * 3600, rows, strict=True):
             w.writerow([repr(float(t)), *map(repr, map(float, row))])
 
 
