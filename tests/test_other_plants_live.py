@@ -23,6 +23,7 @@ import pytest
 from monitor.store.database import Store
 from monitor.wire.transport import open_session
 from tests.live_helpers import hub
+from tests.run_seeds import run_seed
 from tests.test_opcua_bridge import SERVER, Process, free_opcua_port
 from tests.test_opcua_replay import Monitor
 from tests.test_other_plants import closed_loop, model_doc
@@ -47,7 +48,13 @@ def site_file(
 
 
 def live_run(
-    work: Path, model: Path, names: list[str], rows: np.ndarray, sample_s: float, speed: float
+    work: Path,
+    model: Path,
+    names: list[str],
+    rows: np.ndarray,
+    sample_s: float,
+    speed: float,
+    seed: int,
 ) -> tuple[list[dict[str, Any]], list[tuple[tuple[str, ...], set[str]]]]:
     """Replay ``rows`` through server, bridge and monitor; the monitor's verdicts and the
     stored proposals (flagged elements, elements changed) once the end is analysed."""
@@ -60,14 +67,11 @@ def live_run(
     origin = epoch + 0.5 * sample_s / speed
     argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
     argv += ["--sample-s", str(sample_s), "--speed", str(speed), "--epoch", repr(epoch)]
-    argv += ["--seed", "22"]
-    # the excitation check runs every 10 plant-minutes: wait for one within two of the end
-    near_end = rows.shape[0] - 1 - round(2 * 600.0 / sample_s)
-
-    def reached(e: dict[str, Any]) -> bool:
-        to_seq = e["window"]["to_seq"] if e.get("event") == "verdict" else e.get("to_seq")
-        return e.get("event") in ("verdict", "skip") and to_seq is not None and to_seq >= near_end
-
+    argv += ["--seed", str(seed)]
+    # the last set-point step (test_other_plants.closed_loop) and the 0.5 h of response
+    # the monitor waits for after it: the analysis that must come
+    n_cv = len(names) // 3
+    due = rows.shape[0] * n_cv // (n_cv + 2) + round(0.5 * 3600.0 / sample_s)
     with ExitStack() as stack, open_session(hub(endpoint)):
         server = Process(*argv)
         stack.callback(lambda: server.end(signal.SIGKILL))
@@ -80,8 +84,8 @@ def live_run(
         bridge.wait_line('{"event": "opcua_connected"')
         assert time.time() < epoch, "the bridge connected after the replay began"
         server.wait_line("DONE", timeout=rows.shape[0] * sample_s / speed + 30)
-        end = time.monotonic() + 60.0
-        while not mon.lines.matching(reached):
+        end = time.monotonic() + 120.0
+        while not any(v["window"]["to_seq"] >= due for v in mon.verdicts()):
             assert time.monotonic() < end, f"no analysis near the end: {mon.lines.matching()[-8:]}"
             time.sleep(0.05)
         time.sleep(1.0)
@@ -103,8 +107,9 @@ def test_the_live_chain_localises_g21_on_another_plant(
 ) -> None:
     model = tmp_path / "model.json"
     model.write_text(json.dumps(model_doc(n, sample_s)))
-    names, _, rows = closed_loop(model, duration_h, np.random.default_rng(200 + n))
-    verdicts, proposals = live_run(tmp_path, model, names, rows, sample_s, speed)
+    seed = run_seed() + n  # the noise and the replay's bad writes: new each session
+    names, _, rows = closed_loop(model, duration_h, np.random.default_rng(seed))
+    verdicts, proposals = live_run(tmp_path, model, names, rows, sample_s, speed, seed)
     print("verdicts:", [(v["window"], v["flagged"]) for v in verdicts])
     assert verdicts, "the live run was never analysed"
     # g21 alone: flagged by some verdict, and no verdict flags another element
