@@ -4,8 +4,9 @@ The closed-loop run of ``tests/test_other_plants.py`` (g21 50% high under the MP
 replayed by a real asyncua server in another process (``tests/opcua_server.py
 --replay``, scaled time, jittered timestamps, 1% bad and 1% uncertain writes), bridged
 by ``mpm bridge opcua`` with a site file whose model is the plant's model file, and
-watched by a real ``mpm monitor``. Every verdict must flag g21 alone, and the stored
-proposal must change g21 alone (the truth is the element the simulation changed).
+watched by a real ``mpm monitor``. Some verdict must flag g21, none another element
+(verdicts after the excitation has left the window may flag nothing), and every stored
+proposal must flag and change g21 alone (the truth is the element the run changed).
 """
 
 from __future__ import annotations
