@@ -196,5 +196,3 @@ def test_the_opcua_replay_gives_the_verdicts_and_proposal_of_the_zenoh_stream(
     change = want["g21"]["k"] - want["g21"]["before"]["k"]
     print(f"g21 k: zenoh {want['g21']['k']:.6g}, opcua {got['g21']['k']:.6g}")
     assert abs(got["g21"]["k"] - want["g21"]["k"]) < 0.1 * abs(change)
-
-
