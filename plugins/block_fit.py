@@ -112,7 +112,9 @@ def fit_blocks(
     m = nuisance.shape[1]
     wn = whiten(nuisance)
     for step in range(steps):
-        target = whiten(e - sum(offsets, np.zeros(len(e))))
+        # At the first step no block has moved: ``e`` itself (whitened once by a cached
+        # filter), the same numbers as ``e`` minus zero offsets.
+        target = whiten(e) if step == 0 else whiten(e - sum(offsets, np.zeros(len(e))))
         X = np.hstack([wn, *(whiten(c) for c in columns)])
         coef, cov = ols(target, X)
         rss = float(np.sum((target - X @ coef) ** 2))

@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.lti import element_response, element_responses_at_delays
+from sim.lti import element_response, element_response_and_delays
 from sim.model import Element, ModelMatrix, element_index
 
 __all__ = ["ElementStart", "element_output", "element_sensitivities", "rebuilder"]
@@ -119,17 +119,20 @@ def _columns(
     gain_ratio = el.k / base.k if base.k else 1.0
     y_init = y_start * (gain_ratio + y0_shift)
     d_init = [y_start / base.k if base.k else 0.0] + [0.0] * (len(derivs) - 1)
-    y, D = element_response(el.k, el.a, el.th, u[:, j], y_init, past, T, derivs, d_init)
+    # The output's slope in th jumps at whole samples (the model's delays sit within a
+    # few thousandths of one): the delay column is its mean slope over DELAY_STEP either
+    # side, the central difference of the exact discretisation (one-sided at zero).
+    with_delay = delay and (base.th > 0 or zero_delay)
+    h = DELAY_STEP * T
+    delays = (el.th + h, max(el.th - h, 0.0)) if with_delay else ()
+    y, D, at_delays = element_response_and_delays(
+        el.k, el.a, el.th, u[:, j], y_init, past, T, derivs, d_init, delays
+    )
     out = {"k": D[:, 0] * base.k}
     if pole:
         out["a"] = D[:, 1] * base.a
-    if delay and (base.th > 0 or zero_delay):
-        # The output's slope in th jumps at whole samples (the model's delays sit within
-        # a few thousandths of one): the column is its mean slope over DELAY_STEP either
-        # side, the central difference of the exact discretisation (one-sided at zero).
-        h = DELAY_STEP * T
-        delays = (el.th + h, max(el.th - h, 0.0))
-        up, dn = element_responses_at_delays(el.k, el.a, delays, u[:, j], y_init, past, T)
+    if with_delay:
+        up, dn = at_delays
         slope = (up - dn) / (h + min(h, el.th))
         out["th" if base.th > 0 else "dth"] = slope * (base.th if base.th > 0 else T)
     if pole and y_start != 0.0:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from plugins.block_fit import Block, BlockStats, Fit, fit_blocks, stats_in_fit
 from plugins.materiality import measured_against, rms
-from plugins.row_noise import CachedFilter, best_column, best_shifted_column, late_ramps, loglik
+from plugins.row_noise import CachedFilter, ShiftedCorrelator, best_column, late_ramps, loglik
 
 __all__ = [
     "DISTURBANCE_PENALTY",
@@ -122,6 +122,8 @@ class RowDesign:
     ar_order: int
     fits: dict[Hypothesis, tuple[Fit, list[Block], float]] = field(default_factory=dict)
     _whitened: dict[tuple[str, int], FloatArray] = field(default_factory=dict)
+    _correlators: dict[int, ShiftedCorrelator] = field(default_factory=dict)
+    _dots: dict[tuple[int, int], tuple[FloatArray, FloatArray]] = field(default_factory=dict)
 
     @property
     def variants(self) -> list[Variant]:
@@ -144,10 +146,15 @@ class RowDesign:
             blocks = [self.pool[k] for k in h.blocks]
             whiten = self.noise[h.variant.noise].whiten
             nuisance = self.nuisance(h.variant)
-            for shape in h.disturbances:
-                basis = np.hstack([whiten(nuisance), *(whiten(b.X) for b in blocks)])
-                column = self._best_onset(shape, h.variant.noise, basis)
-                nuisance = np.column_stack([nuisance, column])
+            if h.disturbances:
+                # The basis each onset is fitted against: the nuisance, the disturbances
+                # fitted before, the blocks (whitened; the design's own arrays cached).
+                fixed = [whiten(nuisance), *(whiten(b.X) for b in blocks)]
+                extra: list[FloatArray] = []
+                for shape in h.disturbances:
+                    parts = [fixed[0], *(whiten(c[:, None]) for c in extra), *fixed[1:]]
+                    extra.append(self._best_onset(shape, h.variant.noise, parts, len(extra)))
+                nuisance = np.column_stack([nuisance, *extra])
             fit = fit_blocks(self.e, blocks, whiten, 4, nuisance)
             n_par = sum(b.X.shape[1] for b in blocks) + NUISANCE_PENALTY[h.variant.nuisance]
             n_par += len(h.disturbances) * DISTURBANCE_PENALTY
@@ -184,16 +191,15 @@ class RowDesign:
             scale = min(scale, measured_against(rms(output), reference))
         return rms(total) > threshold * scale
 
-    def _best_onset(self, shape: str, k: int, basis: FloatArray) -> FloatArray:
-        """The ramp (or step) column that, added to ``basis`` (whitened), fits ``e`` best
-        under noise model ``k``: all onsets at once. A step's onset is fitted to the
-        sample, from after the samples the whitening drops (where steps are shifted
-        copies of the first); a ramp's on :data:`RIVAL_ONSETS`."""
+    def _best_onset(self, shape: str, k: int, parts: list[FloatArray], fresh: int) -> FloatArray:
+        """The ramp (or step) column that, added to the basis ``parts`` (whitened), fits
+        ``e`` best under noise model ``k``: all onsets at once. A step's onset is fitted
+        to the sample, from after the samples the whitening drops (where steps are
+        shifted copies of the first); a ramp's on :data:`RIVAL_ONSETS`. ``parts[1:1 +
+        fresh]`` are disturbances fitted before (not the design's own columns)."""
         n = len(self.e)
         whiten: Callable[[FloatArray], FloatArray] = self.noise[k].whiten
-        if ("ramps", -1) not in self._whitened:
-            self._whitened["ramps", -1] = late_ramps(n, RIVAL_ONSETS)
-        ramps = self._whitened["ramps", -1]
+        ramps = late_ramps(n, RIVAL_ONSETS)
         onsets = np.arange(max(n // 50, self.ar_order + 2), n - n // 50)
         if ("e", k) not in self._whitened:
             self._whitened["e", k] = whiten(self.e)
@@ -201,10 +207,29 @@ class RowDesign:
             columns = ramps if shape == "ramp" else _unit_step(n, onsets[0])[:, None]
             self._whitened[shape, k] = whiten(columns)
         we, wc = self._whitened["e", k], self._whitened[shape, k]
+        basis = np.hstack(parts)
         if shape == "ramp":
             return ramps[:, best_column(we, wc, basis)]
-        at = best_shifted_column(we, wc[:, 0], onsets - onsets[0], basis)
+        if k not in self._correlators:
+            self._correlators[k] = ShiftedCorrelator(wc[:, 0], onsets - onsets[0])
+        corr = self._correlators[k]
+        D = np.hstack(
+            [
+                corr.dots(p) if 1 <= i <= fresh else self._dots_of(k, corr, p)
+                for i, p in enumerate(parts)
+            ]
+        )
+        at = corr.best(self._dots_of(k, corr, we)[:, 0], we, basis, D)
         return _unit_step(n, onsets[at])
+
+    def _dots_of(self, k: int, corr: ShiftedCorrelator, a: FloatArray) -> FloatArray:
+        """``corr.dots(a)`` for one of the design's whitened arrays, computed once."""
+        key = (k, id(a))
+        hit = self._dots.get(key)
+        if hit is None or hit[0] is not a:  # the reference held keeps the id unique
+            hit = (a, corr.dots(a if a.ndim == 2 else a[:, None]))
+            self._dots[key] = hit
+        return hit[1]
 
 
 def _unit_step(n: int, at: int) -> FloatArray:

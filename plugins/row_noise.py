@@ -10,16 +10,18 @@ Gaussian likelihoods of whitened regressions compare directly across models.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
+from scipy import fft, linalg, signal
 
 from plugins.least_squares import ols
 
 __all__ = [
     "THETA_GRID",
     "CachedFilter",
+    "ShiftedCorrelator",
     "best_column",
     "best_shifted_column",
     "compose",
@@ -60,9 +62,11 @@ def _drift_filter(theta: float) -> Filter:
 def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
     """Drift model of ``e`` given regressors ``X``: ``theta`` by concentrated likelihood."""
     best_theta, best_ll = 1.0, -np.inf
+    data = np.column_stack([e, X])  # filtered together: one pass per theta
     for theta in THETA_GRID:
         f = _drift_filter(theta)
-        ew, Xw = f(e), f(X)
+        filtered = f(data)
+        ew, Xw = filtered[:, 0], filtered[:, 1:]
         coef, _ = ols(ew, Xw)
         ll = loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))
         if ll > best_ll:
@@ -182,11 +186,15 @@ def onset_drift_columns(e: FloatArray, whiten: Filter | None = None) -> tuple[Fl
     return np.column_stack([np.ones(n), ramps[:, best]]), ONSET_GRID[best]
 
 
+@lru_cache(maxsize=16)
 def late_ramps(n: int, onsets: tuple[float, ...]) -> FloatArray:
     """(n, len(onsets)) ramps of unit slope per window, each from one of ``onsets``
-    (fractions of the window) on, zero before."""
+    (fractions of the window) on, zero before (read-only: shared by every row of
+    every window of ``n`` samples)."""
     t = np.arange(n, dtype=np.float64) / max(n - 1, 1)
-    return np.maximum(t[:, None] - np.asarray(onsets)[None, :], 0.0)
+    ramps = np.maximum(t[:, None] - np.asarray(onsets)[None, :], 0.0)
+    ramps.flags.writeable = False
+    return ramps
 
 
 def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int:
@@ -214,18 +222,54 @@ def best_shifted_column(
     correlations computed by FFT: ``O(n log n)`` per basis column instead of ``O(n)``
     per candidate, so every sample can be tried as a step's onset.
     """
-    m = len(y)
-    q, _ = np.linalg.qr(basis)
-    rest = y - q @ (q.T @ y)
+    c = ShiftedCorrelator(first, shifts)
+    return c.best(c.dots(y[:, None])[:, 0], y, basis, c.dots(basis))
 
-    def dots(a: FloatArray) -> FloatArray:
+
+class ShiftedCorrelator:
+    """Correlations of arrays with ``first`` delayed by each of ``shifts`` samples.
+
+    The spectrum of ``first`` is computed once, so a search that tries many bases
+    (every hypothesis given a step) pays one FFT per new column; :meth:`best` is
+    :func:`best_shifted_column` from correlations already computed.
+    """
+
+    def __init__(self, first: FloatArray, shifts: NDArray[np.int_]) -> None:
+        m = len(first)
+        self._m, self._shifts = m, shifts
+        self._size = fft.next_fast_len(2 * m - 1, real=True)
+        self._kernel = fft.rfft(first[::-1], self._size)
+        self._norms = np.cumsum(first**2)[m - 1 - shifts]
+        self._first0 = float(first[0])
+
+    def dots(self, a: FloatArray) -> FloatArray:
         """``a`` (m, k) against each delayed ``first``: (len(shifts), k)."""
-        full = signal.fftconvolve(a, first[::-1, None], axes=0)  # full[m-1+d] = a[d:]@first
-        return full[m - 1 + shifts]
+        spectrum = fft.rfft(a, self._size, axis=0) * self._kernel[:, None]
+        full = fft.irfft(spectrum, self._size, axis=0)  # full[m-1+d] = a[d:] @ first
+        out: FloatArray = full[self._m - 1 + self._shifts]
+        return out
 
-    norms = np.cumsum(first**2)[m - 1 - shifts]
-    along = dots(rest[:, None])[:, 0]
-    left = norms - np.sum(dots(q) ** 2, axis=1)
-    usable = left > 1e-9 * np.maximum(norms, 1e-300)  # not (nearly) in the basis
-    gain = np.where(usable, along**2 / np.where(usable, left, 1.0), 0.0)
-    return int(np.argmax(gain))
+    def best(self, along_y: FloatArray, y: FloatArray, basis: FloatArray, D: FloatArray) -> int:
+        """Index of the best shift given ``y``'s correlations ``along_y`` and ``D``, the
+        correlations of ``basis``'s columns.
+
+        A column the whitening annihilated (a level under a random-walk filter) leaves
+        the first sample's direction in the span Householder QR gives the basis; it is
+        projected out here too (the unit vector at sample 0, correlations known).
+        """
+        zero = ~np.any(basis, axis=0)
+        if np.count_nonzero(zero) > 1 or (np.any(zero) and not zero[0]):
+            q, _ = np.linalg.qr(basis)  # a span not of this form: correlate q itself
+            Dq = self.dots(q)
+        else:
+            if zero[0]:
+                basis, D = basis.copy(), D.copy()
+                basis[0, 0], D[:, 0] = 1.0, np.where(self._shifts == 0, self._first0, 0.0)
+            q, r = np.linalg.qr(basis)
+            Dq = linalg.solve_triangular(r, D.T, trans="T").T  # the correlations of q
+        qy = q.T @ y
+        along = along_y - Dq @ qy
+        left = self._norms - np.sum(Dq**2, axis=1)
+        usable = left > 1e-9 * np.maximum(self._norms, 1e-300)  # not (nearly) in the basis
+        gain = np.where(usable, along**2 / np.where(usable, left, 1.0), 0.0)
+        return int(np.argmax(gain))

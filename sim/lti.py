@@ -33,6 +33,7 @@ __all__ = [
     "ElementState",
     "StateSpace",
     "element_response",
+    "element_response_and_delays",
     "element_responses_at_delays",
     "simulate_elements",
 ]
@@ -192,14 +193,18 @@ def element_responses_at_delays(
 ) -> FloatArray:
     """(len(delays), N) outputs of :func:`element_response` at each delay (h), in one
     ``lfilter`` (the pole is shared)."""
-    N = len(u)
-    out = np.empty((len(delays), N))
+    return _responses(k, a, [_Forcing(a, th, u, past, T) for th in delays], len(u), y_init)
+
+
+def _responses(k: float, a: float, forcings: list[_Forcing], N: int, y_init: float) -> FloatArray:
+    """(len(forcings), N) outputs from ``y_init`` driven by each forcing (one ``lfilter``)."""
+    out = np.empty((len(forcings), N))
     if N:
         out[:, 0] = y_init
     if N > 1:
-        p = math.exp(-a * T)
-        F = np.vstack([_Forcing(a, th, u, past, T).unit for th in delays]) * k
-        zi = np.full((len(delays), 1), p * y_init)
+        p = forcings[0].p
+        F = np.vstack([f.unit for f in forcings]) * k
+        zi = np.full((len(forcings), 1), p * y_init)
         out[:, 1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1, zi=zi)[0]
     return out
 
@@ -239,14 +244,30 @@ def element_response(
     D : (N, len(derivs)) ``dy/dparam``; by ``th`` the derivative within the delay's
         sample interval (the right derivative at a whole number of samples).
     """
+    y, D, _ = element_response_and_delays(k, a, th, u, y_init, past, T, derivs, d_init)
+    return y, D
+
+
+def element_response_and_delays(
+    k: float,
+    a: float,
+    th: float,
+    u: FloatArray,
+    y_init: float,
+    past: FloatArray,
+    T: float,
+    derivs: Sequence[str] = (),
+    d_init: Sequence[float] | None = None,
+    delays: Sequence[float] = (),
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`element_response` and the outputs at other ``delays`` (h), as
+    :func:`element_responses_at_delays` gives them: one ``lfilter`` for the outputs,
+    one for the derivatives. Returns ``y``, ``D`` and the (len(delays), N) outputs."""
     N = len(u)
     f = _Forcing(a, th, u, past, T)
     p, um, um1, unit = f.p, f.um, f.um1, f.unit
-    y = np.empty(N)
-    if N:
-        y[0] = y_init
-    if N > 1:
-        y[1:] = signal.lfilter([1.0], [1.0, -p], k * unit, zi=[p * y_init])[0]
+    Y = _responses(k, a, [f, *(_Forcing(a, d, u, past, T) for d in delays)], N, y_init)
+    y = Y[0]
     D = np.zeros((N, len(derivs)))
     if derivs and N:
         start = np.zeros(len(derivs)) if d_init is None else np.asarray(d_init, dtype=float)
@@ -259,7 +280,7 @@ def element_response(
         }
         F = np.vstack([forcing[name]() for name in derivs])
         D[1:] = signal.lfilter([1.0], [1.0, -p], F, axis=1, zi=p * start[:, None])[0].T
-    return y, D
+    return y, D, Y[1:]
 
 
 def simulate_elements(
