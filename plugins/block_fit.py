@@ -114,8 +114,12 @@ def fit_blocks(
     for step in range(steps):
         # At the first step no block has moved: ``e`` itself (whitened once by a cached
         # filter), the same numbers as ``e`` minus zero offsets.
-        target = whiten(e) if step == 0 else whiten(e - sum(offsets, np.zeros(len(e))))
-        X = np.hstack([wn, *(whiten(c) for c in columns)])
+        if step == 0:
+            target = whiten(e)
+            X = np.hstack([wn, *(whiten(c) for c in columns)])
+        else:  # the moved target and rebuilt columns whitened together (one pass)
+            w = whiten(np.column_stack([e - sum(offsets, np.zeros(len(e))), *columns]))
+            target, X = w[:, 0], np.hstack([wn, w[:, 1:]])
         coef, cov = ols(target, X)
         rss = float(np.sum((target - X @ coef) ** 2))
         start = m

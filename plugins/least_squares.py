@@ -37,28 +37,39 @@ def ols(e: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray]:
     cov : (p, p) ``s^2 (X'X)^+`` with ``s^2 = rss / max(n - p, 1)``.
     """
     n, p = X.shape
-    d = _column_norms(X)
+    # One Householder QR of [X e] (LAPACK geqrf, Q never formed) on the column-scaled
+    # copy: its R holds R_X and Q'e; R_X^-1 (trtri) gives the coefficients and the
+    # covariance. The copy is made in Fortran order once, and scaled in place.
+    A = np.empty((n, p + 1), order="F")
+    A[:, :p] = X
+    A[:, p] = e
+    d = _column_norms(A[:, :p])
     keep = d > 0
     k = int(np.count_nonzero(keep))
-    coef, cov = np.zeros(p), np.zeros((p, p))
     if n <= k:  # fewer samples than columns: the minimum-norm solution
         return _pinv_ols(e, X)
-    if k:
-        # One Householder QR of [X e] (LAPACK geqrf, Q never formed): its R holds R_X
-        # and Q'e; R_X^-1 (trtri) gives the coefficients and the covariance.
-        A = np.empty((n, k + 1), order="F")
-        A[:, :k] = X[:, keep] / d[keep]
-        A[:, k] = e
-        qr, _, _, _ = lapack.dgeqrf(A, overwrite_a=1)
-        Rinv, info = lapack.dtrtri(np.triu(qr[:k, :k]))
-        if info != 0:  # exactly collinear columns: as the pseudo-inverse has it
-            return _pinv_ols(e, X)
-        b = Rinv @ qr[:k, k]
-        coef[keep] = b / d[keep]
-        resid = e - X @ coef
-        s2 = float(resid @ resid) / max(n - p, 1)
-        Rinv /= d[keep][:, None]
-        cov[np.outer(keep, keep)] = ((Rinv @ Rinv.T) * s2).ravel()
+    coef, cov = np.zeros(p), np.zeros((p, p))
+    if not k:
+        return coef, cov
+    if k < p:  # zero columns (a level a filter annihilates) left out
+        A = np.asfortranarray(np.column_stack([A[:, :p][:, keep], e]))
+    dk = d[keep]
+    A[:, :k] /= dk
+    qr, _, _, _ = lapack.dgeqrf(A, overwrite_a=1)
+    Rinv, info = lapack.dtrtri(qr[:k, :k])  # the upper triangle only is read
+    if info != 0:  # exactly collinear columns: as the pseudo-inverse has it
+        return _pinv_ols(e, X)
+    Rinv = np.triu(Rinv)
+    b = Rinv @ qr[:k, k]
+    coef[keep] = b / dk
+    resid = e - X @ coef
+    s2 = float(resid @ resid) / max(n - p, 1)
+    Rinv /= dk[:, None]
+    C = (Rinv @ Rinv.T) * s2
+    if k == p:
+        cov = C
+    else:
+        cov[np.ix_(keep, keep)] = C
     return coef, cov
 
 

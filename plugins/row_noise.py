@@ -29,6 +29,7 @@ __all__ = [
     "fit_drift",
     "late_ramps",
     "loglik",
+    "noise_filter",
     "nuisance_columns",
     "ols",
     "onset_drift_columns",
@@ -151,6 +152,34 @@ class CachedFilter:
         return self._done[key]
 
 
+def noise_filter(theta: float, ar: FloatArray) -> Filter:
+    """The whitening filter of a row's noise model in one pass: the AR part ``a(q) = 1 -
+    ar_1 q^-1 - ...`` after the random walk's ``(1 - q^-1) / (1 - theta q^-1)``, the
+    first ``1 + len(ar)`` samples dropped (as ``compose(ar_filter, drift_filter)``:
+    the same numbers up to rounding, one ``lfilter`` instead of a filter and a sum of
+    shifted copies)."""
+    a = np.concatenate([[1.0], -np.asarray(ar, dtype=np.float64)])
+    skip = len(a)
+    if theta >= 1.0:  # no drift: the FIR part alone, after the first sample
+
+        def fir(x: FloatArray) -> FloatArray:
+            n = len(x)  # lfilter(a, [1], x)[skip:] as a sum of shifted copies
+            out: FloatArray = a[0] * x[skip:]
+            for lag in range(1, skip):
+                out = out + a[lag] * x[skip - lag : n - lag]
+            return out
+
+        return fir
+    b = np.convolve([1.0, -1.0], a)
+
+    def whiten(x: FloatArray) -> FloatArray:
+        z = np.ascontiguousarray((x - x[0]).T)  # filter along the contiguous axis
+        out: FloatArray = signal.lfilter(b, [1.0, -theta], z)[..., skip:].T
+        return out
+
+    return whiten
+
+
 def compose(outer: Filter, inner: Filter) -> Filter:
     """The filter ``outer(inner(x))``."""
 
@@ -206,8 +235,12 @@ def best_column(y: FloatArray, candidates: FloatArray, basis: FloatArray) -> int
     """
     q, _ = np.linalg.qr(basis)
     rest = y - q @ (q.T @ y)
-    cp = candidates - q @ (q.T @ candidates)
-    gain = (cp.T @ rest) ** 2 / np.maximum(np.sum(cp**2, axis=0), 1e-300)
+    # The candidates' parts outside the basis, from products with q alone (no
+    # (n, candidates) projection formed): their dots with the rest and their norms.
+    proj = q.T @ candidates
+    along = candidates.T @ rest - proj.T @ (q.T @ rest)
+    left = np.einsum("ij,ij->j", candidates, candidates) - np.einsum("ij,ij->j", proj, proj)
+    gain = along**2 / np.maximum(left, 1e-300)
     return int(np.argmax(gain))
 
 

@@ -23,9 +23,9 @@ from plugins.block_fit import Block, BlockStats, fit_blocks
 from plugins.row_design import BlockKey, Hypothesis, NoiseModel, RowDesign
 from plugins.row_noise import (
     CachedFilter,
-    compose,
     fit_ar,
     fit_drift,
+    noise_filter,
     nuisance_columns,
     onset_drift_columns,
 )
@@ -113,8 +113,8 @@ def select_row(
         theta, drift = fit_drift(e_ref, X_ref)
         if any(theta == other[0] for other in noise):
             continue
-        ar, ar_whiten = fit_ar(drift(e_ref), drift(X_ref), int(options["ar_order"]))
-        noise.append((theta, ar, compose(ar_whiten, drift)))
+        ar, _ = fit_ar(drift(e_ref), drift(X_ref), int(options["ar_order"]))
+        noise.append((theta, ar, noise_filter(theta, ar)))
 
     pool: dict[BlockKey, Block] = {(b.element, "model"): b for b in blocks}
     pool |= {(k, "delayed"): b for k, b in (rivals or {}).items()}

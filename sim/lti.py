@@ -155,16 +155,30 @@ class _Forcing:
     um1: FloatArray
     unit: FloatArray
 
-    def __init__(self, a: float, th: float, u: FloatArray, past: FloatArray, T: float) -> None:
+    def __init__(
+        self,
+        a: float,
+        th: float,
+        u: FloatArray,
+        past: FloatArray,
+        T: float,
+        shifted: dict[int, tuple[FloatArray, FloatArray]] | None = None,
+    ) -> None:
         N = len(u)
         d = math.floor(th / T + 1e-12)
         tau = max(th - d * T, 0.0)
         s = T - tau
-        hist = np.full(d + 1, past[-1] if len(past) else 0.0)
-        m = min(d + 1, len(past))
-        hist[d + 1 - m :] = past[:m][::-1]
-        u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
-        um, um1 = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
+        if shifted is None or d not in shifted:
+            hist = np.full(d + 1, past[-1] if len(past) else 0.0)
+            m = min(d + 1, len(past))
+            hist[d + 1 - m :] = past[:m][::-1]
+            u_ext = np.concatenate([hist, u])  # u_ext[n + d + 1] = u[n]
+            inputs = u_ext[1:N], u_ext[: N - 1]  # u[n-d], u[n-d-1] for n = 0..N-2
+            if shifted is not None:  # shared by the forcings of one call
+                shifted[d] = inputs
+        else:
+            inputs = shifted[d]
+        um, um1 = inputs
         p = math.exp(-a * T)
         e_s = math.exp(-a * s)
         if a * T > 1e-6:
@@ -264,9 +278,11 @@ def element_response_and_delays(
     :func:`element_responses_at_delays` gives them: one ``lfilter`` for the outputs,
     one for the derivatives. Returns ``y``, ``D`` and the (len(delays), N) outputs."""
     N = len(u)
-    f = _Forcing(a, th, u, past, T)
+    shifted: dict[int, tuple[FloatArray, FloatArray]] = {}
+    f = _Forcing(a, th, u, past, T, shifted)
     p, um, um1, unit = f.p, f.um, f.um1, f.unit
-    Y = _responses(k, a, [f, *(_Forcing(a, d, u, past, T) for d in delays)], N, y_init)
+    others = [_Forcing(a, d, u, past, T, shifted) for d in delays]
+    Y = _responses(k, a, [f, *others], N, y_init)
     y = Y[0]
     D = np.zeros((N, len(derivs)))
     if derivs and N:
