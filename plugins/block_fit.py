@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import special
 
-from plugins.least_squares import ols
+from plugins.least_squares import fit_ols
 from plugins.materiality import measured_against, rms
 from plugins.row_noise import nuisance_columns
 
@@ -116,12 +116,12 @@ def fit_blocks(
         # filter), the same numbers as ``e`` minus zero offsets.
         if step == 0:
             target = whiten(e)
-            X = np.hstack([wn, *(whiten(c) for c in columns)])
+            X = [wn, *(whiten(c) for c in columns)]
         else:  # the moved target and rebuilt columns whitened together (one pass)
             w = whiten(np.column_stack([e - sum(offsets, np.zeros(len(e))), *columns]))
-            target, X = w[:, 0], np.hstack([wn, w[:, 1:]])
-        coef, cov = ols(target, X)
-        rss = float(np.sum((target - X @ coef) ** 2))
+            target, X = w[:, 0], [wn, w[:, 1:]]
+        fit = fit_ols(target, X)
+        coef, cov, rss = fit.coef, fit.cov, fit.rss
         start = m
         for n, b in enumerate(blocks):
             width = b.X.shape[1]
@@ -136,7 +136,7 @@ def fit_blocks(
                 columns[n], offsets[n] = b.rebuild(shifts[n])
             else:  # a linear block: its output change is its columns times its shifts
                 offsets[n] = b.X @ shifts[n]
-    return Fit(shifts, columns, offsets, coef, cov, rss, m, len(target) - X.shape[1])
+    return Fit(shifts, columns, offsets, coef, cov, rss, m, len(target) - len(coef))
 
 
 MAX_ADDED_DELAY = 20.0

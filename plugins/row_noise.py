@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import fft, linalg, signal
 
-from plugins.least_squares import ols
+from plugins.least_squares import fit_ols, ols
 
 __all__ = [
     "THETA_GRID",
@@ -68,8 +68,7 @@ def fit_drift(e: FloatArray, X: FloatArray) -> tuple[float, Filter]:
         f = _drift_filter(theta)
         filtered = f(data)
         ew, Xw = filtered[:, 0], filtered[:, 1:]
-        coef, _ = ols(ew, Xw)
-        ll = loglik(float(np.sum((ew - Xw @ coef) ** 2)), len(ew))
+        ll = loglik(fit_ols(ew, Xw).rss, len(ew))
         if ll > best_ll:
             best_theta, best_ll = theta, ll
     return best_theta, _drift_filter(best_theta)
