@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -154,6 +155,12 @@ def shift_range(parameters: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
     return lo, hi
 
 
+@lru_cache(maxsize=256)
+def _f_quantile(q: int, dof: int, level: float) -> float:
+    """The F(q, dof) distribution's ``level`` quantile (the same few per detection)."""
+    return float(special.fdtri(q, dof, level))
+
+
 def stats_in_fit(
     fit: Fit, blocks: list[Block], index: int, alpha: float, reference: float
 ) -> BlockStats:
@@ -172,7 +179,7 @@ def stats_in_fit(
     if dof > 0:
         wald = float(d @ np.linalg.pinv(C) @ d)
         p_value = float(special.fdtrc(q, dof, wald / q))  # scipy.stats.f.sf
-        crit = q * float(special.fdtri(q, dof, 1.0 - alpha))  # scipy.stats.f.isf
+        crit = q * _f_quantile(q, dof, 1.0 - alpha)  # scipy.stats.f.isf
     else:  # the fit interpolates: no noise estimate, no power
         wald, p_value, crit = 0.0, 1.0, float("inf")
     output = b.X[:, b.parameters.index("k")] if "k" in b.parameters else b.X[:, 0]
