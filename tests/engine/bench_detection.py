@@ -2,7 +2,8 @@
 
 Run as ``python tests/engine/bench_detection.py --repeats 5`` with ``PYTHONPATH`` set to the
 checkout to time; ``--compare OLD NEW`` runs both checkouts in turn (A B A B ...) in fresh
-processes and prints each one's median per window and the ratio of the medians.
+processes and prints each one's median per window and the ratio of the medians, for the
+detection and for the default updater's update on the window's mismatched elements.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Any
 
 
-def _windows(seed: int) -> dict[str, object]:
+def _windows(seed: int) -> dict[str, Any]:
     from monitor.config import load_config
     from monitor.study import run_streams, simulate_run
     from monitor.window import Window
@@ -29,30 +31,41 @@ def _windows(seed: int) -> dict[str, object]:
         scenario = load_scenario(name)
         plant = scenario.plant_model(model)
         traj = simulate_run(scenario, plant, model, config, run_streams(seed)[1])
-        out[name] = Window.from_trajectory(traj, model, PAPER_OPERATING_POINT)
+        out[name] = (Window.from_trajectory(traj, model, PAPER_OPERATING_POINT), scenario)
     return out
 
 
 def time_here(repeats: int, seed: int, cpu: bool = False) -> dict[str, float]:
-    """Median seconds of one detection (excitation check included) per window: wall
-    time, or with ``cpu`` the process's CPU time (steadier on a shared machine)."""
+    """Median seconds of one detection (excitation check included) per window, and of
+    one update by the default updater on the window's mismatched elements (``update
+    NAME``): wall time, or with ``cpu`` the process's CPU time (steadier on a shared
+    machine)."""
     clock = time.process_time if cpu else time.perf_counter
+    from monitor.config import load_config
     from monitor.plugin_manager import get_plugin_manager
 
-    host = get_plugin_manager()
+    config, host = load_config(), get_plugin_manager()
     check = host.build_excitation_check("setpoint_energy", {})
     detector = host.build_detector("sensitivity", {})
+    name = config.analysis.updater
+    updater = host.build_updater(name, config.analysis.options_for("updaters", name))
     result = {}
     windows = _windows(seed)
-    first = next(iter(windows.values()))
+    first, _ = next(iter(windows.values()))
     detector.detect(first, check.check(first))  # warm-up: imports and caches
-    for name, window in windows.items():
-        times = []
+    for label, (window, scenario) in windows.items():
+        times, updates = [], []
         for _ in range(repeats):
             t0 = clock()
             detector.detect(window, check.check(window))
-            times.append(clock() - t0)
-        result[name] = statistics.median(times)
+            t1 = clock()
+            if scenario.mismatched_elements:
+                updater.update(window, scenario.mismatched_elements)
+            updates.append(clock() - t1)
+            times.append(t1 - t0)
+        result[label] = statistics.median(times)
+        if scenario.mismatched_elements:
+            result[f"{label} update {name}"] = statistics.median(updates)
     return result
 
 
@@ -79,7 +92,7 @@ def main() -> None:
     for name in runs[old][0]:
         a = statistics.median(r[name] for r in runs[old])
         b = statistics.median(r[name] for r in runs[new])
-        print(f"{name:20s} old {a:.4f} s  new {b:.4f} s  ratio {a / b:.2f}")
+        print(f"{name:30s} old {a:.4f} s  new {b:.4f} s  ratio {a / b:.2f}")
 
 
 if __name__ == "__main__":
