@@ -25,7 +25,9 @@ def apply_prefilter(
     if len(b) == 1 and len(a) == 1:
         return z[drop:] * b[0]
     zt = np.ascontiguousarray(z.T)  # filter along the contiguous axis
-    out = signal.lfilter(b, [1.0], zt)[..., drop:]
+    # The FIR part through lfilter's compiled recursion (a denominator of length two;
+    # with one, scipy convolves each column in a Python loop).
+    out = signal.lfilter(b, [1.0, 0.0], zt)[..., drop:]
     if len(a) > 1:
         out = signal.lfilter([1.0], a, out)
     return np.asarray(out.T, dtype=np.float64)

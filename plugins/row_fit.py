@@ -194,4 +194,5 @@ class RowFit:
     def whitened(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Prefiltered residual and Jacobian."""
         e, J = self.residual(x)
-        return self.whiten(e), self.whiten(J)
+        w = self.whiten(np.column_stack([e, J]))  # one pass: the filter is column-wise
+        return w[:, 0], w[:, 1:]

@@ -281,9 +281,17 @@ def element_response_and_delays(
     shifted: dict[int, tuple[FloatArray, FloatArray]] = {}
     f = _Forcing(a, th, u, past, T, shifted)
     p, um, um1, unit = f.p, f.um, f.um1, f.unit
-    others = [_Forcing(a, d, u, past, T, shifted) for d in delays]
-    Y = _responses(k, a, [f, *others], N, y_init)
-    y = Y[0]
+    if delays:
+        others = [_Forcing(a, d, u, past, T, shifted) for d in delays]
+        Y = _responses(k, a, [f, *others], N, y_init)
+        y = Y[0]
+    else:
+        Y = np.empty((1, N))
+        y = Y[0]
+        if N:
+            y[0] = y_init
+        if N > 1:
+            y[1:] = signal.lfilter([1.0], [1.0, -p], k * unit, zi=[p * y_init])[0]
     D = np.zeros((N, len(derivs)))
     if derivs and N:
         start = np.zeros(len(derivs)) if d_init is None else np.asarray(d_init, dtype=float)
