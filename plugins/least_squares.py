@@ -1,8 +1,9 @@
 """Dense least squares for the detector and the updaters: the one module that solves them.
 
-Two entry points over the same column-scaled problem: :func:`ols` (a Householder QR,
-with the classical covariance, for the detector's tests) and :func:`lsq` (the normal
-equations, for the updaters' Gauss-Newton steps). LAPACK's SVD-based ``lstsq`` is
+Two entry points over the same column-scaled problem: :func:`ols` / :func:`fit_ols` (a
+Householder QR, with the classical covariance and the residual sum of squares, for the
+detector's fits and tests) and :func:`lsq` (the normal equations, for the updaters'
+Gauss-Newton steps). LAPACK's SVD-based ``lstsq`` is
 avoided: with a threaded BLAS on a busy 2-core machine it runs up to a hundred times
 slower than either.
 """
