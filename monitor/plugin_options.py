@@ -1,10 +1,25 @@
-"""Reading a plugin's options (its ``[analysis.<kind>.<name>]`` table), for every plugin.
+"""Plugin options, typed once: a frozen dataclass per plugin, checked on construction.
 
-Each plugin declares ``checks = {key: (default, check)}``; a check returns the value
-to use or raises ``ValueError``/``TypeError`` saying what it expected. Unknown keys
-and failed checks become :class:`OptionError` (a :class:`~monitor.errors.ConfigError`)
-carrying the key and the problem; the analysis builder turns it into ``file:
-analysis.<kind>.<name>.<key>: problem``, so the plugin's name is said once.
+A plugin's options are a :class:`PluginOptions` subclass whose fields are declared
+with :func:`option` (the default and the check, in one place). The class is built
+from the plugin's ``[analysis.<kind>.<name>]`` table with :meth:`PluginOptions.parse`
+(unknown keys refused) or directly in code (``SensitivityOptions(step_rivals=False)``);
+either way every field passes its check, so an options object is always valid.
+Every plugin follows one constructor convention::
+
+    class Flatline:
+        def __init__(self, options: FlatlineOptions | None = None) -> None:
+            self.options = given_or_default(FlatlineOptions, options)
+
+        @classmethod
+        def from_config(cls, table: Mapping[str, Any]) -> Flatline:
+            return cls(FlatlineOptions.parse(table))
+
+and registers ``from_config`` as its factory. A check returns the value to use or
+raises ``ValueError``/``TypeError`` saying what it expected; unknown keys and failed
+checks become :class:`OptionError` (a :class:`~monitor.errors.ConfigError`) carrying
+the key and the problem, which the analysis builder turns into ``file:
+analysis.<kind>.<name>.<key>: problem``.
 
 Bounds: :func:`number` takes closed or open ends (``number(0, 1, open_lo=True,
 open_hi=True)`` is ``0 < x < 1``) and refuses ``NaN`` and infinities unless asked.
@@ -15,10 +30,11 @@ is a probability strictly between 0 and 1.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, ClassVar, Self, TypeVar
 
 from monitor.errors import ConfigError
 
@@ -26,11 +42,15 @@ __all__ = [
     "STANDARD_BOUNDS",
     "Check",
     "OptionError",
+    "PluginOptions",
     "choice",
     "either",
     "flag",
+    "given_or_default",
     "number",
+    "option",
     "read_options",
+    "switch",
 ]
 
 Check = Callable[[Any], Any]
@@ -102,6 +122,19 @@ def flag() -> Check:
     return check
 
 
+def switch() -> Check:
+    """A check for an on/off option: ``true``/``false`` or, as older files say, ``1``/``0``."""
+
+    def check(value: Any) -> bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        raise TypeError(f"expected true or false (or 1 or 0), got {value!r}")
+
+    return check
+
+
 def either(*checks: Check) -> Check:
     """A check passing the value that the first of ``checks`` accepts, e.g.
     ``either(choice("auto"), number(0, integer=True))``; the error names them all."""
@@ -125,22 +158,112 @@ STANDARD_BOUNDS: Mapping[str, Check] = {
 """Checks applied to these option names in every plugin, after the plugin's own."""
 
 
+def _unknown(plugin: str, key: str, known: list[str]) -> OptionError:
+    close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.7)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    allowed = ", ".join(known) or "none"
+    return OptionError(plugin, key, f"unknown option (allowed: {allowed}){hint}")
+
+
+def _checked(plugin: str, key: str, value: Any, check: Check | None) -> Any:
+    """``value`` through ``check`` and the standard bound of ``key``, as :class:`OptionError`."""
+    try:
+        out = value if check is None else check(value)
+        if key in STANDARD_BOUNDS:
+            STANDARD_BOUNDS[key](out)
+    except (TypeError, ValueError) as err:
+        raise OptionError(plugin, key, str(err)) from err
+    return out
+
+
+def option(default: Any, check: Check) -> Any:
+    """A :class:`PluginOptions` field: its ``default`` and the ``check`` every value passes.
+
+    ``default`` is immutable (a tuple, not a list): the options are frozen and hashable.
+    """
+    return dataclasses.field(default=default, metadata={"check": check})
+
+
+@dataclasses.dataclass(frozen=True)
+class PluginOptions(Mapping[str, Any]):
+    """Base of every plugin's options: frozen, checked on construction, a read-only mapping.
+
+    Subclasses are ``@dataclass(frozen=True)`` with :func:`option` fields and set
+    ``plugin`` (the name errors start with, e.g. ``"sensitivity"``). The mapping view
+    (``opts["threshold"]``, ``dict(opts)``) serves code that reads options by key and
+    the documentation tables; new code reads attributes.
+    """
+
+    plugin: ClassVar[str] = "plugin"
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = _checked(self.plugin, f.name, getattr(self, f.name), f.metadata.get("check"))
+            object.__setattr__(self, f.name, value)
+
+    @classmethod
+    def parse(cls, table: Mapping[str, Any]) -> Self:
+        """The options from a configuration table: defaults overridden by its keys.
+
+        Raises :class:`OptionError` for an unknown key or a value its check refuses.
+        """
+        known = [f.name for f in dataclasses.fields(cls)]
+        for key in table:
+            if key not in known:
+                raise _unknown(cls.plugin, key, sorted(known))
+        return cls(**table)
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        """Every option with its default, as a plain dict (what ``mpm plugins`` shows)."""
+        return dict(cls())
+
+    def __getitem__(self, key: str) -> Any:
+        if key in self._names():
+            return getattr(self, key)
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+
+OptionsT = TypeVar("OptionsT", bound=PluginOptions)
+
+
+def given_or_default(options_type: type[OptionsT], options: OptionsT | None) -> OptionsT:
+    """``options``, or ``options_type()`` (the defaults) when ``None``.
+
+    Raises ``TypeError`` for anything else (a plain mapping belongs in the plugin's
+    ``from_config``), so a constructor cannot silently skip the checks.
+    """
+    if options is None:
+        return options_type()
+    if not isinstance(options, options_type):
+        raise TypeError(
+            f"expected {options_type.__name__} or None, got {type(options).__name__} "
+            "(build from a configuration table with the plugin's from_config)"
+        )
+    return options
+
+
 def read_options(
     plugin: str, options: Mapping[str, Any], checks: Mapping[str, tuple[Any, Check]]
 ) -> dict[str, Any]:
-    """Defaults overridden by ``options``, each value passed through its check(s)."""
+    """Defaults overridden by ``options``, each value passed through its check(s).
+
+    The untyped form, kept for plugins written before :class:`PluginOptions`; the
+    built-in plugins and the plugin guide use :class:`PluginOptions`.
+    """
     out = {key: default for key, (default, _check) in checks.items()}
     for key, value in options.items():
         if key not in checks:
-            known = ", ".join(sorted(checks)) or "none"
-            close = difflib.get_close_matches(str(key), sorted(checks), n=1, cutoff=0.7)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise OptionError(plugin, key, f"unknown option (allowed: {known}){hint}")
-        try:
-            checked = checks[key][1](value)
-            if key in STANDARD_BOUNDS:
-                STANDARD_BOUNDS[key](checked)
-            out[key] = checked
-        except (TypeError, ValueError) as err:
-            raise OptionError(plugin, key, str(err)) from err
+            raise _unknown(plugin, key, sorted(checks))
+        out[key] = _checked(plugin, key, value, checks[key][1])
     return out

@@ -19,11 +19,10 @@ noise-free window gives the true parameters (the equations hold at ``e = 0``).
 Why IV rather than the two-stage/projection fit (the element simulated on ``u^r``,
 fitted to ``y``): the two-stage residual at the true parameters contains
 ``G (u - u^r)``, the response to the noise-driven MV part and to the projection's
-error; on the integrating rows that is integrated, slowly varying, and not small.
-On the study window of ``gain-g21`` (seed 101, bundled noise) the two-stage gain is
-off by 0.62 % against a standard error near 0.04 %; the IV gain is off by 0.01 %.
-IV uses ``u^r`` only where independence from the noise matters, in the instruments
-(the controller feeds measurement noise back into the MVs).
+error; on the integrating rows that is integrated, slowly varying, and not small, so
+the two-stage fit is biased by many standard errors. IV uses ``u^r`` only where
+independence from the noise matters, in the instruments (the controller feeds
+measurement noise back into the MVs).
 
 The start is the Gauss-Newton least-squares fit that chooses the noise model (from
 the model, or the hints). Residual, regressors and instruments are all prefiltered by
@@ -40,45 +39,59 @@ under the start's profile (:mod:`plugins.start_profile`). Without a set-point ch
 in the window there are no instruments and the result has no elements
 (``details["status"] = "insufficient_excitation"``).
 
-Options (``[analysis.updaters.closed_loop_id]``)
-------------------------------------------------
-The options both updaters accept (:mod:`plugins.element_fit`: ``holdout_fraction``,
-``hold_pole_below``, ``fit_delay``, ``max_delay_h``, ``noise_model``, ``drift_model``,
-``max_ar_order``, ``hac_lags``, ``prewhiten``), and:
-
-max_iter : int, default 60
-    Gauss-Newton steps on the IV equations.
-n_time_constants : int, default 24
-    First-order set-point responses in the projection that gives ``u^r``.
+Options: :class:`ClosedLoopIdOptions` (``[analysis.updaters.closed_loop_id]``).
 """
 
 from __future__ import annotations
 
 import weakref
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from monitor import hookimpl
+from monitor.plugin_options import given_or_default, number, option
 from monitor.types import UpdateResult, UpdaterSpec
 from monitor.window import Window
 from plugins.element_fit import (
-    COMMON_DEFAULTS,
     FitOutcome,
     FloatArray,
     RowFit,
+    UpdaterOptions,
     flagged_rows,
-    parse_options,
     run_update,
     sandwich,
 )
 from plugins.setpoint_driven import project_on_setpoints
 
-__all__ = ["ClosedLoopIdUpdater", "fit_instrumental", "mpm_register_updaters"]
+__all__ = [
+    "ClosedLoopIdOptions",
+    "ClosedLoopIdUpdater",
+    "fit_instrumental",
+    "mpm_register_updaters",
+]
 
 NAME = "closed_loop_id"
-DEFAULTS: Mapping[str, Any] = {**COMMON_DEFAULTS, "max_iter": 60, "n_time_constants": 24}
+
+
+@dataclass(frozen=True)
+class ClosedLoopIdOptions(UpdaterOptions):
+    """Options of ``closed_loop_id``: :class:`~plugins.element_fit.UpdaterOptions` and
+
+    Attributes
+    ----------
+    max_iter : int
+        Gauss-Newton steps on the IV equations.
+    n_time_constants : int
+        First-order set-point responses in the projection that gives ``u^r``
+        (:mod:`plugins.setpoint_driven`).
+    """
+
+    plugin = "updater closed_loop_id"
+    max_iter: int = option(60, number(1, integer=True))
+    n_time_constants: int = option(24, number(1, integer=True))
 
 
 _UR_CACHE: weakref.WeakKeyDictionary[Window, dict[int, FloatArray]] = weakref.WeakKeyDictionary()
@@ -161,8 +174,13 @@ class ClosedLoopIdUpdater:
 
     name = NAME
 
-    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
-        self.options = parse_options(options or {}, DEFAULTS, NAME)
+    def __init__(self, options: ClosedLoopIdOptions | None = None) -> None:
+        self.options = given_or_default(ClosedLoopIdOptions, options)
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> ClosedLoopIdUpdater:
+        """The updater with the options of its configuration table."""
+        return cls(ClosedLoopIdOptions.parse(table))
 
     def update(
         self,
@@ -204,7 +222,7 @@ def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
     register(
         UpdaterSpec(
             NAME,
-            ClosedLoopIdUpdater,
+            ClosedLoopIdUpdater.from_config,
             "instrumental-variable fit of the flagged elements, instruments from the "
             "set-point-driven MVs u^r; HAC standard errors",
         )

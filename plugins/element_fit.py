@@ -19,33 +19,8 @@ near-integrators of rows 2 and 3, ``a = 1e-6`` 1/h) is held: hours of data do no
 identify it. The objective is continuous in ``th`` with slope jumps where ``th``
 crosses a whole sample; it is smooth inside ``[dT, (d+1)T]``.
 
-Options both updaters accept (:data:`COMMON_DEFAULTS`)
-------------------------------------------------------
-holdout_fraction : float, default 0.3
-    Tail of the window held out for validation (0 disables it), in [0, 0.5].
-hold_pole_below : float, default 1e-3 (1/h)
-    Model poles below this are held at the model value (near-integrators).
-fit_delay : "auto" | "always" | "never", default "auto"
-    Estimate ``th``; "auto" only for elements whose model delay is > 0.
-max_delay_h : float, default 0.25 (h)
-    Upper bound of the estimated delay.
-noise_model : "auto" | "white", default "auto"
-    "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
-    times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
-drift_model : "auto" | "none", default "auto"
-    "auto" lets the data choose (BIC, one parameter per column the prefilter leaves)
-    whether the residual model also has a level, a level and a drift (a straight line
-    over the window: a ramp, or after the integrated model's differencing a random
-    walk with drift), or a drift that starts inside the window (with a step there),
-    estimated jointly with the elements and reported under ``noise_model``
-    (``deterministic``, ``level``, ``drift``, ``drift_start_h``); "none" never adds
-    them.
-max_ar_order : int, default 10
-    Largest order of the AR part of the noise model.
-hac_lags : "auto" | int, default "auto"
-    Bartlett bandwidth in samples; "auto" is Andrews' AR(1) plug-in.
-prewhiten : bool, default true
-    VAR(1) prewhitening of the scores before the HAC sum.
+The options both updaters accept are :class:`UpdaterOptions`; each updater's own
+class adds its estimator's.
 """
 
 from __future__ import annotations
@@ -57,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from monitor.plugin_options import Check, choice, either, flag, number, read_options
+from monitor.plugin_options import PluginOptions, choice, either, flag, number, option
 from monitor.types import ElementEstimate, UpdateResult
 from monitor.window import Window
 from plugins.delay_profile import delay_standard_errors
@@ -73,14 +48,13 @@ from plugins.start_profile import start_standard_errors
 from sim.model import Element, element_index
 
 __all__ = [
-    "COMMON_DEFAULTS",
     "FitOutcome",
     "FloatArray",
     "Param",
     "RowFit",
+    "UpdaterOptions",
     "element_response",
     "hac_covariance",
-    "parse_options",
     "run_update",
     "sandwich",
     "select_noise_model",
@@ -88,43 +62,48 @@ __all__ = [
 
 PARAMS = ("k", "a", "th")
 
-COMMON_DEFAULTS: Mapping[str, Any] = {
-    "holdout_fraction": 0.3,
-    "hold_pole_below": 1e-3,
-    "fit_delay": "auto",
-    "max_delay_h": 0.25,
-    "noise_model": "auto",
-    "drift_model": "auto",
-    "max_ar_order": 10,
-    "hac_lags": "auto",
-    "prewhiten": True,
-}
-"""Options both updaters accept, with their defaults (documented in the module docstring)."""
 
+@dataclass(frozen=True)
+class UpdaterOptions(PluginOptions):
+    """Options both updaters accept.
 
-OPTION_CHECKS: Mapping[str, Check] = {
-    "holdout_fraction": number(0.0, 0.5),
-    "hold_pole_below": number(0.0),
-    "fit_delay": choice("auto", "always", "never"),
-    "max_delay_h": number(0.0),
-    "noise_model": choice("auto", "white"),
-    "drift_model": choice("auto", "none"),
-    "max_ar_order": number(0, 50, integer=True),
-    "hac_lags": either(choice("auto"), number(0, integer=True)),
-    "prewhiten": flag(),
-    "max_iter": number(1, integer=True),
-    "max_interval_moves": number(1, integer=True),
-    "n_time_constants": number(1, integer=True),
-}
-"""The check of each updater option (the shared checks of :mod:`monitor.plugin_options`)."""
+    Attributes
+    ----------
+    holdout_fraction : float
+        Tail of the window held out for validation (0 disables it), in [0, 0.5].
+    hold_pole_below : float
+        Model poles below this (1/h) are held at the model value (near-integrators).
+    fit_delay : "auto" | "always" | "never"
+        Estimate ``th``; "auto" only for elements whose model delay is > 0.
+    max_delay_h : float
+        Upper bound of the estimated delay, h.
+    noise_model : "auto" | "white"
+        "auto" prefilters by the inverse of the residual's noise model (integrated/MA(1)
+        times AR, chosen by likelihood; :mod:`plugins.noise_model`); "white" never does.
+    drift_model : "auto" | "none"
+        "auto" lets the data choose (BIC, one parameter per column the prefilter
+        leaves) whether the residual model also has a level, a level and a drift (a
+        straight line over the window), or a drift that starts inside the window (with
+        a step there), estimated jointly with the elements and reported under
+        ``noise_model`` (``deterministic``, ``level``, ``drift``, ``drift_start_h``);
+        "none" never adds them.
+    max_ar_order : int
+        Largest order of the AR part of the noise model.
+    hac_lags : "auto" | int
+        Bartlett bandwidth, samples; "auto" is Andrews' AR(1) plug-in.
+    prewhiten : bool
+        VAR(1) prewhitening of the scores before the HAC sum.
+    """
 
-
-def parse_options(
-    options: Mapping[str, Any], defaults: Mapping[str, Any], updater: str
-) -> dict[str, Any]:
-    """Merge ``options`` over ``defaults``; unknown keys and bad values raise ConfigError."""
-    checks = {key: (default, OPTION_CHECKS[key]) for key, default in defaults.items()}
-    return read_options(f"updater {updater}", options, checks)
+    holdout_fraction: float = option(0.3, number(0.0, 0.5))
+    hold_pole_below: float = option(1e-3, number(0.0))
+    fit_delay: str = option("auto", choice("auto", "always", "never"))
+    max_delay_h: float = option(0.25, number(0.0))
+    noise_model: str = option("auto", choice("auto", "white"))
+    drift_model: str = option("auto", choice("auto", "none"))
+    max_ar_order: int = option(10, number(0, 50, integer=True))
+    hac_lags: str | int = option("auto", either(choice("auto"), number(0, integer=True)))
+    prewhiten: bool = option(True, flag())
 
 
 @dataclass(frozen=True)

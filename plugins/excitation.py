@@ -14,37 +14,48 @@ residual). Per MV, over the window, from the set-point-driven component ``u^r``
   set-point step they are all filtered copies of it; reported
   always, failing only above ``max_vif``.
 
-Options (``[analysis.excitation]``) and defaults: ``min_ur_rms = 0.5`` (MV units;
-a 0.5 m3/h or t/h rms movement), ``min_explained = 0.2``, ``max_vif = 1e6``,
-``n_time_constants = 24`` (basis of ``u^r``).
+An MV passes when all hold; the thresholds are :class:`ExcitationOptions`
+(``[analysis.excitation_checks.setpoint_energy]``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from monitor import hookimpl
-from monitor.plugin_options import number, read_options
+from monitor.plugin_options import PluginOptions, given_or_default, number, option
 from monitor.types import ExcitationCheckSpec, ExcitationResult, MVExcitation
 from monitor.window import Window
 from plugins.setpoint_driven import project_on_setpoints
 
-__all__ = ["SetpointEnergyCheck"]
-
-DEFAULTS: dict[str, float] = {
-    "min_ur_rms": 0.5,
-    "min_explained": 0.2,
-    "max_vif": 1e6,
-    "n_time_constants": 24,
-}
+__all__ = ["ExcitationOptions", "SetpointEnergyCheck"]
 
 
-def numeric_checks(defaults: Mapping[str, float]) -> dict[str, tuple[float, Any]]:
-    """Option checks for plugins whose options are all numbers >= 0."""
-    return {key: (value, number(0.0)) for key, value in defaults.items()}
+@dataclass(frozen=True)
+class ExcitationOptions(PluginOptions):
+    """Options of ``setpoint_energy``.
+
+    Attributes
+    ----------
+    min_ur_rms : float
+        Least rms of an MV's set-point-driven component, MV units (m3/h or t/h).
+    min_explained : float
+        Least fraction of the MV's variance (about its mean) that ``u^r`` explains, in [0, 1].
+    max_vif : float
+        Largest variance inflation factor of ``u^r_i`` on the other MVs' ``u^r``.
+    n_time_constants : int
+        Size of the basis ``u^r`` is projected on (:mod:`plugins.setpoint_driven`).
+    """
+
+    plugin = "setpoint_energy"
+    min_ur_rms: float = option(0.5, number(0.0))
+    min_explained: float = option(0.2, number(0.0, 1.0))
+    max_vif: float = option(1e6, number(0.0))
+    n_time_constants: int = option(24, number(1, integer=True))
 
 
 class SetpointEnergyCheck:
@@ -52,14 +63,18 @@ class SetpointEnergyCheck:
 
     name = "setpoint_energy"
 
-    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
-        self.options: dict[str, float] = read_options(
-            self.name, options or {}, numeric_checks(DEFAULTS)
-        )
+    def __init__(self, options: ExcitationOptions | None = None) -> None:
+        self.options = given_or_default(ExcitationOptions, options)
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> SetpointEnergyCheck:
+        """The check with the options of its configuration table."""
+        return cls(ExcitationOptions.parse(table))
 
     def check(self, window: Window) -> ExcitationResult:
+        """Per-MV verdict and figures (module docstring) over ``window``."""
         o = self.options
-        proj = project_on_setpoints(window, n_time_constants=int(o["n_time_constants"]))
+        proj = project_on_setpoints(window, n_time_constants=o.n_time_constants)
         ur = proj.ur
         rms = np.sqrt(np.mean((ur - ur.mean(axis=0)) ** 2, axis=0))
         vifs = _variance_inflation(ur)
@@ -68,14 +83,14 @@ class SetpointEnergyCheck:
             reasons = []
             if not proj.changed_setpoints:
                 reasons.append("no set-point change in the window")
-            if rms[i] < o["min_ur_rms"]:
-                reasons.append(f"set-point-driven rms {rms[i]:.3g} < {o['min_ur_rms']:.3g}")
-            if proj.explained[i] < o["min_explained"]:
+            if rms[i] < o.min_ur_rms:
+                reasons.append(f"set-point-driven rms {rms[i]:.3g} < {o.min_ur_rms:.3g}")
+            if proj.explained[i] < o.min_explained:
                 reasons.append(
-                    f"set-points explain {proj.explained[i]:.2f} < {o['min_explained']:.2f}"
+                    f"set-points explain {proj.explained[i]:.2f} < {o.min_explained:.2f}"
                 )
             vif = vifs[i]
-            if vif is not None and vif > o["max_vif"]:
+            if vif is not None and vif > o.max_vif:
                 reasons.append(f"collinear with the other MVs (VIF {vif:.3g})")
             per_mv[mv] = MVExcitation(
                 ok=not reasons,
@@ -113,7 +128,7 @@ def mpm_register_excitation_checks(register: Any) -> None:
     register(
         ExcitationCheckSpec(
             "setpoint_energy",
-            SetpointEnergyCheck,
+            SetpointEnergyCheck.from_config,
             "per-MV set-point-driven energy and collinearity",
         )
     )

@@ -44,27 +44,20 @@ Columns from the window's start: every element's columns are simulated from its
 state at the window's first sample (:mod:`plugins.element_sensitivity`), so a window
 that starts mid-transient is judged on the right columns.
 
-Options (``[analysis.detectors.sensitivity]``) and defaults: ``threshold = 0.1``,
-``confidence = 0.99``, ``ar_order = 2``, ``near_integrator_pole = 1e-3`` (smaller
-poles are not estimated: not identifiable from hours of data), ``delay_regressors =
-1`` (estimate delays where the model has one), ``warmup_samples = 0`` (the study's
-windows start at rest), ``setpoint_driven_regressors = 0``, ``n_time_constants = 24``,
-``drift_term = 1`` (a straight-line drift is one of the noise-model candidates),
-``onset_drift = 1`` (so is a ramp that starts inside the window), ``movement_fraction
-= 0.1``, ``swap_rivals = 1``, ``delay_rivals = 1``, ``drift_rivals = 1``,
-``unexcited_rivals = 1``, ``step_rivals = 1``.
+Options: :class:`SensitivityOptions` (``[analysis.detectors.sensitivity]``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from monitor import hookimpl
-from monitor.plugin_options import read_options
+from monitor.plugin_options import PluginOptions, given_or_default, number, option, switch
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
 from plugins.element_sensitivity import (
@@ -74,33 +67,65 @@ from plugins.element_sensitivity import (
     element_sensitivities,
     rebuilder,
 )
-from plugins.excitation import numeric_checks
 from plugins.row_regression import Block, RowSelection, select_row
 from plugins.setpoint_driven import project_on_setpoints
 from sim.model import ModelMatrix
 
-__all__ = ["SensitivityDetector", "element_output", "element_sensitivities"]
+__all__ = ["SensitivityDetector", "SensitivityOptions", "element_output", "element_sensitivities"]
 
 FloatArray = NDArray[np.float64]
 
-DEFAULTS: dict[str, float] = {
-    "threshold": 0.1,
-    "confidence": 0.99,
-    "ar_order": 2,
-    "near_integrator_pole": 1e-3,
-    "delay_regressors": 1,
-    "warmup_samples": 0,
-    "setpoint_driven_regressors": 0,
-    "n_time_constants": 24,
-    "drift_term": 1,
-    "movement_fraction": 0.1,
-    "onset_drift": 1,
-    "swap_rivals": 1,
-    "delay_rivals": 1,
-    "drift_rivals": 1,
-    "unexcited_rivals": 1,
-    "step_rivals": 1,
-}
+
+@dataclass(frozen=True)
+class SensitivityOptions(PluginOptions):
+    """Options of the ``sensitivity`` detector (switches take true/false or 1/0).
+
+    Attributes
+    ----------
+    threshold : float
+        Materiality: the score (relative change of the element's contribution) above
+        which a shift matters.
+    confidence : float
+        Level of each row's joint tests, before Bonferroni over elements and variants.
+    ar_order : int
+        Order of the AR part of the residual's disturbance model.
+    near_integrator_pole : float
+        Poles below this (1/h) are not estimated: hours of data do not identify them.
+    delay_regressors : bool
+        Estimate a delay shift where the model has a delay.
+    warmup_samples : int
+        Samples dropped from the start of the regression.
+    setpoint_driven_regressors : bool
+        Drive the sensitivities with ``u^r`` instead of the measured MVs.
+    n_time_constants : int
+        Basis size of ``u^r`` (:mod:`plugins.setpoint_driven`).
+    drift_term : bool
+        A straight-line drift is one of the noise-model candidates.
+    movement_fraction : float
+        Share of the CV's predicted rms movement that floors the score's denominator.
+    onset_drift : bool
+        A ramp that starts inside the window is a noise-model candidate too.
+    swap_rivals, delay_rivals, drift_rivals, unexcited_rivals, step_rivals : bool
+        Which rival explanations are scored (module docstring).
+    """
+
+    plugin = "sensitivity"
+    threshold: float = option(0.1, number(0.0))
+    confidence: float = option(0.99, number(0.0, 1.0))
+    ar_order: int = option(2, number(0, integer=True))
+    near_integrator_pole: float = option(1e-3, number(0.0))
+    delay_regressors: bool = option(True, switch())
+    warmup_samples: int = option(0, number(0, integer=True))
+    setpoint_driven_regressors: bool = option(False, switch())
+    n_time_constants: int = option(24, number(1, integer=True))
+    drift_term: bool = option(True, switch())
+    movement_fraction: float = option(0.1, number(0.0))
+    onset_drift: bool = option(True, switch())
+    swap_rivals: bool = option(True, switch())
+    delay_rivals: bool = option(True, switch())
+    drift_rivals: bool = option(True, switch())
+    unexcited_rivals: bool = option(True, switch())
+    step_rivals: bool = option(True, switch())
 
 
 class SensitivityDetector:
@@ -108,10 +133,13 @@ class SensitivityDetector:
 
     name = "sensitivity"
 
-    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
-        self.options: dict[str, float] = read_options(
-            self.name, options or {}, numeric_checks(DEFAULTS)
-        )
+    def __init__(self, options: SensitivityOptions | None = None) -> None:
+        self.options = given_or_default(SensitivityOptions, options)
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> SensitivityDetector:
+        """The detector with the options of its configuration table."""
+        return cls(SensitivityOptions.parse(table))
 
     def row_blocks(
         self, window: Window, row: int, usable_mv: set[int], *, zero_delay: bool = False
@@ -282,7 +310,7 @@ def mpm_register_detectors(register: Any) -> None:
     register(
         DetectorSpec(
             "sensitivity",
-            SensitivityDetector,
+            SensitivityDetector.from_config,
             "regression of residuals on parameter sensitivities, with a drift model (GLS)",
         )
     )

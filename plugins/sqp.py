@@ -42,44 +42,52 @@ a free delay's from its profile likelihood instead where that is wider
 understates it); under a drift that starts inside the window every parameter's
 widened to cover its region under the start's profile (:mod:`plugins.start_profile`).
 
-Options (``[analysis.updaters.sqp]``)
--------------------------------------
-The options both updaters accept (:mod:`plugins.element_fit`: ``holdout_fraction``,
-``hold_pole_below``, ``fit_delay``, ``max_delay_h``, ``noise_model``, ``drift_model``,
-``max_ar_order``, ``hac_lags``, ``prewhiten``), and:
-
-max_iter : int, default 200
-    SLSQP iterations per delay interval.
-max_interval_moves : int, default 20
-    Most moves of the integer delay part in the interval search.
+Options: :class:`SqpOptions` (``[analysis.updaters.sqp]``).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy import optimize
 
 from monitor import hookimpl
+from monitor.plugin_options import given_or_default, number, option
 from monitor.types import UpdateResult, UpdaterSpec
 from monitor.window import Window
 from plugins.element_fit import (
-    COMMON_DEFAULTS,
     FitOutcome,
     FloatArray,
     RowFit,
-    parse_options,
+    UpdaterOptions,
     run_update,
     sandwich,
 )
 
-__all__ = ["SqpUpdater", "fit_least_squares", "mpm_register_updaters"]
+__all__ = ["SqpOptions", "SqpUpdater", "fit_least_squares", "mpm_register_updaters"]
 
 NAME = "sqp"
-DEFAULTS: Mapping[str, Any] = {**COMMON_DEFAULTS, "max_iter": 200, "max_interval_moves": 20}
+
+
+@dataclass(frozen=True)
+class SqpOptions(UpdaterOptions):
+    """Options of ``sqp``: :class:`~plugins.element_fit.UpdaterOptions` and
+
+    Attributes
+    ----------
+    max_iter : int
+        SLSQP iterations per delay interval.
+    max_interval_moves : int
+        Most moves of the integer delay part in the interval search.
+    """
+
+    plugin = "updater sqp"
+    max_iter: int = option(200, number(1, integer=True))
+    max_interval_moves: int = option(20, number(1, integer=True))
 
 
 def _slsqp(
@@ -152,8 +160,13 @@ class SqpUpdater:
 
     name = NAME
 
-    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
-        self.options = parse_options(options or {}, DEFAULTS, NAME)
+    def __init__(self, options: SqpOptions | None = None) -> None:
+        self.options = given_or_default(SqpOptions, options)
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> SqpUpdater:
+        """The updater with the options of its configuration table."""
+        return cls(SqpOptions.parse(table))
 
     def update(
         self,
@@ -181,7 +194,7 @@ def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
     register(
         UpdaterSpec(
             NAME,
-            SqpUpdater,
+            SqpUpdater.from_config,
             "least-squares output-error fit of the flagged elements by SLSQP "
             "(paper eq. 30), measured MVs, HAC standard errors",
         )

@@ -24,7 +24,8 @@ from sim.model import ELEMENT_NAMES
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "pages" / "plugin-guide.md"
 BLOCK = re.compile(r'^```(\w+) title="([^"]+)"\n(.*?)^```$', re.MULTILINE | re.DOTALL)
-MAX_DETECTOR_LINES = 40
+MAX_DETECTOR_LINES = 55
+"""The guide's detector, its typed options and the constructor convention included."""
 
 
 def guide_files() -> dict[str, str]:
@@ -47,7 +48,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return site
 
 
-def test_the_guides_detector_fits_in_forty_lines() -> None:
+def test_the_guides_detector_stays_short() -> None:
     lines = guide_files()["mpm_gainfit/__init__.py"].splitlines()
     assert len(lines) <= MAX_DETECTOR_LINES, len(lines)
 
@@ -84,6 +85,22 @@ def test_the_installed_detector_runs_in_a_study(installed: Path, tmp_path: Path)
     # A +50% gain error of g21 is far above the detector's 0.1 threshold and 3 se.
     assert report["runs"]["mismatch"]["detection"]["flagged"] == report["truth"]["mismatched"]
     assert report["runs"]["nominal"]["detection"]["flagged"] == []
+
+
+def test_a_bad_option_of_the_installed_detector_names_file_and_key(
+    installed: Path, tmp_path: Path
+) -> None:
+    """The guide's options follow the built-ins' convention: a misspelt key and a value
+    out of range each stop ``mpm study`` (exit 2) with the file and the key named."""
+    for key, value, problem in (("treshold", "0.2", "unknown option"), ("z", "-1", "[0, 100]")):
+        config = tmp_path / f"{key}.toml"
+        config.write_text(f"[analysis.detectors.gainfit]\n{key} = {value}\n", encoding="utf-8")
+        proc = mpm(installed, tmp_path, "study", "gain-g21", "--detector", "gainfit",
+                   "--config", str(config), "-q")  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        [line] = proc.stderr.strip().splitlines()
+        assert line.startswith(f"mpm: error: {config}: analysis.detectors.gainfit.{key}: "), line
+        assert problem in line, line
 
 
 def test_the_private_install_left_the_environment_alone(installed: Path) -> None:
