@@ -4,14 +4,15 @@ Every hook is a *registration* hook, called once when the plugin manager is buil
 a plugin calls ``register(spec)`` for each contribution. The analysis loop never
 calls hooks; it calls the objects the specs' factories built.
 
-Example plugin module::
+Example plugin module (``Flatline`` follows the constructor convention of
+:mod:`monitor.plugin_options`: ``Flatline(options)`` and ``Flatline.from_config(table)``)::
 
     from monitor import hookimpl
     from monitor.types import DetectorSpec
 
     @hookimpl
     def mpm_register_detectors(register):
-        register(DetectorSpec("flatline", lambda options: Flatline(**options)))
+        register(DetectorSpec("flatline", Flatline.from_config))
 """
 
 from __future__ import annotations
@@ -38,22 +39,22 @@ class MpmSpecs:
     ) -> None:
         """Register excitation checks: ``register(ExcitationCheckSpec(name, factory))``.
 
-        Called once at start-up. ``factory(options)`` builds the check from the
-        ``[analysis.excitation]`` options of the configuration.
+        Called once at start-up. ``factory(table)`` builds the check from its
+        ``[analysis.excitation_checks.<name>]`` table of the configuration.
         """
 
     @hookspec
     def mpm_register_detectors(self, register: Callable[[DetectorSpec], None]) -> None:
         """Register detectors: ``register(DetectorSpec(name, factory))``.
 
-        Called once at start-up. ``factory(options)`` builds the detector from the
-        ``[analysis.detectors.<name>]`` options of the configuration.
+        Called once at start-up. ``factory(table)`` builds the detector from its
+        ``[analysis.detectors.<name>]`` table of the configuration.
         """
 
     @hookspec
     def mpm_register_updaters(self, register: Callable[[UpdaterSpec], None]) -> None:
         """Register updaters: ``register(UpdaterSpec(name, factory))``.
 
-        Called once at start-up. ``factory(options)`` builds the updater from the
-        ``[analysis.updaters.<name>]`` options of the configuration.
+        Called once at start-up. ``factory(table)`` builds the updater from its
+        ``[analysis.updaters.<name>]`` table of the configuration.
         """

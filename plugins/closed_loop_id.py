@@ -64,7 +64,7 @@ from plugins.element_fit import (
     run_update,
     sandwich,
 )
-from plugins.setpoint_driven import project_on_setpoints
+from plugins.setpoint_driven import N_TIME_CONSTANTS, project_on_setpoints
 
 __all__ = [
     "ClosedLoopIdOptions",
@@ -91,7 +91,7 @@ class ClosedLoopIdOptions(UpdaterOptions):
 
     plugin = "updater closed_loop_id"
     max_iter: int = option(60, number(1, integer=True))
-    n_time_constants: int = option(24, number(1, integer=True))
+    n_time_constants: int = option(N_TIME_CONSTANTS, number(1, integer=True))
 
 
 _UR_CACHE: weakref.WeakKeyDictionary[Window, dict[int, FloatArray]] = weakref.WeakKeyDictionary()

@@ -2,34 +2,29 @@
 
 The output-error fits of the paper's partialling are in :mod:`plugins.oe_fit`.
 
-Conventions (pinned; both correlation detectors use them):
+Conventions (both correlation detectors use them):
 
 * **Lagged correlation.** ``rho_xy(k) = sum_t (x_t - xbar)(y_{t-k} - ybar) / (N s_x s_y)``
   over the overlap, ``s`` the (1/N) standard deviations: the biased, mean-removed
   estimator of MATLAB's ``crosscorr``. A positive lag ``k`` means ``y`` leads ``x`` by
   ``k`` samples; the detectors put the MV side in ``y`` and the residual in ``x``.
-* **Bound** (99 % by default; ``partial_correlation`` uses 99.9 %; Bartlett's formula
-  for two independent stationary series, Box and Jenkins): under ``H0`` (``x`` independent of ``y``)
+* **Bound** (Bartlett's formula for two independent stationary series, Box and
+  Jenkins). Under ``H0`` (``x`` independent of ``y``)
   ``Var rho(k) = (N - |k|) / N^2 * sum_{|m| <= M} w_m r_x(m) r_y(m)``, ``r`` the sample
   autocorrelations, ``w_m = 1 - |m| / (M + 1)`` the Bartlett taper and ``M = N // 2``
-  by default. ``1 / Var`` is an effective number of independent pairs ``n_eff``, and
-  the bound is the exact critical value of a correlation of ``n_eff`` pairs,
-  ``t / sqrt(t^2 + n_eff - 2)`` (Student's ``t`` at 99 %): ``2.576 sqrt(Var)`` on long
-  windows, never above 1 on short or smooth ones (the plain ``2.576 sqrt(Var)``
-  reached 1.3 on one set-point step, so a 0.99 correlation could never count); with a
-  white ``x`` or ``y`` it is about the naive ``2.576 / sqrt(N)``. The taper makes the
-  sum a spectral density at frequency zero, so it is never negative. ``M = N // 2``
-  keeps slowly decaying (step-like) autocorrelations in the sum; on independent AR(1)
-  pairs (``phi`` up to 0.98, ``N = 1800``) the bound is exceeded at about the nominal
-  1 % rate, where the naive bound is exceeded 37 % (``phi = 0.9``) to 70 %
-  (``phi = 0.98``) of the time.
+  by default. The taper makes the sum a spectral density at frequency zero, so it is
+  never negative; ``M = N // 2`` keeps slowly decaying (step-like) autocorrelations in
+  the sum. ``1 / Var`` is an effective number of independent pairs ``n_eff``, and the
+  bound is the exact critical value of a correlation of ``n_eff`` pairs,
+  ``t / sqrt(t^2 + n_eff - 2)`` (Student's ``t`` at the test's level): ``z sqrt(Var)``
+  on long windows, but never above 1 on short or smooth ones, where ``z sqrt(Var)``
+  can exceed 1 and no correlation could count. With a white ``x`` or ``y`` it is about
+  the naive ``z / sqrt(N)``, which autocorrelated pairs exceed far more often than
+  the level says (``tests/test_correlation_stats.py``).
 * **Partialled columns** (``partialled``): a partial correlation after least squares
   on ``p`` columns has the null distribution of a plain one with ``p`` fewer pairs
-  (Fisher), so ``p`` comes off the effective pairs, ``n_eff - 2 - p`` degrees of
-  freedom. It matters on short, smooth windows where ``n_eff`` is a few tens: with a
-  step disturbance in a nominal residual and one set-point step response on the other
-  side, both partialled on a level, a line and hourly hinges, 5 % of trials pass
-  0.4 and the 99.9 % bound without it and 1-2.5 % with it.
+  (Fisher), so ``p`` comes off the effective pairs: ``n_eff - 2 - p`` degrees of
+  freedom. It matters on short, smooth windows where ``n_eff`` is a few tens.
 """
 
 from __future__ import annotations
@@ -41,13 +36,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal, stats
 
-from monitor.plugin_options import choice, number, read_options
+from monitor.plugin_options import number
 from monitor.types import Curve, ElementVerdict
 
 __all__ = [
-    "Z99", "autocorrelation", "bartlett_bound", "choice", "correlation_verdict",
+    "Z99", "autocorrelation", "bartlett_bound", "correlation_verdict",
     "insufficient_verdict", "is_negligible", "lag_range", "lagged_correlation", "lowpass",
-    "number", "orthonormal_basis", "partial_out", "random_phases", "read_options",
+    "orthonormal_basis", "partial_out", "random_phases",
     "ridge_solve", "surrogate_bound", "unique_fraction", "whitening_filter",
 ]  # fmt: skip
 

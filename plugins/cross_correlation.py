@@ -36,17 +36,15 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from monitor import hookimpl
-from monitor.plugin_options import PluginOptions, given_or_default, option
+from monitor.plugin_options import PluginOptions, choice, given_or_default, number, option
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
 from plugins.correlation_power import material_error, powered
 from plugins.correlation_stats import (
-    choice,
     correlation_verdict,
     insufficient_verdict,
     is_negligible,
     lag_range,
-    number,
     whitening_filter,
 )
 

@@ -6,7 +6,7 @@ residual). Per MV, over the window, from the set-point-driven component ``u^r``
 (:mod:`plugins.setpoint_driven`):
 
 * ``setpoint_changes``: set-points that moved in the window (at least one needed);
-* ``ur_rms``: rms of ``u^r`` (MV units), at least ``min_ur_rms`` of the MV's unit;
+* ``ur_rms``: rms of ``u^r`` about its mean (MV units), at least ``min_ur_rms``;
 * ``explained``: fraction of the MV's variance ``u^r`` explains, at least
   ``min_explained``;
 * ``vif``: variance inflation factor of ``u^r_i`` on the other MVs' ``u^r``
@@ -30,7 +30,7 @@ from monitor import hookimpl
 from monitor.plugin_options import PluginOptions, given_or_default, number, option
 from monitor.types import ExcitationCheckSpec, ExcitationResult, MVExcitation
 from monitor.window import Window
-from plugins.setpoint_driven import project_on_setpoints
+from plugins.setpoint_driven import N_TIME_CONSTANTS, project_on_setpoints
 
 __all__ = ["ExcitationOptions", "SetpointEnergyCheck"]
 
@@ -55,7 +55,7 @@ class ExcitationOptions(PluginOptions):
     min_ur_rms: float = option(0.5, number(0.0))
     min_explained: float = option(0.2, number(0.0, 1.0))
     max_vif: float = option(1e6, number(0.0))
-    n_time_constants: int = option(24, number(1, integer=True))
+    n_time_constants: int = option(N_TIME_CONSTANTS, number(1, integer=True))
 
 
 class SetpointEnergyCheck:

@@ -1,14 +1,13 @@
 """When an element's error is material: its effect on the prediction the controller uses.
 
-One definition for every place that needs it: the ``partial_correlation`` and
+An error is material when it changes the element's contribution to its CV's
+open-loop prediction by more than :data:`MATERIALITY` times the larger of that
+contribution's rms and :data:`MOVEMENT_FRACTION` times the rms of the CV's predicted
+movement, so a large relative error of a negligible contribution (an element whose
+MV barely moves) is not material. The ``partial_correlation`` and
 ``cross_correlation`` power rules ("ok" only if a material error would have shown)
-and the randomized benchmark's truth (``mpm compare --random``). It is the
-``sensitivity`` detector's default (``threshold = 0.1``, ``movement_fraction = 0.1``):
-an error is material when it changes the element's contribution to its CV's
-open-loop prediction by more than ``MATERIALITY`` times the larger of that
-contribution's rms and ``MOVEMENT_FRACTION`` times the rms of the CV's predicted
-movement, so an element whose MV barely moves is not material on a large relative
-error of a negligible contribution.
+use it, and the ``sensitivity`` detector's defaults (``threshold``,
+``movement_fraction``) are these constants.
 """
 
 from __future__ import annotations
@@ -28,11 +27,13 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 MATERIALITY = 0.1
+"""Relative change of the element's contribution (over the scale) that is material."""
 MOVEMENT_FRACTION = 0.1
+"""Share of the CV's predicted rms movement that floors the scale."""
 
 
 def rms(x: FloatArray) -> float:
-    """Root mean square of ``x`` (its units)."""
+    """Root mean square of ``x`` over all its entries (``x``'s units)."""
     return float(np.sqrt(np.mean(np.square(x))))
 
 
@@ -54,6 +55,10 @@ def materiality_scale(contribution_rms: float, movement_rms: float) -> float:
 
 
 def material_gain_error(contribution_rms: float, movement_rms: float) -> float:
-    """The relative gain error (``k_true / k - 1``) that is just material."""
+    """The relative gain error (``k_true / k - 1``, dimensionless) that is just material.
+
+    Arguments as :func:`materiality_scale`; a gain error scales the contribution, so
+    it is :data:`MATERIALITY` times the scale over the contribution's rms.
+    """
     scale = materiality_scale(contribution_rms, movement_rms)
     return MATERIALITY * scale / max(contribution_rms, 1e-300)

@@ -30,8 +30,11 @@ def model_regressors(
 ) -> dict[tuple[int, int], FloatArray]:
     """Per element ``(j, i)``: ``(N, c)`` columns ``[ghat_ji u_i^r, sensitivities...]``.
 
-    Column 0 is the element's contribution (CV units); the pole column is
-    ``a d/da`` and the delay column ``d/dth`` (per h) of it, by central differences.
+    Column 0 is the element's contribution (CV units); then, where asked for in
+    ``sensitivities``, ``a d/da`` of it (CV units; only where the pole moves the
+    output over the window, ``a N T >= 0.1``, not for near-integrators) and ``d/dth``
+    (CV units per h; only where ``th > 0``), by central differences. ``ur``: (N, n_mv)
+    set-point-driven MV components; the gain column is column 0 itself.
     """
     T, n = model.sample_time_h, len(ur)
     base = simulate_elements(model, ur)
@@ -73,11 +76,12 @@ def with_power(
     """An "ok" that a material gain error could not have turned into a flag is
     "inconclusive" (``details.material_correlation``).
 
-    Material: a gain error ``g`` that changes the element's contribution ``x`` by
-    ``MATERIALITY`` times the larger of its rms and a tenth of the CV's predicted
-    movement (``sensitivity``'s materiality). Added to the residual side it would
-    correlate at about ``g |eps_x| / sqrt(g^2 |eps_x|^2 + |w|^2)``, ``w`` the residual
-    side without its ``eps_x`` part; below the threshold, the window cannot show it.
+    Material: :func:`plugins.materiality.material_gain_error` of the element's
+    contribution ``x`` (CV units) and the CV's predicted rms ``movement``. Added to the
+    residual side such an error would correlate at about
+    ``g |eps_x| / sqrt(g^2 |eps_x|^2 + |w|^2)``, ``eps_x`` the partialled MV side and
+    ``w`` the partialled residual side ``eps_e`` without its ``eps_x`` part; at or below
+    the threshold, the window cannot show it.
     """
     if verdict.verdict != "ok" or verdict.threshold is None:
         return verdict

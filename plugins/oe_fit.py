@@ -5,11 +5,11 @@
 with one ``B/F`` per input (separate denominators, as the paper's Table A.1 lists one
 model per input), zero initial conditions. Fitted on the simulation error
 (``scipy.signal.lfilter``) by projected Levenberg-Marquardt with an analytic
-Jacobian, at most ``max_nfev`` trial steps, on the small normal equations
-(``scipy.optimize.least_squares`` spends tens of ms per call in multithreaded LAPACK
-on a loaded 2-core host). Stability is a constraint, not a penalty: each ``F_l`` is
-parametrised by its reflection coefficients, bounded to ``|kappa| <= 0.9999``, which
-is exactly the set of stable ``F``. The start is an ARX least-squares fit of the same
+Jacobian, at most ``max_nfev`` trial steps, on the small normal equations (a few
+parameters: cheaper per call than ``scipy.optimize.least_squares``). Stability is a
+constraint, not a penalty: each ``F_l`` is parametrised by its reflection
+coefficients, bounded to ``|kappa| <= KAPPA_MAX``, which is exactly the set of stable
+``F``. The start is an ARX least-squares fit of the same
 orders (common denominator, poles reflected into the unit circle).
 """
 

@@ -56,17 +56,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from monitor import hookimpl
-from monitor.plugin_options import PluginOptions, given_or_default, option
+from monitor.plugin_options import PluginOptions, choice, given_or_default, number, option
 from monitor.types import DetectionResult, DetectorSpec, ElementVerdict, ExcitationResult
 from monitor.window import Window
 from plugins.correlation_stats import (
-    choice,
     correlation_verdict,
     insufficient_verdict,
     is_negligible,
     lag_range,
     lowpass,
-    number,
     orthonormal_basis,
     partial_out,
     random_phases,

@@ -67,8 +67,9 @@ from plugins.element_sensitivity import (
     element_sensitivities,
     rebuilder,
 )
+from plugins.materiality import MATERIALITY, MOVEMENT_FRACTION
 from plugins.row_regression import Block, RowSelection, select_row
-from plugins.setpoint_driven import project_on_setpoints
+from plugins.setpoint_driven import N_TIME_CONSTANTS, project_on_setpoints
 from sim.model import ModelMatrix
 
 __all__ = ["SensitivityDetector", "SensitivityOptions", "element_output", "element_sensitivities"]
@@ -110,16 +111,16 @@ class SensitivityOptions(PluginOptions):
     """
 
     plugin = "sensitivity"
-    threshold: float = option(0.1, number(0.0))
+    threshold: float = option(MATERIALITY, number(0.0))
     confidence: float = option(0.99, number(0.0, 1.0))
     ar_order: int = option(2, number(0, integer=True))
     near_integrator_pole: float = option(1e-3, number(0.0))
     delay_regressors: bool = option(True, switch())
     warmup_samples: int = option(0, number(0, integer=True))
     setpoint_driven_regressors: bool = option(False, switch())
-    n_time_constants: int = option(24, number(1, integer=True))
+    n_time_constants: int = option(N_TIME_CONSTANTS, number(1, integer=True))
     drift_term: bool = option(True, switch())
-    movement_fraction: float = option(0.1, number(0.0))
+    movement_fraction: float = option(MOVEMENT_FRACTION, number(0.0))
     onset_drift: bool = option(True, switch())
     swap_rivals: bool = option(True, switch())
     delay_rivals: bool = option(True, switch())

@@ -7,10 +7,11 @@ instrument (the paper's first step; raw MVs carry the noise the controller feeds
 back and give false alarms).
 
 ``u^r`` is the least-squares projection of each MV onto a bank of first-order
-responses to the set-point changes, with 24 time constants spread log-uniformly from
-one sample to the window length. A long FIR would do the same job but, with one
-set-point step per window, it has as many free taps as samples after the step and
-fits the noise too; two dozen smooth basis responses cannot.
+responses to the set-point changes, with :data:`N_TIME_CONSTANTS` time constants
+spread log-uniformly from one sample to the window length. A long FIR would do the
+same job but, with one set-point step per window, it has as many free taps as
+samples after the step and fits the noise too; two dozen smooth basis responses
+cannot.
 """
 
 from __future__ import annotations
@@ -23,9 +24,12 @@ from scipy import signal
 
 from monitor.window import Window
 
-__all__ = ["SetpointProjection", "project_on_setpoints", "setpoint_basis"]
+__all__ = ["N_TIME_CONSTANTS", "SetpointProjection", "project_on_setpoints", "setpoint_basis"]
 
 FloatArray = NDArray[np.float64]
+
+N_TIME_CONSTANTS = 24
+"""First-order responses per moving set-point in the basis (every plugin's default)."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,7 @@ def setpoint_basis(
     r: FloatArray,
     sample_time_h: float,
     *,
-    n_time_constants: int = 24,
+    n_time_constants: int = N_TIME_CONSTANTS,
     shortest_h: float | None = None,
     longest_h: float | None = None,
 ) -> tuple[FloatArray, tuple[int, ...]]:
@@ -67,8 +71,8 @@ def setpoint_basis(
 
     Returns
     -------
-    basis : (N, n_basis) array, one column per (set-point, time constant), plus the
-        unfiltered set-point change itself.
+    basis : (N, n_basis) array: per moving set-point, its change from the first
+        sample (CV units) and that change through each filter.
     changed : indices of the set-points that move.
     """
     N = r.shape[0]
@@ -89,7 +93,11 @@ def setpoint_basis(
 
 
 def project_on_setpoints(window: Window, **basis_options: float) -> SetpointProjection:
-    """Least-squares ``u^r`` of every MV of ``window`` (see module docstring)."""
+    """Least-squares ``u^r`` of every MV of ``window`` (see module docstring).
+
+    ``basis_options`` go to :func:`setpoint_basis`; with no set-point move in the
+    window ``u^r`` is zero and nothing is explained.
+    """
     basis, changed = setpoint_basis(window.r, window.sample_time_h, **basis_options)  # type: ignore[arg-type]
     du = window.du
     N, n_mv = du.shape

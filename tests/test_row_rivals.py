@@ -52,7 +52,7 @@ def test_a_registered_rival_is_judged_by_the_one_rule(window: Window) -> None:
     that it is charged as many parameters as a fitted step), on a residual that is one:
     with the built-in step rivals off, the drift rivals cannot explain a step and the
     element is a plain mismatch; the documented level-shift rival explains it as well."""
-    detector = SensitivityDetector({"step_rivals": 0})
+    detector = SensitivityDetector.from_config({"step_rivals": 0})
     n = window.n_samples
     since = np.arange(n) - n // 3
     shift = np.where(since >= 0, 1.0, 0.0)
@@ -77,7 +77,7 @@ def test_a_registered_rival_is_judged_by_the_one_rule(window: Window) -> None:
 
 
 def test_a_switched_off_rival_is_not_scored(window: Window) -> None:
-    detector = SensitivityDetector({"step_rivals": 0})
+    detector = SensitivityDetector.from_config({"step_rivals": 0})
     blocks = detector.row_blocks(window, 1, {0, 1})
     g21 = next(b for b in blocks if b.element == "g21")
     e = 0.5 * g21.X[:, 0] + np.random.default_rng(6).normal(size=window.n_samples) * NOISE

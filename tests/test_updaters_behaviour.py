@@ -88,7 +88,7 @@ def test_a_very_short_window_gets_an_estimate_without_a_validation(window, sampl
     """Fewer samples than the noise model's lags (the AR order is capped to a quarter
     of what is left after the prefilter's start-up), and too few for a hold-out."""
     w, _ = window("gain-g21", 101, 1.0)
-    result = sqp.SqpUpdater({}).update(w.slice(0, samples), ["g21"])
+    result = sqp.SqpUpdater().update(w.slice(0, samples), ["g21"])
     est = result.elements["g21"]
     assert math.isfinite(est.k) and est.k * paper_model()["g21"].k > 0
     assert result.validation["improvement"] == {}
@@ -96,7 +96,7 @@ def test_a_very_short_window_gets_an_estimate_without_a_validation(window, sampl
 
 def test_closed_loop_id_needs_a_set_point_change(window):
     w, _ = window("no-excitation", 101, 1.0)
-    result = closed_loop_id.ClosedLoopIdUpdater({}).update(w, ["g21"])
+    result = closed_loop_id.ClosedLoopIdUpdater().update(w, ["g21"])
     assert result.elements == {}
     assert result.details["status"] == "insufficient_excitation"
 

@@ -231,7 +231,7 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
     zs: dict[tuple[str, str], list[float]] = {}
     z_old: dict[str, list[float]] = {}
     z_local: dict[str, list[float]] = {}
-    old = sqp.SqpUpdater({"drift_model": "none"})
+    old = sqp.SqpUpdater(sqp.SqpOptions(drift_model="none"))
     late = 0
     for window, plant in windows:
         for name, factory in UPDATERS.items():
