@@ -32,8 +32,10 @@ Hessian loses the precision of float64."""
 class AnalysisConfig:
     """What the study and the daemon run on a window, and each plugin's options.
 
-    ``options[kind][name]`` holds the ``[analysis.<kind>.<name>]`` table, ``kind`` one
-    of ``excitation_checks``, ``detectors``, ``updaters``; plugins check their keys.
+    ``options[kind][name]`` holds the ``[analysis.<kind>.<name>]`` table as written,
+    ``kind`` one of ``excitation_checks``, ``detectors``, ``updaters``; each plugin's
+    ``from_config`` parses it into its options dataclass (:mod:`monitor.plugin_options`),
+    where the defaults and the checks of its keys live.
     """
 
     detector: str = "sensitivity"
@@ -42,6 +44,7 @@ class AnalysisConfig:
     options: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
 
     def options_for(self, kind: str, name: str) -> dict[str, Any]:
+        """A copy of plugin ``name``'s table (empty when the file has none)."""
         return dict(self.options.get(kind, {}).get(name, {}))
 
 

@@ -12,18 +12,22 @@ module, and ``@hookimpl`` registration functions. It registers:
   ``threshold`` and twice its standard error. Elements of uninformative MVs get
   ``insufficient_excitation``.
 
-Unknown options raise :class:`~monitor.errors.ConfigError`, as a real plugin should.
+Both follow the project's constructor convention (:mod:`monitor.plugin_options`): a
+frozen options dataclass, ``Plugin(options)`` and ``Plugin.from_config(table)`` as the
+registered factory, so unknown keys and bad values raise
+:class:`~monitor.errors.ConfigError`, as a real plugin's should.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from monitor import hookimpl
-from monitor.errors import ConfigError
+from monitor.plugin_options import PluginOptions, given_or_default, number, option
 from monitor.types import (
     DetectionResult,
     DetectorSpec,
@@ -35,13 +39,16 @@ from monitor.types import (
 from monitor.window import Window
 
 
-def _options(
-    plugin: str, options: Mapping[str, Any], defaults: dict[str, float]
-) -> dict[str, float]:
-    unknown = sorted(set(options) - set(defaults))
-    if unknown:
-        raise ConfigError(f"{plugin}: unknown option(s) {unknown}; known: {sorted(defaults)}")
-    return {k: float(options.get(k, v)) for k, v in defaults.items()}
+@dataclass(frozen=True)
+class StdCheckOptions(PluginOptions):
+    plugin = "flatline_std"
+    min_std: float = option(1e-3, number(0.0))
+
+
+@dataclass(frozen=True)
+class FlatlineOptions(PluginOptions):
+    plugin = "flatline"
+    threshold: float = option(0.2, number(0.0))
 
 
 class StdCheck:
@@ -49,8 +56,13 @@ class StdCheck:
 
     name = "flatline_std"
 
-    def __init__(self, min_std: float) -> None:
-        self.min_std = min_std
+    def __init__(self, options: StdCheckOptions | None = None) -> None:
+        self.options = given_or_default(StdCheckOptions, options)
+        self.min_std = self.options.min_std
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> StdCheck:
+        return cls(StdCheckOptions.parse(table))
 
     def check(self, window: Window) -> ExcitationResult:
         std = window.du.std(axis=0)
@@ -70,8 +82,13 @@ class Flatline:
 
     name = "flatline"
 
-    def __init__(self, threshold: float) -> None:
-        self.threshold = threshold
+    def __init__(self, options: FlatlineOptions | None = None) -> None:
+        self.options = given_or_default(FlatlineOptions, options)
+        self.threshold = self.options.threshold
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> Flatline:
+        return cls(FlatlineOptions.parse(table))
 
     def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
         outputs, residuals = window.element_outputs, window.residuals
@@ -113,16 +130,12 @@ def _least_squares(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return coef, np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
-def _factory(make: Callable[..., Any], plugin: str, defaults: dict[str, float]) -> Any:
-    return lambda options: make(**_options(plugin, options, defaults))
-
-
 @hookimpl
 def mpm_register_excitation_checks(register: Callable[[ExcitationCheckSpec], None]) -> None:
     register(
         ExcitationCheckSpec(
             "flatline_std",
-            _factory(StdCheck, "flatline_std", {"min_std": 1e-3}),
+            StdCheck.from_config,
             "test plugin: an MV is informative when its std exceeds min_std",
         )
     )
@@ -133,7 +146,7 @@ def mpm_register_detectors(register: Callable[[DetectorSpec], None]) -> None:
     register(
         DetectorSpec(
             "flatline",
-            _factory(Flatline, "flatline", {"threshold": 0.2}),
+            Flatline.from_config,
             "test plugin: least-squares relative gain error per element",
         )
     )
