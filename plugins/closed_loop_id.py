@@ -188,6 +188,9 @@ class ClosedLoopIdUpdater:
         flagged: Sequence[str],
         hints: Mapping[str, Mapping[str, float]] | None = None,
     ) -> UpdateResult:
+        """Re-identify ``flagged`` on ``window`` (:func:`plugins.element_fit.run_update`);
+        ``hints`` (the detector's estimates) are start values where they respect the
+        constraints."""
         if not np.any(np.ptp(window.r, axis=0) > 0):
             rows = list(flagged_rows(flagged))
             ss = float(np.sum(window.residuals[:, rows] ** 2))
@@ -219,6 +222,7 @@ class ClosedLoopIdUpdater:
 
 @hookimpl
 def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
+    """Register ``closed_loop_id``."""
     register(
         UpdaterSpec(
             NAME,

@@ -97,6 +97,7 @@ class CrossCorrelation:
         return cls(CrossCorrelationOptions.parse(table))
 
     def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
+        """A verdict for every element of ``window`` (module docstring), with figures."""
         opt = self.options
         first, last = opt.lags
         lags = list(range(first, last + 1))

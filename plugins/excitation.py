@@ -125,6 +125,7 @@ def _variance_inflation(x: np.ndarray) -> list[float | None]:
 
 @hookimpl
 def mpm_register_excitation_checks(register: Any) -> None:
+    """Register ``setpoint_energy``."""
     register(
         ExcitationCheckSpec(
             "setpoint_energy",

@@ -10,8 +10,8 @@ material gain error added to its residual (:mod:`plugins.correlation_power`). Th
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +28,9 @@ from plugins.correlation_stats import (
 )
 from plugins.oe_fit import fit_oe
 
+if TYPE_CHECKING:
+    from plugins.partial_correlation import PartialCorrelationOptions
+
 __all__ = ["OEHost", "OETest", "oe_elements"]
 
 FloatArray = NDArray[np.float64]
@@ -37,7 +40,7 @@ class OEHost(Protocol):
     """What the ``"oe"`` test reads of its detector (:mod:`plugins.partial_correlation`)."""
 
     @property
-    def options(self) -> Mapping[str, Any]: ...
+    def options(self) -> PartialCorrelationOptions: ...
 
     @property
     def prefilter_h(self) -> float: ...
@@ -65,9 +68,9 @@ def oe_elements(
 ) -> dict[str, ElementVerdict]:
     """The element verdicts of the ``"oe"`` partialling (figures filled in as a side effect)."""
     opt, T = detector.options, window.sample_time_h
-    threshold = opt["threshold"]
+    threshold = opt.threshold
     orders = detector.oe_orders
-    w0 = opt["warmup_samples"]
+    w0 = opt.warmup_samples
     n_mv = ur.shape[1]
     moving = [bool(np.any(ur[:, i])) for i in range(n_mv)]
     drift = detector.drift_columns(window)[w0:]
@@ -79,7 +82,7 @@ def oe_elements(
         if not (ok[i] and moving[i]):
             continue
         inputs = [ur[:, m] for m in range(n_mv) if m != i and moving[m]]
-        fit = fit_oe(ur[:, i], inputs, max_nfev=opt["oe_max_nfev"], **orders)
+        fit = fit_oe(ur[:, i], inputs, max_nfev=opt.oe_max_nfev, **orders)
         eps_u[i] = ur[:, i] - fit.yhat
         fits[f"u:{window.model.mv_names[i]}"] = fit.fit_percent
         nfev += fit.nfev
@@ -131,11 +134,11 @@ class OETest:
         """``residual`` None: a numerically zero residual (nothing to correlate)."""
         opt = self.d.options
         orders = self.d.oe_orders
-        w0 = opt["warmup_samples"]
+        w0 = opt.warmup_samples
         if residual is None:
             eps_e = np.zeros(len(self.side_u) + w0)
         else:
-            fit = fit_oe(residual, self.inputs, max_nfev=opt["oe_max_nfev"], **orders)
+            fit = fit_oe(residual, self.inputs, max_nfev=opt.oe_max_nfev, **orders)
             eps_e = residual - fit.yhat
             self.nfev += fit.nfev
             details["oe_fit_percent"] = fit.fit_percent
@@ -146,10 +149,10 @@ class OETest:
             side_e,
             self.side_u,
             self.lags,
-            opt["threshold"],
-            bartlett_max_lag=opt["bartlett_max_lag"],
-            level=opt["bound_level"],
+            opt.threshold,
+            bartlett_max_lag=opt.bartlett_max_lag,
+            level=opt.bound_level,
             details=details,
             null_bound=bound,
-            partialled=self.drift.shape[1] if opt["partial_dof"] else 0,
+            partialled=self.drift.shape[1] if opt.partial_dof else 0,
         )

@@ -89,6 +89,7 @@ COLLINEAR = 0.01
 
 
 def _sensitivity_list(value: Any) -> tuple[str, ...]:
+    """The check of ``sensitivities``: a list drawn from :data:`SENSITIVITIES`, with gain."""
     if not isinstance(value, list | tuple) or not all(v in SENSITIVITIES for v in value):
         raise ValueError(f"expected a list drawn from {SENSITIVITIES}, got {value!r}")
     if "gain" not in value:
@@ -157,6 +158,8 @@ class PartialCorrelationOptions(PluginOptions):
 
 
 def _condition_number(ur: FloatArray) -> float | None:
+    """2-norm condition number of the centred, unit-norm columns of ``ur`` that move
+    (None with fewer than two): how collinear the MVs' set-point-driven parts are."""
     x = ur - ur.mean(axis=0)
     norm = np.linalg.norm(x, axis=0)
     x = x[:, norm > 0] / norm[norm > 0]
@@ -186,6 +189,7 @@ class PartialCorrelation:
         return cls(PartialCorrelationOptions.parse(table))
 
     def detect(self, window: Window, excitation: ExcitationResult) -> DetectionResult:
+        """A verdict for every element of ``window`` (module docstring), with figures."""
         opt = self.options
         first, last = opt.lags
         lags = list(range(first, last + 1))

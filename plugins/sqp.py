@@ -174,6 +174,9 @@ class SqpUpdater:
         flagged: Sequence[str],
         hints: Mapping[str, Mapping[str, float]] | None = None,
     ) -> UpdateResult:
+        """Re-identify ``flagged`` on ``window`` (:func:`plugins.element_fit.run_update`);
+        ``hints`` (the detector's estimates) are start values where they respect the
+        constraints."""
         return run_update(
             NAME,
             window,
@@ -191,6 +194,7 @@ class SqpUpdater:
 
 @hookimpl
 def mpm_register_updaters(register: Callable[[UpdaterSpec], None]) -> None:
+    """Register ``sqp``."""
     register(
         UpdaterSpec(
             NAME,

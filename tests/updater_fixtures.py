@@ -29,8 +29,8 @@ T = SAMPLE_TIME_H
 SEEDS = (101, 102, 103, 104, 105)
 UPDATERS = ("sqp", "closed_loop_id")
 FACTORIES: dict[str, Callable[..., Updater]] = {
-    "sqp": sqp.SqpUpdater,
-    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
+    "sqp": sqp.SqpUpdater.from_config,
+    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater.from_config,
 }
 CASES = {"gain-g21": ["g21"], "tau-g21-g23": ["g21", "g23"], "g11-multi": ["g11"]}
 # The true plant parameters the updaters must recover.
