@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, ClassVar, Self, TypeVar
@@ -215,23 +216,25 @@ class PluginOptions(Mapping[str, Any]):
 
     @classmethod
     def defaults(cls) -> dict[str, Any]:
-        """Every option with its default, as a plain dict (what ``mpm plugins`` shows)."""
+        """Every option with its default, as a plain dict (the reference page's table)."""
         return dict(cls())
 
     def __getitem__(self, key: str) -> Any:
-        if key in self._names():
+        if key in _field_names(type(self)):
             return getattr(self, key)
         raise KeyError(key)
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self._names())
+        return iter(_field_names(type(self)))
 
     def __len__(self) -> int:
-        return len(self._names())
+        return len(_field_names(type(self)))
 
-    @classmethod
-    def _names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
+
+@functools.cache
+def _field_names(cls: type[PluginOptions]) -> dict[str, None]:
+    """The option names of ``cls``, in declaration order (a dict: ordered, O(1) lookup)."""
+    return dict.fromkeys(f.name for f in dataclasses.fields(cls))
 
 
 OptionsT = TypeVar("OptionsT", bound=PluginOptions)

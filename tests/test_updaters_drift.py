@@ -40,8 +40,8 @@ from sim.scenario import parse_scenario
 from tests.run_seeds import run_seed
 
 UPDATERS: dict[str, Callable[..., Updater]] = {
-    "sqp": sqp.SqpUpdater,
-    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
+    "sqp": sqp.SqpUpdater.from_config,
+    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater.from_config,
 }
 RAMP_SEEDS = 5
 COVERAGE_WINDOWS = 6
