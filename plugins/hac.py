@@ -46,7 +46,9 @@ def hac_covariance(
 
     Returns
     -------
-    S : (p, p) covariance (a sum, not a mean, over samples).
+    S : (p, p) covariance (a sum, not a mean, over samples; scaled by
+        ``N / (N_eta - p)``, ``N_eta`` the prewhitened samples, for the degrees of
+        freedom the VAR(1) used), in the scores' units squared.
     lags : the bandwidth used, samples.
     """
     g = scores - scores.mean(axis=0)
@@ -71,7 +73,10 @@ def hac_covariance(
 def sandwich(
     bread: FloatArray, scores: FloatArray, opts: Mapping[str, Any]
 ) -> tuple[FloatArray, int]:
-    """``bread^-1 S bread^-T`` with ``S`` the HAC covariance of ``scores``; inf if singular."""
+    """``bread^-1 S bread^-T`` with ``S`` the HAC covariance of ``scores``; inf if singular.
+
+    ``opts`` supplies ``hac_lags`` and ``prewhiten`` (the updater's options).
+    """
     S, lags = hac_covariance(scores, opts["hac_lags"], opts["prewhiten"])
     try:
         Bi = np.linalg.inv(bread)
