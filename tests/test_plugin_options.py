@@ -203,3 +203,30 @@ def test_mpm_study_stops_on_a_bad_builtin_key(tmp_path: Path) -> None:
     [line] = proc.stderr.strip().splitlines()
     assert line.startswith(f"mpm: error: {path}: analysis.detectors.sensitivity.treshold: ")
     assert "did you mean 'threshold'" in line
+
+
+def test_mpm_plugins_lists_each_builtins_defaults_from_its_dataclass(host: PluginHost) -> None:
+    from monitor.cli.plugins import format_report, plugins_report
+
+    report = plugins_report(host, load_config().analysis, "<bundled>/mpm.toml")
+    listed = {
+        f"{c['kind']}:{c['name']}": c["options"]
+        for p in report["plugins"]
+        for c in p["contributions"]
+    }
+    kinds = {
+        "excitation_checks": "excitation_check",
+        "detectors": "detector",
+        "updaters": "updater",
+    }
+    for key, spec in builtins(host).items():
+        table, name = key.split(".")
+        defaults = options_type(plugin_class(spec)).defaults()
+        assert listed[f"{kinds[table]}:{name}"] == json.loads(json.dumps(defaults)), key
+    text = format_report(report)
+    assert "options: threshold = 0.1, confidence = 0.99" in text
+    assert all(
+        len(line) <= 100
+        for line in text.splitlines()
+        if "options:" in line or line.startswith(" " * 15)
+    )

@@ -12,6 +12,10 @@ unregistered plugin, an option a plugin rejects), so that a deployment check (``
 plugins || alert``) catches a broken install. A malformed ``--config`` file raises
 :class:`~monitor.errors.ConfigError`, which ``mpm`` maps to 2 like every other command.
 
+Each contribution lists its options with their defaults, read from the options
+dataclass of a plugin built with an empty table (:mod:`monitor.plugin_options`); a
+plugin that keeps no such dataclass, or fails to build, lists none.
+
 Plugins are imported only when the command runs, never when the subcommand is added,
 so a broken plugin cannot break ``mpm --help`` or the other commands.
 """
@@ -96,6 +100,7 @@ def plugins_report(host: PluginHost, analysis: AnalysisConfig, source: str) -> d
                 "name": name,
                 "enabled": selected[kind] == name,
                 "description": specs[kind][name].description,
+                "options": _default_options(specs[kind][name]),
             }
             for kind in KINDS
             for name in info.contributions.get(kind, ())
@@ -130,6 +135,21 @@ def plugins_report(host: PluginHost, analysis: AnalysisConfig, source: str) -> d
 _SELECTORS = {"excitation_check": "excitation", "detector": "detector", "updater": "updater"}
 
 
+def _default_options(spec: Any) -> dict[str, Any] | None:
+    """The defaults of the options dataclass of ``spec``'s plugin built from an empty
+    table, JSON-ready; ``None`` if it keeps no :class:`PluginOptions` or fails to build."""
+    from monitor.plugin_options import PluginOptions
+
+    try:
+        options = getattr(spec.factory({}), "options", None)
+    except Exception:  # the build failure is not this listing's to report
+        return None
+    if not isinstance(options, PluginOptions):
+        return None
+    loaded: dict[str, Any] = json.loads(json.dumps(type(options).defaults(), default=repr))
+    return loaded
+
+
 def _table_problems(host: PluginHost, analysis: AnalysisConfig, source: str) -> list[str]:
     """Every plugin table's problem (unregistered plugin, rejected option), one per table."""
     from dataclasses import replace
@@ -148,6 +168,19 @@ def _table_problems(host: PluginHost, analysis: AnalysisConfig, source: str) -> 
     return problems
 
 
+def _option_lines(options: Mapping[str, Any], width: int = 100) -> list[str]:
+    """``options: key = value, ...`` wrapped at ``width`` between pairs (``None``: unset)."""
+    pairs = [f"{k} = {'unset' if v is None else json.dumps(v)}" for k, v in options.items()]
+    lines, line = [], " " * 6 + "options:"
+    for pair in pairs:
+        if len(line) + len(pair) + 3 > width and line.strip() != "options:":
+            lines.append(line + ",")
+            line = " " * 15 + pair
+        else:
+            line += (", " if line.strip() != "options:" else " ") + pair
+    return [*lines, line]
+
+
 def format_report(report: Mapping[str, Any]) -> str:
     """The report as the human-readable listing ``mpm plugins`` prints."""
     lines = [f"plugins ({len(report['plugins'])}):"]
@@ -161,6 +194,8 @@ def format_report(report: Mapping[str, Any]) -> str:
             mark = "  [enabled]" if c["enabled"] else ""
             desc = f"  {c['description']}" if c["description"] else ""
             lines.append(f"    {_LABELS[c['kind']]:16s} {c['name']}{mark}{desc}")
+            if c.get("options"):
+                lines.extend(_option_lines(c["options"]))
         if row["loaded"] and not row["contributions"]:
             lines.append("    (registers nothing)")
     lines.append(f"configuration ({report['config']}):")
