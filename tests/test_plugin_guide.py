@@ -68,6 +68,8 @@ def test_mpm_plugins_lists_the_installed_detector(installed: Path, tmp_path: Pat
     [row] = [p for p in json.loads(proc.stdout)["plugins"] if p["name"] == "gainfit"]
     assert row["loaded"] and row["distribution"] == "mpm-gainfit"
     assert row["detectors"] == ["gainfit"]
+    [listed] = row["contributions"]  # with the options its dataclass declares
+    assert listed["name"] == "gainfit" and set(listed["options"]) == {"threshold", "z"}
 
 
 def test_the_installed_detector_runs_in_a_study(installed: Path, tmp_path: Path) -> None:
