@@ -112,7 +112,7 @@ class SensitivityOptions(PluginOptions):
 
     plugin = "sensitivity"
     threshold: float = option(MATERIALITY, number(0.0))
-    confidence: float = option(0.99, number(0.0, 1.0))
+    confidence: float = option(0.99, number(0.0, 1.0, open_lo=True, open_hi=True))
     ar_order: int = option(2, number(0, integer=True))
     near_integrator_pole: float = option(1e-3, number(0.0))
     delay_regressors: bool = option(True, switch())

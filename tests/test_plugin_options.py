@@ -166,6 +166,16 @@ def test_an_out_of_range_value_names_file_and_key(
     assert "expected" in message or "need" in message, message
 
 
+def test_a_confidence_is_a_probability_strictly_between_0_and_1(
+    host: PluginHost, tmp_path: Path
+) -> None:
+    for value in ("0.0", "1.0", "2.0"):
+        message = table_error(
+            host, write_table(tmp_path, "detectors.sensitivity", "confidence", value)
+        )
+        assert "analysis.detectors.sensitivity.confidence: expected a number in (0, 1)" in message
+
+
 def test_direct_construction_is_checked_as_the_configuration_is() -> None:
     with pytest.raises(OptionError) as err:
         SensitivityOptions(threshold=-1.0)
