@@ -40,8 +40,8 @@ from sim.scenario import parse_scenario
 from tests.run_seeds import run_seed
 
 UPDATERS: dict[str, Callable[..., Updater]] = {
-    "sqp": sqp.SqpUpdater,
-    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater,
+    "sqp": sqp.SqpUpdater.from_config,
+    "closed_loop_id": closed_loop_id.ClosedLoopIdUpdater.from_config,
 }
 RAMP_SEEDS = 5
 COVERAGE_WINDOWS = 6
@@ -231,7 +231,7 @@ def test_standard_errors_keep_their_coverage_under_drift(coverage_windows, case)
     zs: dict[tuple[str, str], list[float]] = {}
     z_old: dict[str, list[float]] = {}
     z_local: dict[str, list[float]] = {}
-    old = sqp.SqpUpdater({"drift_model": "none"})
+    old = sqp.SqpUpdater(sqp.SqpOptions(drift_model="none"))
     late = 0
     for window, plant in windows:
         for name, factory in UPDATERS.items():
