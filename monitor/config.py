@@ -57,7 +57,8 @@ class MonitorSettings:
     history the ring buffer keeps before the window); ``check_interval_h``: the
     cadence of the excitation check; ``min_response_h``: response needed after the
     last set-point move before a window is analysed; ``max_interval_h``: analyse at
-    least this often while excitation passes, even without a new move.
+    least this often while excitation passes, even without a new move;
+    ``analysis_workers``: analysis processes (0: one per core this process may use).
     """
 
     window_h: float = 5.0
@@ -68,6 +69,7 @@ class MonitorSettings:
     reorder_samples: int = 6
     plants: str = "*"
     approver: str = ""
+    analysis_workers: int = 0
 
 
 @dataclass(frozen=True)
@@ -231,6 +233,7 @@ def _monitor(tab: TableReader) -> MonitorSettings:
         reorder_samples=tab.integer("reorder_samples", d.reorder_samples, minimum=1),
         plants=tab.string("plants", d.plants),
         approver=tab.string("approver", d.approver),
+        analysis_workers=tab.integer("analysis_workers", d.analysis_workers, minimum=0),
     )
     if settings.min_response_h >= settings.window_h:
         raise tab.error("min_response_h", "must be shorter than window_h")

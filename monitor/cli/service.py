@@ -64,6 +64,10 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
 
     config, settings = zenoh_config(args)
     config = replace(config, zenoh=settings)
+    if args.analysis_workers is not None:
+        config = replace(
+            config, monitor=replace(config.monitor, analysis_workers=args.analysis_workers)
+        )
     plants = args.plants or config.monitor.plants
     stop = threading.Event()
     signalled: list[float] = []  # when the first signal arrived (monotonic s)
@@ -189,6 +193,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 f"  store DEGRADED: {store['queued']} writes held in memory "
                 f"({store['queued_proposals']} proposals), retrying: {store['error']}"
             )
+        if (faults := pool_line(h)) is not None:
+            print(faults)
         if h.get("conflicts"):
             print(f"  conflicts: {h['conflicts']} samples differ from the values held")
     return 0
@@ -202,6 +208,27 @@ def _nobody_serves(monitors: list[str], plants: str) -> str:
         f"{len(monitors)} monitor{'s' if len(monitors) > 1 else ''} running "
         f"({', '.join(monitors)}) but serving no {which} yet: is a simulator or "
         "controller publishing?"
+    )
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return n
+
+
+def pool_line(h: dict[str, Any]) -> str | None:
+    """The analysis workers' faults, when there were any (None otherwise)."""
+    w = h.get("analysis_workers") or {}
+    if not w.get("workers_lost"):
+        return None
+    return (
+        f"  analysis workers lost: {w['workers_lost']} (replaced); analyses retried "
+        f"{w['analyses_retried']}, failed {w['analyses_failed']}"
     )
 
 
@@ -246,6 +273,12 @@ def add_monitor_command(subparsers: Any) -> None:
         help="share the plants with the other monitors of --group (this monitor's unique name)",
     )
     p.add_argument("--group", default="default", help="monitor group for --member (default)")
+    p.add_argument(
+        "--analysis-workers",
+        type=_workers,
+        metavar="N",
+        help="analysis processes (default [monitor] analysis_workers; 0: one per core)",
+    )
     add_review_arguments(p, per_plant=True)
     p.set_defaults(func=_cmd_monitor)
 

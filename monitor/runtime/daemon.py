@@ -9,8 +9,9 @@ deadline). What it does is done by the parts it owns, each given what it needs:
   routes samples into the plants' rings or hands messages to the main loop's queue. It
   never calls Zenoh.
 * :class:`~.sealing.Sealing` seals rows, follows the model version and decides
-  analyses (:class:`~monitor.runtime.scheduler.PlantSchedule`); one analysis worker
-  thread (BLAS capped at one thread) runs the configured detector and updater
+  analyses (:class:`~monitor.runtime.scheduler.PlantSchedule`); the analysis worker
+  processes (:class:`~.pool.ProcessPool`, ``[monitor] analysis_workers``, BLAS at one
+  thread each) run the configured detector and updater
   (:class:`~monitor.analysis.Analysis`) on window snapshots, so ingest never waits for
   an analysis.
 * :class:`~.discovery.Discovery` asks a new (or returning) plant's controller for its
@@ -52,6 +53,7 @@ from monitor.runtime.health import Faults, Health
 from monitor.runtime.ingest import Ingest
 from monitor.runtime.membership import Membership
 from monitor.runtime.plant import LivePlant
+from monitor.runtime.pool import AnalysisPool, ProcessPool, default_workers
 from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.results import Results, Signing
 from monitor.runtime.sealing import Sealing
@@ -75,7 +77,8 @@ class Daemon:
     plants : which plants to serve (``*``: all).
     auto_approve : approve the first proposal (the demo).
     sinks : where events, verdicts and sealed rows are reported besides the bus.
-    analysis : the detector and updater (default: those of ``config``).
+    analysis : the detector and updater, run on one thread of this process (default:
+        those of ``config``, run by ``config.monitor.analysis_workers`` processes).
     membership : the monitors sharing plants (serve only those it assigns here).
     """
 
@@ -108,7 +111,12 @@ class Daemon:
         self.plants = self.registry.plants
         self.report = Reporter(session, sinks)
         self.sinks = self.report.sinks
-        analysis = analysis or build_analysis(config.analysis, source=config.source)
+        # Built here even for the worker processes: a bad plugin option fails at start.
+        pool: AnalysisPool | None = None
+        if analysis is None:
+            analysis = build_analysis(config.analysis, source=config.source)
+            workers = config.monitor.analysis_workers or default_workers()
+            pool = ProcessPool(workers, config.analysis, config.source)
         # Controller messages are believed only when signed by a trusted controller key;
         # proposals are signed with this monitor's key (monitor/wire/signing.py).
         self.trust = trust_for(config.zenoh)
@@ -116,7 +124,7 @@ class Daemon:
         self.outbox = Outbox(store)
         self._store_state = "ok"
         self.ingest = Ingest(prefix, self.registry, self.events, self.faults, self.trust)
-        self.sealing = Sealing(prefix, store, self.report, analysis, outbox=self.outbox)
+        self.sealing = Sealing(prefix, store, self.report, analysis, outbox=self.outbox, pool=pool)
         self.discovery = Discovery(session, prefix, store, self.report, self.sealing, self.trust)
         self.results = Results(
             session,
@@ -149,6 +157,7 @@ class Daemon:
             running=lambda plant_id: sum(t.plant == plant_id for t, _ in self.sealing.running),
             outbox=self.outbox,
             unadmitted=self.ingest.unadmitted,
+            pool=self.sealing.worker.counters,
         )
         self._declared: list[Any] = []
 

@@ -47,6 +47,7 @@ class Health:
         watcher knows the monitor has said all it will about the data it has).
     outbox : the store's writes: its state (``ok`` or ``degraded``) is reported too.
     unadmitted : samples dropped under plant ids not taken up, by reason.
+    pool : the analysis workers' counters (workers lost, analyses retried and failed).
     """
 
     def __init__(
@@ -60,6 +61,7 @@ class Health:
         *,
         outbox: Outbox | None = None,
         unadmitted: Unadmitted | None = None,
+        pool: Callable[[], dict[str, Any]] | None = None,
     ) -> None:
         self.session = session
         self.monitor = dict(monitor or {})
@@ -69,6 +71,7 @@ class Health:
         self.faults = faults
         self.outbox = outbox
         self.unadmitted = unadmitted
+        self.pool = pool
         self._last = 0.0
 
     def of(self, plant: LivePlant) -> dict[str, Any]:
@@ -83,6 +86,8 @@ class Health:
             out["store"] = self.outbox.health()
         if self.unadmitted is not None:
             out["unadmitted"] = dict(self.unadmitted.counts)
+        if self.pool is not None:
+            out["analysis_workers"] = self.pool()
         return out
 
     def due(self, now: float) -> bool:

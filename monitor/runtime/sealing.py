@@ -5,7 +5,9 @@ The main loop calls :meth:`Sealing.advance` for every ready plant on every pass 
 takes the analyses back from :meth:`Sealing.finished`; an analysis the store says was
 already run (a restarted daemon) is not run again. Conflicts the ring found since the
 last pass are reported first (and published verdicts they touch withdrawn), so no
-window decided afterwards holds them.
+window decided afterwards holds them. The analyses run on the worker pool
+(:mod:`~monitor.runtime.pool`) in any order; they come back in the order they were
+handed over within each plant.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ from typing import Any
 
 from monitor.analysis import Analysis
 from monitor.runtime.plant import LivePlant, in_force
+from monitor.runtime.pool import AnalysisPool, InProcess
 from monitor.runtime.scheduler import Decision
 from monitor.runtime.sinks import Reporter
 from monitor.runtime.streams import RingOverrun
-from monitor.runtime.workers import Pool, Ring, Task, analyse
+from monitor.runtime.workers import Ring, Task
 from monitor.store.database import Store
 from monitor.store.outbox import Outbox
 from monitor.window import Window
@@ -41,11 +44,12 @@ class Sealing:
     report : the sinks and the bus.
     analysis : the detector and updater run on every window worth analysing.
     outbox : the store's writes, kept while it cannot take them (default: its own).
+    pool : the analysis workers (default: one thread running ``analysis``).
 
     Attributes
     ----------
-    worker : the analysis thread (one, BLAS capped at one thread).
-    running : the analyses handed to it, oldest first.
+    worker : the analysis workers.
+    running : the analyses handed to them, oldest first.
     """
 
     def __init__(
@@ -56,13 +60,14 @@ class Sealing:
         analysis: Analysis,
         *,
         outbox: Outbox | None = None,
+        pool: AnalysisPool | None = None,
     ) -> None:
         self.prefix = prefix
         self.store = store
         self.outbox = outbox or Outbox(store)
         self.report = report
         self.analysis = analysis
-        self.worker = Pool(1, "mpm-analysis")
+        self.worker: AnalysisPool = pool or InProcess(analysis)
         self.running: list[tuple[Task, Future[Any]]] = []
 
     def record_model(self, plant: LivePlant, m: ModelMessage) -> None:
@@ -152,7 +157,7 @@ class Sealing:
                 return
             assert plant.model is not None
             task = Task(plant.id, decision, window, plant.model)
-            self.running.append((task, self.worker.submit(analyse, self.analysis, task)))
+            self.running.append((task, self.worker.submit(task)))
             return
         if decision.reason != plant.last_skip:
             plant.last_skip = decision.reason
@@ -167,16 +172,26 @@ class Sealing:
             )
 
     def finished(self) -> Iterator[tuple[Task, Future[Any]]]:
-        """The analyses done since the last call, in the order they were handed over."""
-        while self.running and self.running[0][1].done():
-            yield self.running.pop(0)
+        """The analyses done since the last call, each plant's in the order they were
+        handed over (one plant's unfinished analysis holds back only its own)."""
+        waiting: set[str] = set()
+        kept: list[tuple[Task, Future[Any]]] = []
+        done: list[tuple[Task, Future[Any]]] = []
+        for task, fut in self.running:
+            if task.plant not in waiting and fut.done():
+                done.append((task, fut))
+            else:
+                waiting.add(task.plant)
+                kept.append((task, fut))
+        self.running = kept
+        yield from done
 
     def close(self) -> None:
-        """Stop the analysis thread once it is idle (a running analysis is abandoned)."""
+        """Stop the analysis workers (a running analysis is abandoned)."""
         self.worker.shutdown()
 
     def join(self, deadline: float) -> bool:
-        """Wait until ``deadline`` (``time.monotonic()``) for the analysis thread to end."""
+        """Wait until ``deadline`` (``time.monotonic()``) for the analysis workers to end."""
         return self.worker.join(deadline)
 
 
