@@ -1,0 +1,173 @@
+"""The analysis worker processes of a real ``mpm monitor``: a killed worker is replaced,
+its task run once more (recorded once), and a task whose second worker dies too is
+reported as a fault while the daemon goes on.
+
+The detector is a test plugin (written here, found on ``PYTHONPATH`` like any
+third-party distribution) that holds each window at a gate until the test opens it and
+names the worker process running it, so the test kills exactly the worker holding a
+task, with no timing involved.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from monitor.store.database import Store
+from monitor.wire.transport import open_session
+from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
+from tests.plugin_fixtures import GOOD
+from tests.zenoh_helpers import free_endpoint
+
+GATED = '''
+import os, time
+from pathlib import Path
+from monitor import hookimpl
+from monitor.types import DetectorSpec
+from mpm_flatline import Flatline
+
+
+class Gated(Flatline):
+    """Flatline's detection, held until ``<gate>/go`` exists; each start leaves a
+    ``run-<ns>`` file holding the worker's pid."""
+
+    name = "gated"
+
+    def __init__(self, gate):
+        super().__init__(0.2)
+        self.gate = Path(gate)
+
+    def detect(self, window, excitation):
+        (self.gate / f"run-{time.time_ns():020d}").write_text(str(os.getpid()))
+        while not (self.gate / "go").exists():
+            time.sleep(0.02)
+        return super().detect(window, excitation)
+
+
+@hookimpl
+def mpm_register_detectors(register):
+    register(DetectorSpec("gated", lambda o: Gated(o["gate"]), "test: a detector held at a gate"))
+'''
+
+WAIT_S = 120.0  # generous: worker processes start (spawn, imports) on a loaded machine
+
+
+def _plugin(root: Path) -> None:
+    (root / "mpm_gated").mkdir(parents=True)
+    (root / "mpm_gated" / "__init__.py").write_text(GATED)
+    info = root / "mpm_gated-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mpm-gated\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[mpm_monitor]\ngated = mpm_gated\n")
+
+
+def _runs(gate: Path, n: int) -> list[int]:
+    """The pids of the first ``n`` detection starts, once there are ``n``."""
+    end = time.monotonic() + WAIT_S
+    while len(runs := sorted(gate.glob("run-*"))) < n:
+        assert time.monotonic() < end, f"{len(runs)} of {n} detections started"
+        time.sleep(0.02)
+    return [int(p.read_text()) for p in runs[:n]]
+
+
+def _kill(pid: int) -> None:
+    """SIGKILL a worker and wait until it is gone."""
+    os.kill(pid, signal.SIGKILL)
+    end = time.monotonic() + WAIT_S
+    while Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid):
+        assert time.monotonic() < end, f"worker {pid} outlived SIGKILL"
+        time.sleep(0.02)
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return "zombie"
+
+
+def test_killed_workers_are_replaced_and_every_verdict_recorded_once(tmp_path: Path) -> None:
+    site, gate, state = tmp_path / "site", tmp_path / "gate", tmp_path / "state"
+    _plugin(site)
+    gate.mkdir()
+    config = tmp_path / "mpm.toml"
+    config.write_text(
+        f'[analysis]\ndetector = "gated"\n\n[analysis.detectors.gated]\ngate = "{gate}"\n'
+    )
+    paths = [str(site), str(GOOD), *filter(None, [os.environ.get("PYTHONPATH")])]
+    os.environ["PYTHONPATH"], saved = os.pathsep.join(paths), os.environ.get("PYTHONPATH")
+    endpoint = free_endpoint()
+    rows = trajectory_rows("gain-g21")
+    args = ("--config", str(config), "--analysis-workers", "1")
+    with open_session(hub(endpoint)) as s:
+        plant = RecordedPlant(s, "mill", rows)
+        proc, lines = start_monitor(state, endpoint, *args)
+        try:
+            if saved is None:
+                del os.environ["PYTHONPATH"]
+            else:
+                os.environ["PYTHONPATH"] = saved
+            lines.wait(lambda i: i.get("event") == "plant", timeout=WAIT_S)
+            # Window to 540: its worker killed once, the task runs again on the new one.
+            plant.publish(545)
+            (first,) = _runs(gate, 1)
+            _kill(first)
+            second = _runs(gate, 2)[1]
+            assert second != first
+            (gate / "go").touch()
+            lines.wait(lambda i: i.get("event") == "verdict", timeout=WAIT_S)
+            # Window to 900: both workers that take it are killed; it is reported failed.
+            (gate / "go").unlink()
+            plant.publish(905)
+            held = _runs(gate, 3)[2]
+            assert held == second  # the replacement runs the next task
+            _kill(held)
+            last = _runs(gate, 4)[3]
+            assert last not in (first, second)
+            _kill(last)
+            failed = lines.wait(lambda i: i.get("event") == "analysis_failed", timeout=WAIT_S)
+            assert failed["to_seq"] == 900 and "died twice" in failed["error"]
+            (gate / "go").touch()
+            plant.publish(len(rows))
+            lines.wait(
+                lambda i: i.get("event") == "verdict" and i["window"]["to_seq"] == 1620,
+                timeout=WAIT_S,
+            )
+            status = subprocess.run(
+                [sys.executable, "-m", "monitor.cli", "status", "--connect", endpoint, "--json"],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            (health,) = json.loads(status.stdout)
+            counters = health["analysis_workers"]
+            assert counters["kind"] == "process" and counters["workers"] == 1
+            assert counters["workers_lost"] == 3
+            assert counters["analyses_retried"] == 2
+            assert counters["analyses_failed"] == 1
+            assert len(counters["worker_pids"]) == 1
+            assert counters["worker_pids"][0] not in (first, second, last)
+            text = subprocess.run(
+                [sys.executable, "-m", "monitor.cli", "status", "--connect", endpoint],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            ).stdout
+            assert "analysis workers lost: 3 (replaced); analyses retried 2, failed 1" in text
+            printed = [
+                i["window"]["to_seq"] for i in lines.matching(lambda i: i.get("event") == "verdict")
+            ]
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 0
+        finally:
+            reap(proc)
+            plant.close()
+    assert printed == [540, 1260, 1620]
+    with Store(state) as store:
+        stored = [v["window"]["to_seq"] for v in store.verdicts("mill")]
+    assert stored == [540, 1260, 1620]  # each once; the failed window not at all
