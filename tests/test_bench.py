@@ -68,3 +68,10 @@ def test_live_bench_json_keys_on_a_tiny_run() -> None:
     kept = [int(r["equivalent_plants"]) for r in runs if r["kept_up"]]
     assert m["plants_served_scaled"] == (max(kept) if kept else 0)
     assert m["rss_mb_per_plant_over_zenoh"] > 0
+    c = m["scaled_check"]
+    assert c["equivalent_plants"] == c["plants"] * c["speed"]
+    assert c["values_ingested"] >= c["values_published"] > 0
+    assert c["analyses"] > 0 and c["analysis_workers"] >= 1 and c["backlog_samples"]
+    assert c["backlog_max"] == max(c["backlog_samples"])
+    assert c["kept_up"] == (c["backlog_bounded"] and c["ingest_drop_free"] and c["latency_ok"])
+    assert c["rss_mb_per_plant"] == m["rss_mb_per_plant_over_zenoh"]

@@ -26,6 +26,10 @@ a plant of ``mpm sim``); a thin subclass only counts what the ingest callback ha
   each run's percentile (every run's own figures are in ``plants_served_runs``).
 * ``rss_mb_per_plant_over_zenoh``: resident memory growth of this process per plant
   served over Zenoh (windows allocated, history backfilled), from 200 plants.
+* ``scaled_check``: the measured check of the load of 5,000 plants
+  (:mod:`monitor.bench.scaled`), with the memory per plant above beside it;
+  ``members``: three monitors sharing the load of 10,000 plants, one SIGKILLed midway
+  (:mod:`monitor.bench.members`).
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ from sim.model_messages import model_message_from_matrix
 
 __all__ = ["LIVE_STAGES", "live_bench", "live_lines"]
 
-LIVE_STAGES = 4
+LIVE_STAGES = 6
 """Progress stages :func:`live_bench` reports."""
 
 PUB = "monitor.bench.live_publisher"
@@ -319,6 +323,23 @@ def live_bench(
     served = max(kept, key=lambda t: t["equivalent_plants"]) if kept else None
     tell(f"scaled time: kept up with {served['equivalent_plants'] if served else 0:.0f} plants")
     rss = _memory(cfg, 4 if quick else 200, timeout)
+    tell(f"memory: {rss:.2f} MB per plant")
+    from monitor.bench.scaled import scaled_check
+
+    if quick:
+        check = scaled_check(cfg, equivalent=200, plants=2, rows=HISTORY_ROWS + 60)
+    else:
+        check = scaled_check(cfg, equivalent=5_000, plants=20, rows=1800, timeout=timeout)
+    check["rss_mb_per_plant"] = rss
+    check["memory_ok"] = rss <= 0.3
+    check["estimate_one_thread"] = base["plants_served"]
+    tell(f"scaled time: {'kept up' if check['kept_up'] else 'fell behind'}")
+    from monitor.bench.members import members_check
+
+    if quick:
+        members = members_check(cfg, plants=3, equivalent=300, rows=HISTORY_ROWS + 120)
+    else:
+        members = members_check(cfg, timeout=timeout)
     tell("done")
     multi = {
         "ingest_samples_per_s_at_rest": rest["rate"],
@@ -338,12 +359,17 @@ def live_bench(
         "plants_served_scaled": int(served["equivalent_plants"]) if served else 0,
         "plants_served_runs": tries,
         "rss_mb_per_plant_over_zenoh": rss,
+        "scaled_check": check,
+        "members": members,
     }
     return {**base, "multi_plant": multi, "live_quick": quick}
 
 
 def live_lines(result: dict[str, Any]) -> list[str]:
     """``mpm bench --live-only`` without ``--json``: one line per figure."""
+    from monitor.bench.members import members_line
+    from monitor.bench.scaled import scaled_line
+
     m = result["multi_plant"]
     return [
         f"single plant: ingest {result['ingest_samples_per_s']:.0f} values/s; latency p50 "
@@ -364,4 +390,6 @@ def live_lines(result: dict[str, Any]) -> list[str]:
             for t in m["plants_served_runs"]
         ),
         f"memory per plant served over Zenoh: {m['rss_mb_per_plant_over_zenoh']:.2f} MB",
+        scaled_line(m["scaled_check"]),
+        members_line(m["members"]),
     ]

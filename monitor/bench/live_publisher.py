@@ -7,7 +7,10 @@ answered as a queryable), a liveliness token and a history queryable serving row
 ``[0, --history-rows)`` per plant, like ``mpm sim`` does. Once the monitor has
 declared its token for every plant it publishes rows ``--history-rows .. --rows``,
 row by row across plants, as fast as the monitor takes them (reliable, blocking) or
-paced at ``--speed`` plant seconds per wall second. JSON lines on stdout: ``ready``,
+paced at ``--speed`` plant seconds per wall second; the history queryable then serves
+every row published so far (a monitor taking a plant over midway rebuilds its window
+from it). ``--router`` makes its session a Zenoh router (monitors in client mode meet
+through it). JSON lines on stdout: ``ready``,
 ``serving``, ``done`` (with what it published and how long it took); it exits on
 SIGTERM. Queries are answered from the main loop, never inside a Zenoh callback.
 """
@@ -84,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows", type=int, default=1800)
     ap.add_argument("--speed", type=float, default=0.0, help="plant s per wall s; 0 = max")
     ap.add_argument("--timeout", type=float, default=60.0)
+    ap.add_argument("--router", action="store_true", help="a router session, not a peer")
     args = ap.parse_args(argv)
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -98,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     signer = signer_for(ZenohSettings(), "controller")  # as mpm sim signs
     inbox: queue.SimpleQueue[tuple[str, zenoh.Query]] = queue.SimpleQueue()
     served: set[str] = set()
+    upto = [args.history_rows]  # rows published so far (history serves them all)
     lock = threading.Lock()
 
     def on_monitor(sample: zenoh.Sample) -> None:
@@ -120,12 +125,13 @@ def main(argv: list[str] | None = None) -> int:
                 if kind == "model":
                     q.reply(k.model, seal("model", pl.encode_model(models[plant]), signer))
                 else:
-                    hist = rows[: args.history_rows]
+                    hist = rows[: upto[0]]
                     body = _history(plant, hist, models[plant], signals)
                     q.reply(k.history, seal("history", body, signer))
 
     out: dict[str, Any] = {}
-    with open_session(ZenohSettings(listen=(args.listen,))) as session:
+    mode = "router" if args.router else "peer"
+    with open_session(ZenohSettings(mode=mode, listen=(args.listen,))) as session:
         decl: list[Any] = [
             session.declare_queryable("mpm/*/model", lambda q: inbox.put(("model", q))),
             session.declare_queryable("mpm/*/history", lambda q: inbox.put(("history", q))),
@@ -177,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 for pub, value in zip(plant_pubs, row, strict=True):
                     pub.put(encode(n, t_h, value), timestamp=ts)
                 sent += len(row)
+            upto[0] = n + 1
         out = {"event": "done", "published": sent, "seconds": time.monotonic() - t0}
         _line(out)
         while not stop.is_set():

@@ -103,6 +103,8 @@ def _serve(conn: Connection, config: AnalysisConfig, source: str) -> None:
             conn.send(reply)
         except (pickle.PicklingError, TypeError, AttributeError):
             conn.send(("error", RuntimeError(repr(reply[1])[:2000])))
+        except OSError:  # the daemon is gone
+            return
 
 
 @dataclass
