@@ -18,6 +18,15 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from monitor.analysis import build_analysis
+from monitor.config import load_config
+from monitor.errors import ConfigError
+from monitor.runtime.pool import ProcessPool
+from monitor.runtime.scheduler import Decision
+from monitor.runtime.sealing import Sealing
+from monitor.runtime.workers import Task, analyse
 from monitor.store.database import Store
 from monitor.wire.transport import open_session
 from tests.live_helpers import RecordedPlant, hub, reap, start_monitor, trajectory_rows
@@ -171,3 +180,78 @@ def test_killed_workers_are_replaced_and_every_verdict_recorded_once(tmp_path: P
     with Store(state) as store:
         stored = [v["window"]["to_seq"] for v in store.verdicts("mill")]
     assert stored == [540, 1260, 1620]  # each once; the failed window not at all
+
+
+def _window_task(plant: str, to_seq: int) -> Task:
+    from monitor.config import load_config
+    from monitor.study import run_streams, simulate_run
+    from monitor.window import Window
+    from sim.model import paper_model
+    from sim.model_messages import model_message_from_matrix
+    from sim.operating_point import PAPER_OPERATING_POINT as OP
+    from sim.scenario import load_scenario
+
+    sc = load_scenario("gain-g21")
+    model = paper_model()
+    traj = simulate_run(sc, sc.plant_model(model), model, load_config(), run_streams(sc.seed)[1])
+    window = Window.from_trajectory(traj, model, OP)
+    decision = Decision(to_seq=to_seq, from_seq=0, analyse=True, reason="test", last_move_seq=0)
+    return Task(plant, decision, window, model_message_from_matrix(model, OP, plant=plant))
+
+
+def test_worker_processes_give_what_the_daemon_thread_gives() -> None:
+    config = load_config()
+    analysis = build_analysis(config.analysis, source=config.source)
+    tasks = [_window_task(f"p{i}", 1800) for i in range(3)]
+    pool = ProcessPool(2, config.analysis, config.source)
+    try:
+        futures = [pool.submit(t) for t in tasks]
+        got = [f.result(timeout=WAIT_S) for f in futures]
+        counters = pool.counters()
+    finally:
+        pool.shutdown()
+        assert pool.join(time.monotonic() + 30.0)
+    want = analyse(analysis, tasks[0])
+    for detection, update in got:
+        assert detection.as_dict() == want[0].as_dict()
+        assert (update is None) == (want[1] is None)
+        if update is not None and want[1] is not None:
+            assert update.as_dict() == want[1].as_dict()
+    assert counters["workers"] == 2 and counters["workers_lost"] == 0
+    assert len(counters["worker_pids"]) == 2 and os.getpid() not in counters["worker_pids"]
+    for pid in counters["worker_pids"]:
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in _state(pid)
+
+
+def test_each_plant_comes_back_in_order_and_holds_back_only_itself() -> None:
+    from concurrent.futures import Future
+
+    sealing = Sealing.__new__(Sealing)  # only its list of running analyses is used here
+    futures: list[Future[int]] = [Future() for _ in range(4)]
+    plants = ["a", "a", "b", "b"]
+    sealing.running = [
+        (_stub(p, i), f) for i, (p, f) in enumerate(zip(plants, futures, strict=True))
+    ]
+    futures[1].set_result(1)  # a's second is done, its first not: held
+    futures[3].set_result(3)  # b's second is done, its first not: held
+    assert list(sealing.finished()) == []
+    futures[2].set_result(2)
+    assert [t.decision.to_seq for t, _ in sealing.finished()] == [2, 3]
+    futures[0].set_result(0)
+    assert [t.decision.to_seq for t, _ in sealing.finished()] == [0, 1]
+    assert sealing.running == []
+
+
+def _stub(plant: str, seq: int) -> Task:
+    decision = Decision(to_seq=seq, from_seq=0, analyse=True, reason="test", last_move_seq=0)
+    return Task(plant, decision, None, None)  # type: ignore[arg-type]
+
+
+def test_a_bad_worker_count_is_a_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "mpm.toml"
+    bad.write_text("[monitor]\nanalysis_workers = -1\n")
+    with pytest.raises(ConfigError, match=r"mpm\.toml.*monitor\.analysis_workers.*>= 0"):
+        load_config(bad)
+    cmd = [sys.executable, "-m", "monitor.cli", "monitor", "--analysis-workers", "many"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--analysis-workers" in proc.stderr

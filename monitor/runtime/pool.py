@@ -285,7 +285,12 @@ class ProcessPool:
         assert slot.conn is not None and slot.process is not None
         try:
             while slot.conn.poll():
-                self._reply(slot, slot.conn.recv())
+                raw = slot.conn.recv_bytes()
+                try:
+                    msg = pickle.loads(raw)
+                except Exception as err:  # e.g. an exception class that does not unpickle
+                    msg = ("error", RuntimeError(f"the worker's reply does not load: {err!r}"))
+                self._reply(slot, msg)
         except (EOFError, OSError):
             pass
         if slot.process.sentinel in ready or not slot.process.is_alive():
