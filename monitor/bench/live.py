@@ -327,7 +327,7 @@ def live_bench(
     from monitor.bench.scaled import scaled_check
 
     if quick:
-        check = scaled_check(cfg, equivalent=200, plants=2, rows=HISTORY_ROWS + 60)
+        check = scaled_check(cfg, equivalent=200, plants=2, rows=HISTORY_ROWS + 120)
     else:
         check = scaled_check(cfg, equivalent=5_000, plants=20, rows=1800, timeout=timeout)
     check["rss_mb_per_plant"] = rss

@@ -164,7 +164,9 @@ class Daemon:
     # -- start -------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Declare the subscribers, the health queryable and the monitor's token."""
+        """Start the analysis workers; declare the subscribers, the health queryable and
+        the monitor's token."""
+        self.sealing.worker.start()
         p, s = self.prefix, self.session
         self._declared = [
             *self.ingest.start(s, self.plants_expr),

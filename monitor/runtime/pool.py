@@ -55,6 +55,7 @@ class WorkerLost(RuntimeError):
 
 
 class AnalysisPool(Protocol):
+    def start(self) -> None: ...
     def submit(self, task: Task) -> Future[Any]: ...
     def counters(self) -> dict[str, Any]: ...
     def shutdown(self) -> None: ...
@@ -67,6 +68,9 @@ class InProcess:
     def __init__(self, analysis: Analysis) -> None:
         self.analysis = analysis
         self.pool = Pool(1, "mpm-analysis")
+
+    def start(self) -> None:
+        return None
 
     def submit(self, task: Task) -> Future[Any]:
         return self.pool.submit(analyse, self.analysis, task)
@@ -152,6 +156,20 @@ class ProcessPool:
 
     # -- the daemon's side ---------------------------------------------------------------
 
+    def start(self) -> None:
+        """Start the workers now (else at the first task), so the first analysis does
+        not wait for a worker's start-up."""
+        with self._lock:
+            self._start_locked()
+
+    def _start_locked(self) -> None:
+        if self._thread is None and not self._closed:
+            self._slots = [_Slot() for _ in range(self.workers)]
+            self._thread = threading.Thread(
+                target=self._dispatch, name="mpm-analysis-pool", daemon=True
+            )
+            self._thread.start()
+
     def submit(self, task: Task) -> Future[Any]:
         """Queue ``task``; its future holds ``(detection, update)`` or the error."""
         fut: Future[Any] = Future()
@@ -160,12 +178,7 @@ class ProcessPool:
                 fut.cancel()
                 return fut
             self._pending.append(_Item(fut, task))
-            if self._thread is None:
-                self._slots = [_Slot() for _ in range(self.workers)]
-                self._thread = threading.Thread(
-                    target=self._dispatch, name="mpm-analysis-pool", daemon=True
-                )
-                self._thread.start()
+            self._start_locked()
         self._wake()
         return fut
 
