@@ -86,17 +86,20 @@ class InProcess:
 
 
 def _serve(conn: Connection, config: AnalysisConfig, source: str) -> None:
-    """A worker's life: build the plugins, then run tasks until told to stop."""
+    """A worker's life: build the plugins, then run tasks until told to stop (or until
+    the daemon is gone: its end of the pipe closed)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the daemon's
+    with contextlib.suppress(EOFError, OSError):
+        _run_tasks(conn, config, source)
+
+
+def _run_tasks(conn: Connection, config: AnalysisConfig, source: str) -> None:
     from monitor.analysis import build_analysis
 
     analysis = build_analysis(config, source=source)
     conn.send(("ready", os.getpid()))
     while True:
-        try:
-            task = conn.recv()
-        except (EOFError, OSError):  # the daemon is gone
-            return
+        task = conn.recv()
         if task is None:
             return
         try:
@@ -107,8 +110,6 @@ def _serve(conn: Connection, config: AnalysisConfig, source: str) -> None:
             conn.send(reply)
         except (pickle.PicklingError, TypeError, AttributeError):
             conn.send(("error", RuntimeError(repr(reply[1])[:2000])))
-        except OSError:  # the daemon is gone
-            return
 
 
 @dataclass
@@ -257,10 +258,10 @@ class ProcessPool:
                 if self._closed:
                     return
                 now = time.monotonic()
-                for slot in self._slots:
-                    if slot.process is None and now >= slot.restart_at:
-                        self._start(slot)
+                due = [s for s in self._slots if s.process is None and now >= s.restart_at]
                 idle = [s for s in self._slots if s.ready and s.item is None]
+            for slot in due:  # outside the lock: a spawn must not hold up submit()
+                self._start(slot)
             for slot in idle:
                 self._hand(slot)
             watched: list[Any] = [self._wake_r]
