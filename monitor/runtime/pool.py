@@ -13,6 +13,9 @@ replaced and its task run once more; a task whose second worker dies too fails w
 :class:`InProcess` runs a given :class:`~monitor.analysis.Analysis` object on one
 thread of the daemon instead (an analysis built in code rather than from the
 configuration, which a spawned worker could not rebuild).
+
+A program that embeds the daemon must guard its main module (``if __name__ ==
+"__main__":``), as for any process started with ``spawn``: the workers import it.
 """
 
 from __future__ import annotations
@@ -252,6 +255,20 @@ class ProcessPool:
         slot.process, slot.conn, slot.pid = p, parent, p.pid
         slot.ready, slot.started = False, time.monotonic()
 
+    def _cannot_start(self, slot: _Slot, err: Exception) -> None:
+        """A worker could not even be started: try again later; meanwhile, with no
+        worker running, the queued tasks fail with the reason (reported, not held)."""
+        with self._lock:
+            self.lost += 1
+            slot.restart_at = time.monotonic() + RESTART_BACKOFF_S
+            if any(s.process is not None for s in self._slots):
+                return
+            items, self._pending = list(self._pending), deque()
+            self.failed += len(items)
+        for item in items:
+            if item.attempts > 0 or item.future.set_running_or_notify_cancel():
+                item.future.set_exception(RuntimeError(f"no analysis worker starts: {err!r}"))
+
     def _dispatch(self) -> None:
         while True:
             with self._lock:
@@ -261,7 +278,10 @@ class ProcessPool:
                 due = [s for s in self._slots if s.process is None and now >= s.restart_at]
                 idle = [s for s in self._slots if s.ready and s.item is None]
             for slot in due:  # outside the lock: a spawn must not hold up submit()
-                self._start(slot)
+                try:
+                    self._start(slot)
+                except Exception as err:  # e.g. a main module without its __main__ guard
+                    self._cannot_start(slot, err)
             for slot in idle:
                 self._hand(slot)
             watched: list[Any] = [self._wake_r]
