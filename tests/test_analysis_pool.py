@@ -226,7 +226,8 @@ def test_worker_processes_give_what_the_daemon_thread_gives() -> None:
 def test_each_plant_comes_back_in_order_and_holds_back_only_itself() -> None:
     from concurrent.futures import Future
 
-    sealing = Sealing.__new__(Sealing)  # only its list of running analyses is used here
+    sealing = Sealing.__new__(Sealing)  # only its lists of running analyses are used here
+    sealing._queued = set()
     futures: list[Future[int]] = [Future() for _ in range(4)]
     plants = ["a", "a", "b", "b"]
     sealing.running = [
@@ -243,8 +244,13 @@ def test_each_plant_comes_back_in_order_and_holds_back_only_itself() -> None:
 
 
 def _stub(plant: str, seq: int) -> Task:
+    from sim.model import paper_model
+    from sim.model_messages import model_message_from_matrix
+    from sim.operating_point import PAPER_OPERATING_POINT as OP
+
     decision = Decision(to_seq=seq, from_seq=0, analyse=True, reason="test", last_move_seq=0)
-    return Task(plant, decision, None, None)  # type: ignore[arg-type]
+    model = model_message_from_matrix(paper_model(), OP, plant=plant)
+    return Task(plant, decision, None, model)  # type: ignore[arg-type]
 
 
 def test_a_bad_worker_count_is_a_one_line_error(tmp_path: Path) -> None:

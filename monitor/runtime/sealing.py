@@ -69,6 +69,7 @@ class Sealing:
         self.analysis = analysis
         self.worker: AnalysisPool = pool or InProcess(analysis)
         self.running: list[tuple[Task, Future[Any]]] = []
+        self._queued: set[tuple[str, str, int, int]] = set()  # the store's verdict keys
 
     def record_model(self, plant: LivePlant, m: ModelMessage) -> None:
         """Store a model version the plant now runs and announce it (once per version)."""
@@ -156,7 +157,10 @@ class Sealing:
             if decision.to_seq <= plant.resume_analysed:
                 return
             assert plant.model is not None
-            task = Task(plant.id, decision, window, plant.model)
+            task = Task(plant.id, decision, window, plant.model, plant.run_id)
+            if (key := _key(task)) in self._queued:  # replayed (rediscovery) while it runs
+                return
+            self._queued.add(key)
             self.running.append((task, self.worker.submit(task)))
             return
         if decision.reason != plant.last_skip:
@@ -184,6 +188,8 @@ class Sealing:
                 waiting.add(task.plant)
                 kept.append((task, fut))
         self.running = kept
+        for task, _ in done:
+            self._queued.discard(_key(task))
         yield from done
 
     def close(self) -> None:
@@ -193,6 +199,11 @@ class Sealing:
     def join(self, deadline: float) -> bool:
         """Wait until ``deadline`` (``time.monotonic()``) for the analysis workers to end."""
         return self.worker.join(deadline)
+
+
+def _key(task: Task) -> tuple[str, str, int, int]:
+    """The store's key of the verdict ``task`` makes (plant, run, model version, window end)."""
+    return (task.plant, task.run_id, task.model.version, task.decision.to_seq)
 
 
 def _withdraw(store: Store, *, args: tuple[str, int, int, str | None, str, str]) -> None:

@@ -31,6 +31,7 @@ class Task:
     decision: Decision
     window: Window
     model: ModelMessage
+    run_id: str = ""
 
 
 class Pool:
