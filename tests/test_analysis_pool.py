@@ -52,8 +52,14 @@ class Gated(Flatline):
         self.gate = Path(gate)
 
     def detect(self, window, excitation):
-        (self.gate / f"run-{time.time_ns():020d}").write_text(str(os.getpid()))
+        run = self.gate / f"run-{time.time_ns():020d}"
+        tmp = self.gate / f"tmp-{os.getpid()}"
+        tmp.write_text(str(os.getpid()))
+        tmp.rename(run)  # whole, never read half-written
+        parent = os.getppid()
         while not (self.gate / "go").exists():
+            if os.getppid() != parent:  # the monitor is gone (a failed test): do not linger
+                raise SystemExit(1)
             time.sleep(0.02)
         return super().detect(window, excitation)
 

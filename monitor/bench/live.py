@@ -169,6 +169,8 @@ def _served(
         ):
             daemon = _Measured(session, config, store, latency_every=latency_every)
             daemon.start()
+            if not daemon.sealing.worker.wait_ready(timeout):
+                raise ChildError(f"bench: the analysis workers did not start in {timeout:g} s")
             thread = threading.Thread(target=daemon.run, args=(stop,), name="mpm-bench-daemon")
             thread.start()
             try:

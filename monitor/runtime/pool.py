@@ -59,6 +59,7 @@ class WorkerLost(RuntimeError):
 
 class AnalysisPool(Protocol):
     def start(self) -> None: ...
+    def wait_ready(self, timeout: float) -> bool: ...
     def submit(self, task: Task) -> Future[Any]: ...
     def counters(self) -> dict[str, Any]: ...
     def shutdown(self) -> None: ...
@@ -74,6 +75,9 @@ class InProcess:
 
     def start(self) -> None:
         return None
+
+    def wait_ready(self, timeout: float) -> bool:
+        return True
 
     def submit(self, task: Task) -> Future[Any]:
         return self.pool.submit(analyse, self.analysis, task)
@@ -173,6 +177,19 @@ class ProcessPool:
                 target=self._dispatch, name="mpm-analysis-pool", daemon=True
             )
             self._thread.start()
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Start the workers and wait up to ``timeout`` s until each has built its
+        plugins (a benchmark measures the steady state, not the start-up); whether they
+        all had."""
+        self.start()
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._lock:
+                if all(s.ready for s in self._slots):
+                    return True
+            time.sleep(0.05)
+        return False
 
     def submit(self, task: Task) -> Future[Any]:
         """Queue ``task``; its future holds ``(detection, update)`` or the error."""
