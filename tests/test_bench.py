@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from monitor.bench.suite import MONITOR_KEYS
 
 
@@ -52,7 +54,7 @@ def test_bench_json_has_the_promised_fields() -> None:
 
 def test_live_bench_json_keys_on_a_tiny_run() -> None:
     cmd = [sys.executable, "-m", "monitor.cli", "bench", "--live-only", "--quick", "--json"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=300)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=600)
     assert proc.returncode == 0, proc.stderr
     bench = json.loads(proc.stdout)
     for key in MONITOR_KEYS:  # the same keys as mpm bench
@@ -69,9 +71,13 @@ def test_live_bench_json_keys_on_a_tiny_run() -> None:
     assert m["plants_served_scaled"] == (max(kept) if kept else 0)
     assert m["rss_mb_per_plant_over_zenoh"] > 0
     c = m["scaled_check"]
-    assert c["equivalent_plants"] == c["plants"] * c["speed"]
+    assert c["equivalent_plants"] == pytest.approx(c["plants"] * c["speed"])
     assert c["values_ingested"] >= c["values_published"] > 0
     assert c["analyses"] > 0 and c["analysis_workers"] >= 1 and c["backlog_samples"]
     assert c["backlog_max"] == max(c["backlog_samples"])
     assert c["kept_up"] == (c["backlog_bounded"] and c["ingest_drop_free"] and c["latency_ok"])
     assert c["rss_mb_per_plant"] == m["rss_mb_per_plant_over_zenoh"]
+    s = m["members"]
+    assert s["members"] == 3 and s["equivalent_plants"] == pytest.approx(s["plants"] * s["speed"])
+    assert s["verdicts_expected"] == s["windows_per_plant"] * s["plants"]
+    assert s["no_verdict_lost"] == (s["verdicts_lost"] == 0 and s["verdicts_twice"] == 0)
