@@ -5,9 +5,12 @@ turn is stepped up and, in a separate run, down by the same amount and held for
 :data:`TEST_DURATION_H`, the others at rest. Half the difference of the two runs per
 unit step is the step response of the circuit's local linear model (the even,
 quadratic part of the nonlinearity cancels). Each element is then fitted by least
-squares in the paper's form: ``k / (s + a) exp(-th s)`` on the PSE row, and the
-near-integrator ``k / (s + 1e-6) exp(-th s)`` on the LOAD and SLEV rows (the paper's
-eq. 16-17, with a dead time on every element).
+squares in the paper's form: ``k / (s + a) exp(-th s)`` on the PSE row, over the
+whole test, and the near-integrator ``k / (s + 1e-6) exp(-th s)`` on the LOAD and SLEV
+rows (the paper's eq. 16-17, with a dead time on every element) over the test's first
+:data:`INTEGRATING_FIT_H` only (a variant: the circuit's ramps bend as the mill
+regulates itself and the sump's water comes back through the cyclone, and the fit
+takes the slope of the time scale the MPC and the monitor's windows act on).
 
 With measurement noise the standard errors are the least-squares ones (noise-level
 from the residuals); noise-free, they measure only how far the circuit's response is
@@ -30,6 +33,7 @@ from sim.model import ELEMENT_NAMES, SAMPLE_TIME_H, Element, ModelMatrix, paper_
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
 
 __all__ = [
+    "INTEGRATING_FIT_H",
     "STEP_SIZES",
     "TEST_DURATION_H",
     "Identified",
@@ -49,6 +53,11 @@ TEST_DURATION_H = 4.0
 """Length of each step test, h (over twice the slowest PSE-row time constant)."""
 STEP_SIZES = np.array([2.0, 1.0, 2.0])
 """Step per MV (CFF m3/h, MFS t/h, SFW m3/h): about 1% of the nominal flows."""
+INTEGRATING_FIT_H = 1.0
+"""Part of each step test the LOAD and SLEV rows are fitted over, h: the first hour,
+within the MPC's 2.2 h prediction horizon. Fitted over the whole 4 h instead, the
+ramps' average slope is that of the bent tail (g33 0.65 against 0.87, g22 1.6e-3
+against 2.8e-3), and the monitor flags the model on most nominal windows."""
 NEAR_INTEGRATOR = 1e-6
 """The pole of the LOAD and SLEV rows, 1/h, as in the paper's eq. 17."""
 
@@ -136,6 +145,7 @@ class Identified:
             "test": {
                 "kind": "open loop, each MV stepped up and down from rest",
                 "duration_h": TEST_DURATION_H,
+                "integrating_fit_h": INTEGRATING_FIT_H,
                 "step_sizes": dict(zip(self.model.mv_names, STEP_SIZES.tolist(), strict=True)),
             },
         }
@@ -194,14 +204,19 @@ def _fit_element(
     return Element(k, a, th), {"k": float(se[0]), "a": float(se[1]), "th": float(se[2])}, rms
 
 
-def fit_model(responses: StepResponses) -> Identified:
-    """Fit every element of the paper's structure to the unit step responses."""
+def fit_model(responses: StepResponses, integrating_fit_h: float = INTEGRATING_FIT_H) -> Identified:
+    """Fit every element of the paper's structure to the unit step responses (the LOAD
+    and SLEV rows over their first ``integrating_fit_h`` hours)."""
     rows: list[list[Element]] = [[], [], []]
     se: dict[str, dict[str, float]] = {}
     rms: dict[str, float] = {}
+    short = responses.t_h <= integrating_fit_h + 1e-9
     for name in ELEMENT_NAMES:
         i, j = int(name[1]) - 1, int(name[2]) - 1
-        element, errors, misfit = _fit_element(responses.t_h, responses.r[i, j], integrating=i > 0)
+        keep = short if i > 0 else np.ones_like(short)
+        element, errors, misfit = _fit_element(
+            responses.t_h[keep], responses.r[i, j][keep], integrating=i > 0
+        )
         rows[i].append(element)
         se[name], rms[name] = errors, misfit
     model = ModelMatrix(elements=tuple(tuple(r) for r in rows))

@@ -5,8 +5,8 @@
 its parameters changed over time by ``[[plant.change]]`` entries (a step to
 ``factor`` x nominal, or a drift of ``rate_per_h``). On the circuit the controller's
 model is the one identified by step tests on the unchanged circuit, or the file named
-by ``model`` (a path relative to the scenario file, as written by ``mpm identify
---json``).
+by ``[controller] model`` (or ``[plant] model``: a path relative to the scenario file,
+TOML or JSON, as written by ``mpm identify --json``).
 """
 
 from __future__ import annotations
@@ -65,11 +65,22 @@ class PlantSpec:
 
 def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
     """Read ``[plant]`` from the scenario's top table (absent: the linear plant)."""
+    controller_file, controller_key = "", "controller.model"
+    if top.has("controller"):
+        ctab = top.table("controller")
+        controller_file = ctab.string("model", "")
+        ctab.done()
     if not top.has("plant"):
+        if controller_file:
+            raise ConfigError(f'{source}: {controller_key}: needs plant.kind = "circuit"')
         return PlantSpec()
     tab = top.table("plant")
     kind = tab.string("kind", "linear", choices=PLANT_KINDS)
     model_file = tab.string("model", "")
+    if model_file and controller_file:
+        raise tab.error("model", f"give the controller's model once, as {controller_key}")
+    key = controller_key if controller_file else "plant.model"
+    model_file = model_file or controller_file
     changes = []
     for entry in tab.array_of_tables("change"):
         at_h = entry.number("at_h", 0.0, minimum=0.0)
@@ -95,11 +106,11 @@ def parse_plant(top: TableReader, duration_h: float, source: str) -> PlantSpec:
             "on the circuit, change its parameters with [[plant.change]]"
         )
     if model_file and kind != "circuit":
-        raise ConfigError(f'{source}: plant.model: needs plant.kind = "circuit"')
+        raise ConfigError(f'{source}: {key}: needs plant.kind = "circuit"')
     if model_file and not source.startswith("<"):
         model_file = str((Path(source).parent / model_file).resolve())
     if model_file:
-        read_model_file(model_file, f"{source}: plant.model")
+        read_model_file(model_file, f"{source}: {key}")
     return PlantSpec(kind=kind, changes=tuple(changes), model_file=model_file)
 
 

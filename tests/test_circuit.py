@@ -117,8 +117,8 @@ def identified() -> dict[str, tuple[float, float, float]]:
 # Factor within which the identified static gain (PSE row) or ramp rate (LOAD, SLEV
 # rows) matches the paper's eq. 16-17, per element; g32 is the exception listed in
 # the circuit page: the circuit's mass balance sends every t/h of ore through the sump.
-GAIN_FACTOR = {"g11": 1.4, "g12": 4.5, "g13": 1.3, "g21": 1.1, "g22": 4.5, "g23": 2.2,
-               "g31": 1.15, "g33": 1.2}  # fmt: skip
+GAIN_FACTOR = {"g11": 1.4, "g12": 4.5, "g13": 1.3, "g21": 2.3, "g22": 2.7, "g23": 1.2,
+               "g31": 1.4, "g33": 1.2}  # fmt: skip
 
 
 def test_identified_signs_are_the_papers(identified: dict[str, tuple[float, float, float]]) -> None:
@@ -146,3 +146,25 @@ def test_identified_pse_row_time_constants_within_a_factor_of_three(
         assert 1 / 3 <= ratio <= 3, name
     # The MFS dead time is the feed conveyor's plus the analyser's, as in eq. 16.
     assert identified["g12"][2] == pytest.approx(paper["g12"].th, rel=0.3)
+
+
+def test_integrating_rows_take_the_slope_of_the_first_hour() -> None:
+    """A ramp that bends after the first hour (as the sump's, when the water comes
+    back) is fitted by its first hour's slope; the PSE row uses the whole test."""
+    from sim.identify import INTEGRATING_FIT_H, StepResponses, element_step, fit_model
+
+    t = np.arange(0.0, 4.0 + 1e-9, 10 / 3600)
+    bent = np.where(t <= 1.0, 2.0 * t, 2.0 + 1.0 * (t - 1.0))
+    first_order = element_step(t, 0.3, 0.5, 0.05)
+    r = np.empty((3, 3, len(t)))
+    r[0] = first_order
+    r[1:] = bent
+    responses = StepResponses(t_h=t, r=r, noise_std=np.zeros(3))
+    fitted = fit_model(responses)
+    assert INTEGRATING_FIT_H == 1.0
+    for name in ("g21", "g22", "g23", "g31", "g32", "g33"):
+        assert fitted.model[name].k == pytest.approx(2.0, rel=1e-3), name
+    assert fitted.model["g11"].k == pytest.approx(0.3, rel=1e-3)
+    assert fitted.model["g11"].a == pytest.approx(0.5, rel=1e-3)
+    # Over the whole test the same ramp averages the bent tail in.
+    assert fit_model(responses, integrating_fit_h=4.0).model["g33"].k < 1.6

@@ -65,6 +65,14 @@ def test_circuit_keys_are_read(tmp_path: Path) -> None:
          "factor = 1.1\n", "plant.change[0].at_h"),
         ('[plant]\n[[plant.change]]\nparameter = "phi_f"\nfactor = 1.1\n', "plant.change"),
         ('[plant]\nkind = "circuit"\nmodel = "missing.json"\n', "plant.model"),
+        ('[controller]\nmodel = "missing.json"\n[plant]\nkind = "circuit"\n',
+         "controller.model"),
+        ('[controller]\nmodel = "m.json"\n', "controller.model"),
+        ('[controller]\nmodel = "m.json"\n[plant]\nkind = "linear"\n', "controller.model"),
+        ('[controller]\nmodel = "m.json"\nhorizon = 3\n[plant]\nkind = "circuit"\n',
+         "controller"),
+        ('[controller]\nmodel = "m.json"\n[plant]\nkind = "circuit"\nmodel = "m.json"\n',
+         "plant.model"),
         ('[plant]\nkind = "circuit"\n[[mismatch]]\nelement = "g21"\ngain = 2.0\n', "mismatch"),
     ],
 )  # fmt: skip
@@ -91,6 +99,15 @@ def test_identify_json_is_a_controller_model(
     from_file = controller_model(spec, paper_model())
     built_in = controller_model(load_scenario("circuit-nominal").plant, paper_model())
     np.testing.assert_allclose(from_file.parameter_array("k"), built_in.parameter_array("k"))
+    # The same file named as the controller's model: [controller] model.
+    data["elements"]["g33"]["k"] *= 1.5
+    (tmp_path / "changed.json").write_text(json.dumps(data))
+    path = _scenario(
+        tmp_path, '[controller]\nmodel = "changed.json"\n\n[plant]\nkind = "circuit"\n'
+    )
+    changed = controller_model(load_scenario(path).plant, paper_model())
+    assert changed["g33"].k == pytest.approx(1.5 * built_in["g33"].k)
+    assert changed["g32"].k == pytest.approx(built_in["g32"].k)
 
 
 def test_identify_refuses_a_linear_scenario(capsys: pytest.CaptureFixture[str]) -> None:
