@@ -52,6 +52,7 @@ def format_table(data: dict[str, Any]) -> str:
     lines.append(
         f"open-loop step tests of {test['duration_h']:g} h per MV, up and down by "
         + ", ".join(f"{k} {v:g}" for k, v in test["step_sizes"].items())
+        + f"; LOAD and SLEV rows fitted over the first {test['integrating_fit_h']:g} h"
         + f"; noise {'none' if test['noise_free'] else 'the scenario' + chr(39) + 's'}"
     )
     return "\n".join(lines)
