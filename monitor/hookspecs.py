@@ -17,10 +17,14 @@ Example plugin module::
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import pluggy
 
 from monitor.types import DetectorSpec, ExcitationCheckSpec, UpdaterSpec
+
+if TYPE_CHECKING:
+    from monitor.plans.types import PlannerSpec
 
 PROJECT = "mpm_monitor"
 """The pluggy project name; also the entry-point group third-party plugins use."""
@@ -56,4 +60,13 @@ class MpmSpecs:
 
         Called once at start-up. ``factory(options)`` builds the updater from the
         ``[analysis.updaters.<name>]`` options of the configuration.
+        """
+
+    @hookspec
+    def mpm_register_planners(self, register: Callable[[PlannerSpec], None]) -> None:
+        """Register excitation planners: ``register(PlannerSpec(name, factory))``.
+
+        Called once at start-up. ``factory(options)`` builds the planner from the
+        ``[analysis.planners.<name>]`` options; the planner proposes a test
+        (:class:`~monitor.plans.types.Plan`) for the elements a window left inconclusive.
         """

@@ -25,6 +25,7 @@ from sim.model import ModelMatrix, paper_model
 from sim.model_messages import approved_matrix, model_message_from_matrix
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import PAPER_OPERATING_POINT, OperatingPoint
+from sim.plan_execution import PlanExecutor
 from sim.plant_spec import build_plant, controller_model
 from sim.scenario import Scenario, SetpointChange
 from sim.scenario_signals import ScenarioSignals
@@ -160,6 +161,7 @@ class LiveLoop:
         self._r = np.empty((0, n_cv))
         self._r_first = 0
         self.n = 0
+        self.plans: PlanExecutor | None = None
 
     @property
     def model(self) -> ModelMatrix:
@@ -192,6 +194,9 @@ class LiveLoop:
         n = self.n
         y = self.plant.measure()
         r = self._r[n - self._r_first]
+        if self.plans is not None:  # an approved excitation plan (sim.plan_execution)
+            self.plans.watch(n, y)
+            r = self.plans.setpoints(n, r)
         u = self.controller.step(y, r).u
         self.plant.apply(u)
         self.record.append(y, u, r)

@@ -43,8 +43,8 @@ __all__ = [
 ]
 
 ROLES: Mapping[str, tuple[str, ...]] = {
-    "monitor": ("proposal",),
-    "approval": ("approval",),
+    "monitor": ("proposal", "plan"),
+    "approval": ("approval", "plan_approval"),
     "controller": ("model", "event", "history"),
 }
 """The kinds of message each role may sign."""

@@ -1,0 +1,1 @@
+"""Excitation plans: proposals for tests that settle inconclusive elements."""
