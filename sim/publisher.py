@@ -51,6 +51,7 @@ from monitor.wire.transport import (
 )
 from sim.approval_gate import ControllerGate
 from sim.live import LiveLoop
+from sim.plan_execution import PlanExecutor
 from sim.resume import RunState, load_state, replay, run_identity, save_state
 
 __all__ = ["SimOptions", "SimPublisher"]
@@ -195,6 +196,13 @@ class SimPublisher:
         session.declare_queryable(k.model, lambda q: put(("model", q)), complete=True)
         session.declare_queryable(k.history, lambda q: put(("history", q)), complete=True)
         session.declare_subscriber(k.approved, lambda s: put(("approved", s.payload.to_bytes())))
+        plan_key = f"{k.root}/plan/approved"
+        session.declare_subscriber(plan_key, lambda s: put(("plan", s.payload.to_bytes())))
+        if loop.plans is None:  # excitation plans: the controller verifies them itself
+            loop.plans = PlanExecutor(
+                self.gate.trust, plant=self.options.plant, sample_time_h=loop.sample_time_h,
+                op=loop.op, cv_names=tuple(m.cv_names),
+            )  # fmt: skip
         token = session.liveliness().declare_token(k.alive_controller)
         model_pub.put(self._model_payload(), timestamp=session.new_timestamp())
         self.emit(
@@ -302,6 +310,7 @@ class SimPublisher:
             "model": self._answer_model,
             "history": self._answer_history,
             "approved": lambda raw: self._on_approved(session, raw, model_pub, event_pub),
+            "plan": self._on_plan,
         }
         try:
             kind, item = self.inbox.get(timeout=timeout) if timeout else self.inbox.get_nowait()
@@ -373,6 +382,15 @@ class SimPublisher:
         signed = seal("event", encode_event(event), self.signer)
         event_pub.put(signed, timestamp=session.new_timestamp())
         self.emit(kind, proposal_id=proposal_id, version=version, reason=reason, seq=loop.n)
+
+    def _on_plan(self, raw: bytes) -> None:
+        """A plan bundle: admitted or refused by the loop's executor, said on stdout."""
+        plans = self.loop.plans
+        assert plans is not None
+        reason = plans.receive(raw, seq=self.loop.n, version=self.loop.version)
+        last = plans.events[-1] if plans.events else {}
+        kind = "plan_refused" if reason is not None else f"plan_{last.get('event', 'admitted')}"
+        self.emit(kind, plan_id=last.get("plan_id"), reason=reason or last.get("reason", ""))
 
     def _drain_queries(self) -> None:
         """Finish the queries still queued at shutdown (each must be finalised)."""

@@ -24,6 +24,8 @@ BUNDLED_TRUTH = {
     "gain-g21": ["g21"],
     "g11-multi": ["g11"],
     "no-excitation": ["g21"],
+    "no-excitation-g21": ["g21"],
+    "routine-slev-g22": ["g22"],
     "nominal-disturbed": [],
     # The circuit's changes are parameters, not elements (tests/test_circuit_scenarios.py).
     "circuit-nominal": [],
