@@ -15,12 +15,15 @@ read off each simulation:
 
 In a linear loop the information grows with the square of the step, so the detector's
 bound falls as ``1 / amplitude``: the step that reaches ``target_power`` is the trial
-step times ``bound / required bound``. The cheapest CV (smallest step relative to its
-room) is kept, re-simulated at that size, and its prediction is what the plan states.
+step times ``bound / required bound``, capped by the margins and ``max_step_fraction``.
+The CV whose step brings the most elements to the target power is kept (then the one
+whose weakest element has the most power, then the smallest step for its room),
+re-simulated at that size, and its prediction is what the plan states.
 
 Options (``[analysis.planners.closed_loop_steps]``) and defaults: ``target_power =
 0.9``, ``duration_h = 5.0`` (one detector window), ``return_fraction = 0.5`` (the
-set-point goes back half-way through), ``margin_fraction = 0.1``, ``noise_draws = 3``
+set-point goes back half-way through), ``margin_fraction = 0.1``, ``max_step_fraction =
+0.25`` (no step larger than a quarter of the CV's range), ``noise_draws = 3``
 (predicted bound: median over draws), ``trial_draws = 1`` (the same, for the trial
 steps), ``seed = 0``.
 """
@@ -61,6 +64,7 @@ DEFAULTS: dict[str, float] = {
     "duration_h": 5.0,
     "return_fraction": 0.5,
     "margin_fraction": 0.1,
+    "max_step_fraction": 0.25,
     "noise_draws": 3,
     "trial_draws": 1,
     "seed": 0,
@@ -155,12 +159,15 @@ class ClosedLoopStepPlanner:
         sign, room = (1.0, up) if up >= down else (-1.0, down)
         if room <= 0:
             return None
-        a0 = 0.5 * room
+        cap = self.options["max_step_fraction"] * float(op.y_max[cv] - op.y_min[cv])
+        a0 = min(0.5 * room, cap)
         r, n_prefix, _ = self._schedule(req, cv, sign * a0)
         zero = np.zeros_like(r)
         y = self._simulate(req.model, req.controller, op, r, zero).y_true[n_prefix:]
         per_unit = (y - base) / a0
-        max_amplitude = _largest_step(base, per_unit, op.y_min + margin, op.y_max - margin)
+        max_amplitude = min(
+            _largest_step(base, per_unit, op.y_min + margin, op.y_max - margin), cap
+        )
         bounds = self._predicted_bounds(req, r, n_prefix, rng, int(self.options["trial_draws"]))
         return _Trial(cv, sign, a0, room, max_amplitude, bounds)
 

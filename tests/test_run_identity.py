@@ -129,9 +129,9 @@ def test_a_version_1_store_is_migrated_keeping_its_rows(tmp_path: Path) -> None:
     conn.execute("PRAGMA user_version=1")
     conn.commit()
     conn.close()
-    assert SCHEMA_VERSION == 2
+    assert SCHEMA_VERSION == 3
     with Store(tmp_path) as store:
-        assert store.conn.execute("PRAGMA user_version").fetchone()[0] == 2
+        assert store.conn.execute("PRAGMA user_version").fetchone()[0] == 3
         old = store.proposal("pold")
         assert (old.run_id, old.state) == ("", "applied")
         assert [d["action"] for d in store.decisions("pold")] == ["filed"]

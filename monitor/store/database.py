@@ -42,6 +42,7 @@ from monitor.store.opening import (
 from monitor.store.schema import (
     DB_NAME,
     MIGRATE_1_TO_2,
+    PLAN_TABLES,
     PROPOSAL_STATES,
     SCHEMA,
     SCHEMA_VERSION,
@@ -115,9 +116,11 @@ class Store(History):
         if version == 0:  # an empty database made by other means: give it the tables
             with self.transaction() as c:
                 _tables(c)
-        elif version == 1:
-            with self.transaction():
-                self._migrate_1_to_2()
+        elif version in (1, 2):
+            with self.transaction() as c:
+                if version == 1:
+                    self._migrate_1_to_2()
+                _add_plan_tables(c)
 
     def _q(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
         """A read, its SQLite errors naming the file."""
@@ -147,7 +150,7 @@ class Store(History):
             self.conn.execute(f"ALTER TABLE {name}_v2 RENAME TO {name}")
         if self.conn.execute("PRAGMA foreign_key_check").fetchall():
             raise StoreError(f"{self.path}: the migration to schema 2 broke a reference")
-        self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self.conn.execute("PRAGMA user_version=2")  # then 3, in the caller's transaction
         self.conn.execute("COMMIT")
         self.conn.execute("PRAGMA foreign_keys=ON")
         self.conn.execute("BEGIN IMMEDIATE")  # the caller's transaction commits this one
@@ -363,6 +366,14 @@ def _tables(conn: sqlite3.Connection) -> None:
         if stmt.strip():
             conn.execute(stmt)
     conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+    conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+
+def _add_plan_tables(conn: sqlite3.Connection) -> None:
+    """Schema 2 to 3: the excitation plan tables (no existing row changes)."""
+    for stmt in PLAN_TABLES.split(";"):
+        if stmt.strip():
+            conn.execute(stmt)
     conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
 

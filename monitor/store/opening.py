@@ -170,6 +170,13 @@ def table_names() -> set[str]:
     }
 
 
+def _expected_tables(version: int) -> set[str]:
+    """The tables a store of schema ``version`` has (schema 3 added the plan tables)."""
+    if version >= 3:
+        return table_names()
+    return table_names() - {"plans", "plan_decisions"}
+
+
 def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int:
     """The store's schema version (0: a new, empty file), after refusing another
     program's database or an unknown version. Raises :class:`StoreError` naming ``path``."""
@@ -188,7 +195,7 @@ def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int
     why = None
     if app not in (0, APPLICATION_ID):
         why = f"its application id {app:#x} is another program's"
-    elif have and not table_names() <= have:
+    elif have and not _expected_tables(version) <= have:
         why = f"its tables ({', '.join(sorted(have)[:5])}) are not a monitor store's"
     elif version == 0 and have:
         why = "it has tables but no monitor schema version"
@@ -199,7 +206,7 @@ def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int
             f"{path}: schema version 1; start mpm monitor on it once to bring it to "
             f"version {SCHEMA_VERSION} (its rows are kept)"
         )
-    if version not in (0, 1, SCHEMA_VERSION):
+    if version not in (0, 1, 2, SCHEMA_VERSION):
         raise StoreError(
             f"{path}: schema version {version}, this mpm-monitor knows "
             f"{SCHEMA_VERSION}; use a matching version or another --state-dir"

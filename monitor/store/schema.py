@@ -23,6 +23,8 @@ from typing import Any
 __all__ = [
     "DB_NAME",
     "MIGRATE_1_TO_2",
+    "PLAN_STATES",
+    "PLAN_TABLES",
     "PROPOSAL_STATES",
     "SCHEMA",
     "SCHEMA_VERSION",
@@ -31,7 +33,7 @@ __all__ = [
     "proposal_id",
 ]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DB_NAME = "monitor.sqlite3"
 PROPOSAL_STATES = (
     "pending",
@@ -43,7 +45,34 @@ PROPOSAL_STATES = (
     "withdrawn",
 )
 
-SCHEMA = """
+PLAN_STATES = ("pending", "approved", "rejected", "cancelled", "completed", "stopped", "refused")
+PLAN_TABLES = """
+CREATE TABLE IF NOT EXISTS plans (
+    id TEXT PRIMARY KEY,
+    plant TEXT NOT NULL,
+    base_version INTEGER NOT NULL,
+    state TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL,
+    start_h REAL NOT NULL,
+    elements TEXT NOT NULL,
+    plan TEXT NOT NULL,
+    envelope BLOB NOT NULL,
+    run_id TEXT NOT NULL DEFAULT ''
+);
+CREATE TABLE IF NOT EXISTS plan_decisions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    plan_id TEXT NOT NULL REFERENCES plans(id),
+    action TEXT NOT NULL,
+    who TEXT NOT NULL,
+    at REAL NOT NULL,
+    note TEXT NOT NULL DEFAULT ''
+)
+"""
+"""Excitation plans (schema 3): each plan with its signed envelope, and its decisions."""
+
+SCHEMA = (
+    """
 CREATE TABLE proposals (
     id TEXT PRIMARY KEY,
     plant TEXT NOT NULL,
@@ -110,6 +139,9 @@ CREATE TABLE resume (
     PRIMARY KEY (plant, run_id)
 );
 """
+    + PLAN_TABLES
+    + ";\n"
+)
 
 MIGRATE_1_TO_2 = [
     (name, f"INSERT INTO {name}_v2 SELECT *, '' FROM {name}")
