@@ -73,6 +73,10 @@ def _signature(store: Any, pid: str, config: Any) -> dict[str, Any]:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
+    from monitor.cli.plans import plan_command
+
+    if (done := plan_command(args, "show")) is not None:  # a plan id: the plan's gate
+        return done
     from monitor.config import load_config
     from monitor.gate.approval import predicted_effect
     from monitor.store.database import Store
@@ -161,6 +165,10 @@ def _controller_answer(answers: Any, proposal_id: str, timeout: float, trust: An
 
 
 def _cmd_approve(args: argparse.Namespace) -> int:
+    from monitor.cli.plans import plan_command
+
+    if (done := plan_command(args, "approve")) is not None:  # a plan id: the plan's gate
+        return done
     import zenoh
 
     from monitor.gate import approval as gate
@@ -253,6 +261,10 @@ def _sample_time_h() -> float:
 
 
 def _cmd_reject(args: argparse.Namespace) -> int:
+    from monitor.cli.plans import plan_command
+
+    if (done := plan_command(args, "reject")) is not None:  # a plan id: the plan's gate
+        return done
     from monitor.config import load_config
     from monitor.gate import approval as gate
     from monitor.store.database import Store

@@ -22,6 +22,7 @@ from monitor.cli.gate import add_gate_command
 from monitor.cli.identify import add_parser as add_identify_command
 from monitor.cli.keys import add_keys_command
 from monitor.cli.model import add_model_command
+from monitor.cli.plans import add_plans_command
 from monitor.cli.plugins import add_plugins_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
@@ -76,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_command(sub)
     add_monitor_command(sub)
     add_gate_command(sub)
+    add_plans_command(sub)
     add_demo_command(sub)
     add_sim_command(sub)
     add_identify_command(sub)
