@@ -60,6 +60,7 @@ nav:
       - The detection engine: detection-engine.md
       - The plant and the controller: plant-and-controller.md
       - The nonlinear circuit plant: circuit.md
+      - Excitation plans: plans.md
   - Reference:
       - Configuration and scenarios: reference.md
       - Streams and payloads: streams.md

@@ -13,24 +13,28 @@ read off each simulation:
   the plan's end, with white noise of the level measured in the window, which gives
   the power (:func:`~monitor.plans.types.power_from_bound`).
 
-In a linear loop the information grows with the square of the step, so the detector's
-bound falls as ``1 / amplitude``: the step that reaches ``target_power`` is the trial
-step times ``bound / required bound``, capped by the margins and ``max_step_fraction``.
-The CV whose step brings the most elements to the target power is kept (then the one
-whose weakest element has the most power, then the smallest step for its room),
-re-simulated at that size, and its prediction is what the plan states.
+In a linear loop the information grows with the square of the step and adds over
+steps, so each element's bound falls as ``1 / amplitude`` and the powers of any plan of
+these steps follow from the trials. The planner picks one CV's step (or, with
+``max_cvs = 2``, two CVs' steps one after the other, each over half the plan) with the
+most elements at
+``target_power``, then the weakest element's power highest, then the smallest steps
+for their room (each capped by the margins and ``max_step_fraction``, then shrunk
+together while every element still reaches the target); it re-simulates that plan, and
+that prediction is what the plan states.
 
 Options (``[analysis.planners.closed_loop_steps]``) and defaults: ``target_power =
 0.9``, ``duration_h = 5.0`` (one detector window), ``return_fraction = 0.5`` (the
 set-point goes back half-way through), ``margin_fraction = 0.1``, ``max_step_fraction =
-0.25`` (no step larger than a quarter of the CV's range), ``noise_draws = 3``
+0.25`` (no step larger than a quarter of the CV's range), ``max_cvs = 1`` (2: also
+try two CVs' steps in turn), ``noise_draws = 3``
 (predicted bound: median over draws), ``trial_draws = 1`` (the same, for the trial
 steps), ``seed = 0``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +47,6 @@ from monitor.plans.types import (
     PlannerSpec,
     PlanRequest,
     PlanStep,
-    bound_for_power,
     power_from_bound,
 )
 from monitor.plugin_options import read_options
@@ -65,6 +68,7 @@ DEFAULTS: dict[str, float] = {
     "return_fraction": 0.5,
     "margin_fraction": 0.1,
     "max_step_fraction": 0.25,
+    "max_cvs": 1,
     "noise_draws": 3,
     "trial_draws": 1,
     "seed": 0,
@@ -101,15 +105,18 @@ class ClosedLoopStepPlanner:
         )
 
     # -- simulation ---------------------------------------------------------------
-    def _schedule(self, req: PlanRequest, cv: int, step: float) -> tuple[FloatArray, int, int]:
-        """Set-points: the window's history, then the plan (``step`` on ``cv``)."""
-        o = self.options
+    def _schedule(
+        self, req: PlanRequest, moves: Sequence[tuple[int, float, float, float]]
+    ) -> tuple[FloatArray, int, int]:
+        """Set-points: the window's history, then the plan; each move ``(cv, step, from,
+        to)`` adds ``step`` to ``cv``'s set-point from ``from`` to ``to`` (fractions of
+        the plan's duration)."""
         T = req.model.sample_time_h
-        n_plan = round(o["duration_h"] / T)
-        n_up = round(o["return_fraction"] * n_plan)
+        n_plan = round(self.options["duration_h"] / T)
         prefix = req.window.r
         plan = np.tile(prefix[-1], (n_plan, 1))
-        plan[:n_up, cv] += step
+        for cv, step, start, stop in moves:
+            plan[round(start * n_plan) : round(stop * n_plan), cv] += step
         return np.vstack([prefix, plan]), len(prefix), n_plan
 
     def _simulate(
@@ -161,7 +168,9 @@ class ClosedLoopStepPlanner:
             return None
         cap = self.options["max_step_fraction"] * float(op.y_max[cv] - op.y_min[cv])
         a0 = min(0.5 * room, cap)
-        r, n_prefix, _ = self._schedule(req, cv, sign * a0)
+        r, n_prefix, _ = self._schedule(
+            req, [(cv, sign * a0, 0.0, self.options["return_fraction"])]
+        )
         zero = np.zeros_like(r)
         y = self._simulate(req.model, req.controller, op, r, zero).y_true[n_prefix:]
         per_unit = (y - base) / a0
@@ -180,41 +189,25 @@ class ClosedLoopStepPlanner:
             return None
         rng = np.random.default_rng(int(o["seed"]))
         op = req.limits
-        r0, n_prefix, n_plan = self._schedule(req, 0, 0.0)
+        r0, n_prefix, n_plan = self._schedule(req, [])
         base = self._simulate(req.model, req.controller, op, r0, np.zeros_like(r0)).y_true
         base = base[n_prefix:]
-        needed = bound_for_power(o["target_power"], req.threshold)
-        best: tuple[tuple[float, float, float], float, _Trial] | None = None
-        for cv in range(req.model.shape[0]):
-            trial = self._trial(req, cv, base, rng)
-            if trial is None:
-                continue
-            worst = max(np.inf if b is None else b for b in trial.bounds.values())
-            amplitude = min(trial.amplitude * worst / needed, trial.max_amplitude)
-            if not np.isfinite(amplitude) or amplitude <= 0:
-                continue
-            powers = [
-                power_from_bound(
-                    None if b is None else b * trial.amplitude / amplitude, req.threshold
-                )
-                for b in trial.bounds.values()
-            ]
-            # most elements at the target power, then the weakest one's power, then
-            # the smallest step for the room the CV has
-            reached = sum(p >= o["target_power"] - 1e-9 for p in powers)
-            key = (-float(reached), -min(powers), amplitude / trial.room)
-            if best is None or key < best[0]:
-                best = (key, amplitude, trial)
-        if best is None:
+        trials = [t for cv in range(req.model.shape[0]) if (t := self._trial(req, cv, base, rng))]
+        choice = _choose(trials, req.threshold, o["target_power"], int(o["max_cvs"]))
+        if choice is None:
             return None
-        _, amplitude, trial = best
-        step = trial.sign * amplitude
-        r, n_prefix, n_plan = self._schedule(req, trial.cv, step)
+        half = o["return_fraction"]
+        if len(choice) == 1:
+            ((trial, amplitude),) = choice
+            moves = [(trial.cv, trial.sign * amplitude, 0.0, half)]
+        else:  # one after the other, each over half the plan
+            moves = [
+                (t.cv, t.sign * a, i * 0.5, i * 0.5 + 0.5 * half) for i, (t, a) in enumerate(choice)
+            ]
+        r, n_prefix, n_plan = self._schedule(req, moves)
         bounds = self._predicted_bounds(req, r, n_prefix, rng, int(o["noise_draws"]))
         y = self._simulate(req.model, req.controller, op, r, np.zeros_like(r)).y_true[n_prefix:]
         T = req.model.sample_time_h
-        cv_name = req.model.cv_names[trial.cv]
-        now = float(req.window.r[-1, trial.cv])
         margins = o["margin_fraction"] * (op.y_max - op.y_min)
         stride = max(1, n_plan // 360)  # the stored trajectory: at most 360 points
         return Plan(
@@ -227,9 +220,14 @@ class ClosedLoopStepPlanner:
             kind="setpoint_steps",
             start_h=req.start_h,
             duration_h=n_plan * T,
-            steps=(
-                PlanStep(0.0, cv_name, now + step),
-                PlanStep(round(o["return_fraction"] * n_plan) * T, cv_name, now),
+            steps=tuple(
+                PlanStep(
+                    round(at * n_plan) * T,
+                    req.model.cv_names[cv],
+                    float(req.window.r[-1, cv]) + (step if at == start else 0.0),
+                )
+                for cv, step, start, stop in moves
+                for at in (start, stop)
             ),
             elements=tuple(req.inconclusive),
             target_power=o["target_power"],
@@ -242,6 +240,55 @@ class ClosedLoopStepPlanner:
             predicted_y=tuple(tuple(row) for row in y[::stride]),
             planner=self.name,
         )
+
+
+def _powers(parts: Sequence[tuple[_Trial, float]], threshold: float, share: float) -> list[float]:
+    """Predicted powers of steps ``(trial, amplitude)`` each over ``share`` of the plan:
+    information adds, and grows with the amplitude squared."""
+    elements = parts[0][0].bounds
+    out = []
+    for e in elements:
+        info = sum(
+            share * (a / t.amplitude) ** 2 / b**2
+            for t, a in parts
+            if (b := t.bounds.get(e)) is not None and b > 0
+        )
+        out.append(power_from_bound(1.0 / np.sqrt(info) if info > 0 else None, threshold))
+    return out
+
+
+def _choose(
+    trials: Sequence[_Trial], threshold: float, target: float, max_cvs: int
+) -> list[tuple[_Trial, float]] | None:
+    """The steps (one CV, or two one after the other) and their amplitudes: the most
+    elements at ``target`` power, then the weakest element's power highest, then the
+    smallest steps for their CVs' room; each amplitude at most its trial's maximum,
+    shrunk together while every element still reaches the target."""
+    best: tuple[tuple[float, float, float], list[tuple[_Trial, float]]] | None = None
+    groups = [[t] for t in trials]
+    if max_cvs >= 2:
+        groups += [[a, b] for i, a in enumerate(trials) for b in trials[i + 1 :]]
+    for group in groups:
+        share = 1.0 if len(group) == 1 else 0.5
+        full = [(t, t.max_amplitude) for t in group if t.max_amplitude > 0]
+        if len(full) != len(group):
+            continue
+        powers = _powers(full, threshold, share)
+        if min(powers) >= target:  # shrink all steps by one factor to just reach it
+            lo, hi = 0.0, 1.0
+            for _ in range(30):  # bisection: the powers grow with the factor
+                mid = 0.5 * (lo + hi)
+                if min(_powers([(t, a * mid) for t, a in full], threshold, share)) >= target:
+                    hi = mid
+                else:
+                    lo = mid
+            full = [(t, a * hi) for t, a in full]
+            powers = _powers(full, threshold, share)
+        reached = sum(p >= target - 1e-9 for p in powers)
+        key = (-float(reached), -min(powers), sum(a / t.room for t, a in full))
+        if best is None or key < best[0]:
+            best = (key, full)
+    return None if best is None else best[1]
 
 
 def _largest_step(
