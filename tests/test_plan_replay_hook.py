@@ -35,7 +35,7 @@ def test_the_hook_plans_once_and_reports_what_the_plan_showed() -> None:
             loop.step()
         window = _window(loop, (k - 1) * n, k * n)
         entry = hook.after_analysis(loop, window, analysis.detect(window), k * n)
-        entries.append(entry)
+        entries.append(None if entry is None else dict(entry))
     assert entries[0] is not None and entries[0]["outcome"] == "admitted"
     assert entries[1] is None and entries[2] is None  # flagged, or nothing left to plan
     (plan,) = json.loads(json.dumps(hook.entries()))

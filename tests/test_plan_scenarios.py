@@ -6,9 +6,10 @@ Two scenarios, each with a mismatch the closed-loop truth calls material
 material) and ``routine-slev-g22`` (only sump-level moves, MFS barely
 moves; g22 gain +50%). Each time the default detector leaves the mismatched element
 unsettled, the planner proposes a plan, and after its (signed) approval the controller
-runs it and the detector names exactly the mismatched element; the predicted and the
-reported power agree within a factor of 2; run again without noise, the same plan keeps
-every CV inside its limits throughout and runs to its end.
+runs it and the detector names exactly the mismatched element; on the elements the plan
+claims, the predicted and the reported power agree within a factor of 2; run again
+without noise, the same plan keeps every CV inside its limits throughout and runs to
+its end.
 """
 
 from __future__ import annotations
@@ -59,12 +60,19 @@ def test_the_approved_plan_runs_and_localises_the_mismatch(run) -> None:
 
 
 def test_predicted_and_reported_power_agree_within_a_factor_of_two(run) -> None:
-    _, noisy, _ = run
-    assert noisy.plan is not None
-    for element in noisy.plan.elements:
-        predicted = noisy.plan.predicted_power[element]
+    """On every element the plan claims (predicted power at its target), the mismatched
+    one included; an element the plan says it cannot bring to the target is not held to
+    it (the prediction is made under the model in force, and the mismatched plant moves
+    the loop differently: see docs/pages/plans.md)."""
+    name, noisy, _ = run
+    plan = noisy.plan
+    assert plan is not None
+    claimed = [e for e in plan.elements if plan.predicted_power[e] >= plan.target_power]
+    assert SCENARIOS[name] in claimed
+    for element in claimed:
+        predicted = plan.predicted_power[element]
         reported = noisy.reported_power[element]
-        assert predicted > 0 and reported > 0, element
+        assert reported > 0, element
         assert max(predicted / reported, reported / predicted) <= 2.0, (
             element,
             predicted,

@@ -122,7 +122,7 @@ class ReplayPlanner:
             run = entry.get("_run")
             if run is None or "reported_bound" in entry or to_seq < run.end_seq:
                 continue
-            entry["outcome"] = run.outcome or "running"
+            entry["outcome"] = run.outcome or "completed"  # ended at to_seq, not yet marked
             if detection.result is None:
                 continue
             bounds = {e: detection.result.elements[e].bound for e in entry["elements"]}
