@@ -14,7 +14,7 @@ import pytest
 
 from monitor.analysis import build_analysis
 from monitor.config import load_config
-from monitor.plans.offline import _bounds, _window
+from monitor.plans.offline import detector_bounds, loop_window
 from monitor.plans.replay_hook import ReplayPlanner
 from sim.live import LiveLoop
 from sim.scenario import load_scenario
@@ -26,14 +26,14 @@ def test_the_hook_plans_once_and_reports_what_the_plan_showed() -> None:
     config = load_config(None)
     analysis = build_analysis(config.analysis)
     loop = LiveLoop(load_scenario("no-excitation-g21"), config.controller)
-    hook = ReplayPlanner(config, lambda w: _bounds(analysis.detect(w)))
+    hook = ReplayPlanner(config, lambda w: detector_bounds(analysis.detect(w)))
     hook.attach(loop)
     n = round(config.monitor.window_h / loop.sample_time_h)
     entries = []
     for k in (1, 2, 3):
         while loop.n < k * n:
             loop.step()
-        window = _window(loop, (k - 1) * n, k * n)
+        window = loop_window(loop, (k - 1) * n, k * n)
         entry = hook.after_analysis(loop, window, analysis.detect(window), k * n)
         entries.append(None if entry is None else dict(entry))
     assert entries[0] is not None and entries[0]["outcome"] == "admitted"

@@ -32,7 +32,14 @@ from sim.lti import ElementState
 from sim.plan_execution import PlanExecutor
 from sim.scenario import Scenario
 
-__all__ = ["UNSETTLED", "PlanOutcome", "inconclusive_elements", "run_with_plan"]
+__all__ = [
+    "UNSETTLED",
+    "PlanOutcome",
+    "detector_bounds",
+    "inconclusive_elements",
+    "loop_window",
+    "run_with_plan",
+]
 
 UNSETTLED = ("inconclusive", "insufficient_excitation")
 """Verdicts a plan is meant to settle."""
@@ -83,7 +90,9 @@ def inconclusive_elements(detection: DetectionOutcome) -> tuple[str, ...]:
     return tuple(n for n, v in detection.result.elements.items() if v.verdict in UNSETTLED)
 
 
-def _window(loop: LiveLoop, start: int, stop: int) -> Window:
+def loop_window(loop: LiveLoop, start: int, stop: int) -> Window:
+    """Samples ``start:stop`` the loop recorded, as a window on its model in force (the
+    run started at rest at the operating point)."""
     rec = loop.record
     whole = Window(
         t_h=np.arange(stop, dtype=float) * loop.sample_time_h,
@@ -98,7 +107,9 @@ def _window(loop: LiveLoop, start: int, stop: int) -> Window:
     return whole if start == 0 else whole.slice(start, stop)
 
 
-def _bounds(detection: DetectionOutcome) -> dict[str, float | None]:
+def detector_bounds(detection: DetectionOutcome) -> dict[str, float | None]:
+    """The bound the detection reports per element (``None`` where it judged none): what
+    a planner's ``bound_of`` returns (``lambda w: detector_bounds(analysis.detect(w))``)."""
     if detection.result is None:
         return {}
     return {n: v.bound for n, v in detection.result.elements.items()}
@@ -139,18 +150,19 @@ def run_with_plan(
     for _ in range(n_first):
         loop.step()
     judge = plan is None
-    before = analysis.detect(_window(loop, max(0, n_first - n_window), n_first)) if judge else None
+    first = loop_window(loop, max(0, n_first - n_window), n_first)
+    before = analysis.detect(first) if judge else None
     unsettled = inconclusive_elements(before) if before is not None else ()
     if plan is None and before is not None and unsettled:
         verdicts = before.result.elements.values() if before.result else ()
         threshold = next((v.threshold for v in verdicts if v.threshold is not None), 0.1)
         request = PlanRequest(
             plant=plant,
-            window=_window(loop, max(0, n_first - n_window), n_first),
+            window=first,
             inconclusive=unsettled,
             limits=loop.op,
             controller=config.controller,
-            bound_of=lambda w: _bounds(analysis.detect(w)),
+            bound_of=lambda w: detector_bounds(analysis.detect(w)),
             threshold=threshold,
             start_h=n_first * T,
         )
@@ -174,8 +186,8 @@ def run_with_plan(
     while executor.active is not None or loop.n <= run.end_seq:
         loop.step()
     stop = run.end_seq
-    after = analysis.detect(_window(loop, max(0, stop - n_window), stop)) if judge else None
-    bounds = _bounds(after) if after is not None else {}
+    after = analysis.detect(loop_window(loop, max(0, stop - n_window), stop)) if judge else None
+    bounds = detector_bounds(after) if after is not None else {}
     reported = {e: bounds.get(e) for e in plan.elements}
     y = loop.record.y[: loop.record.n].copy()
     return PlanOutcome(
