@@ -20,8 +20,13 @@ __all__ = ["add_plans_command", "plan_command"]
 
 
 def _is_plan(args: argparse.Namespace) -> bool:
+    import re
+
     from monitor.store.database import Store, StoreError
     from monitor.store.plans import is_plan
+
+    if re.fullmatch(r"p[0-9a-f]{10}", args.id):  # a proposal id: the store is not opened
+        return False
 
     try:
         with Store(state_dir(args), readonly=True) as store:

@@ -141,6 +141,7 @@ def _open_readonly(path: Path) -> sqlite3.Connection:
         raise StoreError(f"{path}: no store here (nothing to read)")
     last: sqlite3.Error | None = None
     for query in ("mode=ro", "immutable=1"):
+        conn: sqlite3.Connection | None = None
         try:
             conn = sqlite3.connect(
                 f"{path.resolve().as_uri()}?{query}",
@@ -153,7 +154,11 @@ def _open_readonly(path: Path) -> sqlite3.Connection:
             return conn
         except sqlite3.OperationalError as err:  # cannot open the WAL index: immutable
             last = err
+            if conn is not None:  # closed now, not when a reference cycle is collected
+                conn.close()
         except sqlite3.DatabaseError as err:
+            if conn is not None:
+                conn.close()
             raise StoreError(f"{path}: the store file is damaged ({err}); {ADVICE}") from err
     assert last is not None
     raise named(path, last)
