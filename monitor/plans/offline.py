@@ -129,11 +129,13 @@ def run_with_plan(
     approver: Signer | None = None,
     approve: bool = True,
     plan: Plan | None = None,
+    recording: Any = None,
 ) -> PlanOutcome:
     """Run ``scenario``, plan for what it leaves inconclusive, execute the plan if
     ``approve``, and judge the plan's window. ``plan`` runs a given plan instead of
     asking the planner (e.g. noise-free, with ``noise_scale = 0``); the windows are
-    then not judged (``before`` and ``after`` are ``None``)."""
+    then not judged (``before`` and ``after`` are ``None``). With ``recording`` (a Rerun
+    recording stream) the plan's predicted and actual CVs are logged under ``plant``."""
     analysis = analysis or build_analysis(config.analysis, source=config.source)
     monitor = monitor or Signer(Ed25519PrivateKey.generate(), "monitor", "replay-monitor")
     approver = approver or Signer(Ed25519PrivateKey.generate(), "approval", "replay-approver")
@@ -190,6 +192,13 @@ def run_with_plan(
     bounds = detector_bounds(after) if after is not None else {}
     reported = {e: bounds.get(e) for e in plan.elements}
     y = loop.record.y[: loop.record.n].copy()
+    reported_power = {e: power_from_bound(b, plan.threshold) for e, b in reported.items()}
+    if recording is not None:
+        from monitor.review.plans import log_plan
+
+        span = slice(run.start_seq, run.end_seq)
+        t_h = np.arange(len(y), dtype=np.float64) * T
+        log_plan(recording, plant, plan, t_h[span], y[span], run.outcome, reported_power)
     return PlanOutcome(
         before,
         plan,
@@ -197,7 +206,7 @@ def run_with_plan(
         run.outcome,
         after,
         reported,
-        {e: power_from_bound(b, plan.threshold) for e, b in reported.items()},
+        reported_power,
         y,
         np.arange(len(y)) * T,
         (run.start_seq, run.end_seq),
