@@ -141,6 +141,7 @@ def _open_readonly(path: Path) -> sqlite3.Connection:
         raise StoreError(f"{path}: no store here (nothing to read)")
     last: sqlite3.Error | None = None
     for query in ("mode=ro", "immutable=1"):
+        conn: sqlite3.Connection | None = None
         try:
             conn = sqlite3.connect(
                 f"{path.resolve().as_uri()}?{query}",
@@ -153,7 +154,11 @@ def _open_readonly(path: Path) -> sqlite3.Connection:
             return conn
         except sqlite3.OperationalError as err:  # cannot open the WAL index: immutable
             last = err
+            if conn is not None:  # closed now, not when a reference cycle is collected
+                conn.close()
         except sqlite3.DatabaseError as err:
+            if conn is not None:
+                conn.close()
             raise StoreError(f"{path}: the store file is damaged ({err}); {ADVICE}") from err
     assert last is not None
     raise named(path, last)
@@ -168,6 +173,13 @@ def table_names() -> set[str]:
         for stmt in SCHEMA.split(";")
         if stmt.strip().startswith("CREATE TABLE")
     }
+
+
+def _expected_tables(version: int) -> set[str]:
+    """The tables a store of schema ``version`` has (schema 3 added the plan tables)."""
+    if version >= 3:
+        return table_names()
+    return table_names() - {"plans", "plan_decisions"}
 
 
 def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int:
@@ -188,7 +200,7 @@ def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int
     why = None
     if app not in (0, APPLICATION_ID):
         why = f"its application id {app:#x} is another program's"
-    elif have and not table_names() <= have:
+    elif have and not _expected_tables(version) <= have:
         why = f"its tables ({', '.join(sorted(have)[:5])}) are not a monitor store's"
     elif version == 0 and have:
         why = "it has tables but no monitor schema version"
@@ -199,7 +211,7 @@ def check_schema(conn: sqlite3.Connection, path: Path, *, readonly: bool) -> int
             f"{path}: schema version 1; start mpm monitor on it once to bring it to "
             f"version {SCHEMA_VERSION} (its rows are kept)"
         )
-    if version not in (0, 1, SCHEMA_VERSION):
+    if version not in (0, 1, 2, SCHEMA_VERSION):
         raise StoreError(
             f"{path}: schema version {version}, this mpm-monitor knows "
             f"{SCHEMA_VERSION}; use a matching version or another --state-dir"
