@@ -40,6 +40,7 @@ from monitor.wire.payload import (
     encode_model,
     encode_sample,
 )
+from monitor.wire.rows import ROW_KEY, encode_rows
 from monitor.wire.signing import Signer, seal
 from monitor.wire.transport import (
     Keys,
@@ -72,6 +73,8 @@ class SimOptions:
     ``state_file`` makes a restarted simulator resume where it stopped (:mod:`sim.resume`).
     ``hold_at_h`` stops stepping at that plant time until an approved model has been
     applied (``mpm demo``: the second move then comes after the redesign even at full speed).
+    ``row_key`` publishes each sample as one put on the plant's batched row key
+    (:mod:`monitor.wire.rows`) instead of nine per-signal puts.
     """
 
     plant: str = "mill"
@@ -83,6 +86,7 @@ class SimOptions:
     state_file: Path | None = None
     scenario_source: str = ""
     hold_at_h: float | None = None
+    row_key: bool = False
 
 
 WAIT_NOTE_S = 10.0
@@ -118,6 +122,7 @@ class SimPublisher:
         self.published = 0
         self.state: RunState | None = None
         self.resumed_from = 0
+        self.row_pub: zenoh.Publisher | None = None
 
     # -- outside world --------------------------------------------------------------------
     def emit(self, event: str, **fields: Any) -> None:
@@ -187,9 +192,11 @@ class SimPublisher:
             return stream_publisher(session, key)
 
         m = loop.model
-        mv_pubs = [publisher(k.mv(name)) for name in m.mv_names]
-        cv_pubs = [publisher(k.cv(name)) for name in m.cv_names]
-        sp_pubs = [publisher(k.sp(name)) for name in m.cv_names]
+        rows = self.options.row_key  # one put per sample on the row key (MVs, CVs, SPs)
+        self.row_pub = publisher(f"{k.root}/{ROW_KEY}") if rows else None
+        mv_pubs = [] if rows else [publisher(k.mv(name)) for name in m.mv_names]
+        cv_pubs = [] if rows else [publisher(k.cv(name)) for name in m.cv_names]
+        sp_pubs = [] if rows else [publisher(k.sp(name)) for name in m.cv_names]
         model_pub = publisher(k.model)
         event_pub = publisher(k.events)
         session.declare_queryable(k.model, lambda q: put(("model", q)), complete=True)
@@ -214,7 +221,7 @@ class SimPublisher:
         )
         try:
             if self.options.wait_for_subscribers:
-                signal_pubs = mv_pubs + cv_pubs + sp_pubs
+                signal_pubs = mv_pubs + cv_pubs + sp_pubs + [p for p in [self.row_pub] if p]
                 noted = -math.inf
                 while self.stop_reason is None and not all(_matching(p) for p in signal_pubs):
                     if time.monotonic() - noted >= WAIT_NOTE_S:  # say why nothing happens
@@ -281,6 +288,8 @@ class SimPublisher:
             n, y, u, r = loop.step()
             t_h = loop.time_of(n)
             ts = new_ts()
+            if self.row_pub is not None:
+                self.row_pub.put(encode_rows(n, t_h, [[*u, *y, *r]]), timestamp=ts)
             for pubs, values in ((cv_pubs, y), (mv_pubs, u), (sp_pubs, r)):
                 for pub, value in zip(pubs, values, strict=True):
                     pub.put(encode_sample(n, t_h, float(value)), timestamp=ts)

@@ -12,7 +12,9 @@
 * ``mpm sim --speed max`` publishing to a subscriber in another process over loopback
   (:mod:`monitor.bench.publisher`).
 * the monitor daemon: ingest over loopback, latency while analysing, plants one
-  process serves, memory per plant (:mod:`monitor.bench.daemon`).
+  process serves, memory per plant (:mod:`monitor.bench.daemon`); its ingest beside a
+  bare Zenoh subscriber's in the same run, per value and on the batched row key
+  (:mod:`monitor.bench.ingest_reference`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 from threadpoolctl import threadpool_info
 
 from monitor.bench.daemon import monitor_bench
+from monitor.bench.ingest_reference import ingest_reference
 from monitor.bench.publisher import sim_publish_rate
 from monitor.config import Config
 from monitor.plugin_manager import get_plugin_manager
@@ -254,6 +257,7 @@ def run_bench(
     publish = sim_publish_rate()
     tell("mpm sim publish rate")
     daemon = monitor_bench(config)
+    reference = ingest_reference(config, quick=study_repeats == 1)
     tell("mpm monitor ingest, latency, plants, memory")
     limits = threadpool_info()
     blas = sorted({f"{lib['internal_api']} {lib['num_threads']}" for lib in limits})
@@ -278,5 +282,6 @@ def run_bench(
         "review_logging_s": statistics.median(logging),
         "review_overhead": statistics.median(logging) / statistics.median(walls),
         "monitor": daemon,
+        "ingest_reference": reference,
         **{k: daemon[k] for k in MONITOR_KEYS},
     }

@@ -127,6 +127,12 @@ def add_sim_command(
         metavar="H",
         help="stop stepping at plant time H until an approved model is applied (demos)",
     )
+    parser.add_argument(
+        "--row-key",
+        action="store_true",
+        help="publish each sample as one put on <prefix>/<plant>/rows instead of nine "
+        "per-signal puts (faster; a tool subscribing to one signal sees nothing)",
+    )
     parser.add_argument("--config", help="mpm.toml with [controller] / [zenoh] overrides")
     add_zenoh_arguments(parser)
     parser.set_defaults(func=run_sim_command)
@@ -175,6 +181,7 @@ def run_sim_command(args: argparse.Namespace) -> int:
         state_file=Path(args.state_file) if args.state_file else None,
         scenario_source=scenario.source,
         hold_at_h=args.hold_at_h,
+        row_key=args.row_key,
     )
     gate = ControllerGate(trust_for(settings), max_change_factor=config.max_change_factor)
     signer = signer_for(settings, "controller")

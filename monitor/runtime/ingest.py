@@ -22,6 +22,7 @@ import zenoh
 
 from monitor.runtime.admission import Unadmitted
 from monitor.runtime.announcements import trusted_event, trusted_model
+from monitor.runtime.batch import BATCH, ROWS, Route, route_for, write_batch
 from monitor.runtime.health import Faults
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.registry import MAX_PLANTS, PlantRegistry
@@ -77,9 +78,10 @@ class Ingest:
         self.fifo = True
         self.timestamp_every = 32
         self.unadmitted = Unadmitted()
-        # key -> (plant, "kind/name", name) of the signals seen: the per-sample callback
-        # skips parsing the key (cleared when plants are released to another monitor)
-        self._routes: dict[str, tuple[LivePlant, str, str]] = {}
+        # key -> route of the signals seen: the per-sample path skips parsing the key
+        # (cleared when plants are released to another monitor)
+        self._routes: dict[str, Route] = {}
+        self._row_routes: dict[str, Route] = {}  # the batched row keys, taken one by one
         self._n = 0
         self._draining = True
         self._samples_sub: Any = None
@@ -127,40 +129,93 @@ class Ingest:
     def forget_routes(self) -> None:
         """Forget the routed keys (after plants were released to another monitor)."""
         self._routes.clear()
+        self._row_routes.clear()
 
     def drain(self) -> None:
-        """The ingest thread: take samples from the subscriber's FIFO, write them.
+        """The ingest thread: take the samples waiting in the subscriber's FIFO, write them.
 
-        Measured faster than a Python callback per put (``mpm bench``; the README has
-        the figures). It blocks in ``recv`` (the GIL released) and ends when the session
-        closes the channel; after :meth:`stop` it only discards. An error in one
-        sample's handling is counted (``faults.ingest``); the thread goes on.
+        It blocks in ``recv`` (the GIL released) for the first sample, takes what else
+        is waiting (up to :data:`~monitor.runtime.batch.BATCH`) and hands the batch to
+        :meth:`on_batch`; it ends when the session closes the channel, and after
+        :meth:`stop` it only discards. An error in a batch's handling is counted
+        (``faults.ingest``); the thread goes on.
         """
-        sub, on = self._samples_sub, self.on_sample
+        sub = self._samples_sub
+        recv, try_recv = sub.recv, sub.try_recv
+        batched = type(self).on_sample is Ingest.on_sample  # else: a subclass's hook
         while True:
             try:
-                sample = sub.recv()
+                batch = [recv()]
+                while len(batch) < BATCH:
+                    more = try_recv()
+                    if more is None:
+                        break
+                    batch.append(more)
             except zenoh.ZError:  # the session closed the channel
                 return
             if not self._draining:
                 continue
             try:
-                on(sample)
+                if batched:
+                    self.on_batch(batch)
+                else:
+                    for sample in batch:
+                        self.on_sample(sample)
             except Exception:
                 self.faults.ingest += 1
 
+    def on_batch(self, batch: list[zenoh.Sample]) -> None:
+        """Route a batch: signal samples of known keys go to :func:`write_batch` together,
+        row puts and every other key one by one, in arrival order within each group."""
+        keys = [str(sample.key_expr) for sample in batch]
+        found = list(map(self._routes.get, keys))
+        if None not in found:  # the common case: every sample a known signal's
+            write_batch(found, [sample.payload.to_bytes() for sample in batch])  # type: ignore[arg-type]
+            self._stamp(batch, found)
+            return
+        routes: list[Route] = []
+        payloads: list[bytes] = []
+        for sample, key, route in zip(batch, keys, found, strict=True):
+            if route is None:
+                if payloads:
+                    write_batch(routes, payloads)
+                    routes, payloads = [], []
+                self._one(sample, key, route)
+            else:
+                routes.append(route)
+                payloads.append(sample.payload.to_bytes())
+        if payloads:
+            write_batch(routes, payloads)
+        self._stamp(batch, found)
+
+    def _stamp(self, batch: list[zenoh.Sample], found: list[Route | None]) -> None:
+        """Every :attr:`timestamp_every`-th sample's Zenoh timestamp to its plant."""
+        every = self.timestamp_every
+        n0, self._n = self._n, self._n + len(batch)
+        for i in range(every - 1 - n0 % every, len(batch), every):
+            route = found[i]
+            stamp = batch[i].timestamp
+            if route is not None and stamp is not None:
+                route.plant.stamp(stamp.get_time().timestamp())
+
     def on_sample(self, sample: zenoh.Sample) -> None:
+        """One sample (the Zenoh callback when :attr:`fifo` is off)."""
         key = str(sample.key_expr)
         route = self._routes.get(key)
+        self._n += 1
+        if route is not None and self._n % self.timestamp_every == 0:
+            stamp = sample.timestamp
+            if stamp is not None:
+                route.plant.stamp(stamp.get_time().timestamp())
+        self._one(sample, key, route)
+
+    def _one(self, sample: zenoh.Sample, key: str, route: Route | None) -> None:
+        if route is None:
+            route = self._row_routes.get(key)
         if route is None:
             self._on_other(sample, key)
-            return
-        plant, signal, name = route
-        self._n += 1
-        ts = None
-        if self._n % self.timestamp_every == 0 and sample.timestamp is not None:
-            ts = sample.timestamp.get_time().timestamp()
-        plant.ingest(signal, sample.payload.to_bytes(), ts, name)
+        else:
+            route.plant.ingest(route.signal, sample.payload.to_bytes(), None, route.name)
 
     def _on_other(self, sample: zenoh.Sample, key: str) -> None:
         """A key not seen yet as a served plant's signal: parse it (and remember signals)."""
@@ -178,11 +233,12 @@ class Ingest:
             self.unadmitted.drop(parts[0], reason)
             return
         kind = parts[1:]
-        if kind[0] in ("mv", "cv", "sp") and len(kind) == 2:
-            if len(self._routes) >= MAX_ROUTES:  # many distinct (hostile) keys: start over
-                self._routes.clear()
-            self._routes[key] = (plant, f"{kind[0]}/{kind[1]}", kind[1])
-            self.on_sample(sample)
+        if (kind[0] in ("mv", "cv", "sp") and len(kind) == 2) or kind == [ROWS]:
+            table = self._row_routes if kind == [ROWS] else self._routes
+            if len(table) >= MAX_ROUTES:  # many distinct (hostile) keys: start over
+                table.clear()
+            route = table[key] = route_for(plant, kind[0], kind[-1])
+            self._one(sample, key, route)
         elif kind == ["model"]:
             try:
                 plant.add_model(trusted_model(sample.payload.to_bytes(), self.trust, parts[0]))

@@ -16,9 +16,11 @@ from typing import Any
 import numpy as np
 
 from monitor.config import MonitorSettings
+from monitor.runtime.row_streams import offer_row_put
 from monitor.runtime.scheduler import ModelInForce, PlantSchedule
 from monitor.runtime.streams import PlantStreams, signal_names
 from monitor.wire.payload import HistoryReply, ModelMessage, PayloadError, decode_sample
+from monitor.wire.rows import ROW_KEY
 from sim.model_messages import message_matrix, message_operating_point
 
 __all__ = ["LivePlant"]
@@ -87,8 +89,18 @@ class LivePlant:
                 return
             self._offer(signal, name, payload, count_old=True)
 
+    def stamp(self, ts: float) -> None:
+        """The Zenoh timestamp of a sample just written (lag; latency in benchmarks)."""
+        with self.lock:
+            self.last_sample_ts = ts
+            if self.latency is not None:
+                self.latency.append(time.time() - ts)
+
     def _offer(self, signal: str, name: str, payload: bytes, *, count_old: bool) -> None:
         assert self.streams is not None
+        if signal == ROW_KEY:  # a batched row put (monitor/wire/rows.py)
+            offer_row_put(self.streams, payload, count_old=count_old)
+            return
         try:
             sample = decode_sample(payload, name)
         except PayloadError as err:
