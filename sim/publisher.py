@@ -290,9 +290,10 @@ class SimPublisher:
             ts = new_ts()
             if self.row_pub is not None:
                 self.row_pub.put(encode_rows(n, t_h, [[*u, *y, *r]]), timestamp=ts)
-            for pubs, values in ((cv_pubs, y), (mv_pubs, u), (sp_pubs, r)):
-                for pub, value in zip(pubs, values, strict=True):
-                    pub.put(encode_sample(n, t_h, float(value)), timestamp=ts)
+            else:
+                for pubs, values in ((cv_pubs, y), (mv_pubs, u), (sp_pubs, r)):
+                    for pub, value in zip(pubs, values, strict=True):
+                        pub.put(encode_sample(n, t_h, float(value)), timestamp=ts)
             self.published += 9
             if time.monotonic() >= next_save:
                 self._save()
