@@ -139,14 +139,13 @@ def _bare(handler: str, plants: int, rows: int, timeout: float) -> float:
 
 def _daemon(config: Config, plants: int, rows: int, mode: str, timeout: float) -> float:
     """Values/s the daemon accepts into its rings (``mode``: ``values`` or ``rows``)."""
-    from monitor.bench.ingest_feed import plant_ids
     from monitor.bench.publisher import _free_endpoint
     from monitor.runtime.daemon import Daemon
     from monitor.store.database import Store
 
     endpoint = _free_endpoint()
     want = plants * rows * SIGNALS
-    ids = plant_ids(plants)
+    ids = [f"b{i:03d}" for i in range(plants)]  # as monitor.bench.ingest_feed names them
     with tempfile.TemporaryDirectory() as state, Store(state) as store, _router(endpoint) as s:
         daemon = Daemon(s, config, store)
         daemon.start()

@@ -1,10 +1,12 @@
 """What the daemon does on Zenoh's and its ingest thread: route samples to plants.
 
 The ingest thread (:meth:`Ingest.drain`) takes the samples from the subscriber's
-FIFO; it and the Zenoh callback threads only decode samples and write them into a
-plant's ring (under the plant's lock), or hand a model message, controller event,
-liveliness change or health query to the main loop's queue. Nothing here calls Zenoh
-(health queries are answered by the main loop).
+FIFO, a batch of what is waiting at a time; it and the Zenoh callback threads only
+decode samples and write them into a plant's ring (under the plant's lock, taken once
+per run of one plant's samples: :mod:`.batch`), or hand a model message, controller
+event, liveliness change or health query to the main loop's queue. Row puts on a
+plant's batched row key (:mod:`monitor.wire.rows`) go one by one, each a block of
+values. Nothing here calls Zenoh (health queries are answered by the main loop).
 
 Admission: a plant id is taken into the registry when its controller's liveliness
 token appears, never on a sample; samples and messages under any other id are counted
@@ -171,7 +173,7 @@ class Ingest:
         found = list(map(self._routes.get, keys))
         if None not in found:  # the common case: every sample a known signal's
             write_batch(found, [sample.payload.to_bytes() for sample in batch])  # type: ignore[arg-type]
-            self._stamp(batch, found)
+            self._stamp(batch, keys, found)
             return
         routes: list[Route] = []
         payloads: list[bytes] = []
@@ -186,14 +188,15 @@ class Ingest:
                 payloads.append(sample.payload.to_bytes())
         if payloads:
             write_batch(routes, payloads)
-        self._stamp(batch, found)
+        self._stamp(batch, keys, found)
 
-    def _stamp(self, batch: list[zenoh.Sample], found: list[Route | None]) -> None:
-        """Every :attr:`timestamp_every`-th sample's Zenoh timestamp to its plant."""
+    def _stamp(self, batch: list[zenoh.Sample], keys: list[str], found: list[Route | None]) -> None:
+        """Every :attr:`timestamp_every`-th sample's Zenoh timestamp to its plant (row
+        puts are stamped each, in :meth:`_one`)."""
         every = self.timestamp_every
         n0, self._n = self._n, self._n + len(batch)
         for i in range(every - 1 - n0 % every, len(batch), every):
-            route = found[i]
+            route = found[i] or self._routes.get(keys[i])
             stamp = batch[i].timestamp
             if route is not None and stamp is not None:
                 route.plant.stamp(stamp.get_time().timestamp())
@@ -214,8 +217,10 @@ class Ingest:
             route = self._row_routes.get(key)
         if route is None:
             self._on_other(sample, key)
-        else:
-            route.plant.ingest(route.signal, sample.payload.to_bytes(), None, route.name)
+            return
+        if route.signal == ROWS and sample.timestamp is not None:  # few puts: each stamped
+            route.plant.stamp(sample.timestamp.get_time().timestamp())
+        route.plant.ingest(route.signal, sample.payload.to_bytes(), None, route.name)
 
     def _on_other(self, sample: zenoh.Sample, key: str) -> None:
         """A key not seen yet as a served plant's signal: parse it (and remember signals)."""
