@@ -13,7 +13,10 @@ holds in turn:
 Each rate is values per second from the ``go`` sent to the publisher to the last value
 counted (the daemon: accepted into its rings). Runs are interleaved (all variants, then
 again), the medians reported, and the daemon's per-value rate as a fraction of each
-bare subscriber's, for one plant and for :data:`MANY_PLANTS`.
+bare subscriber's, for one plant and for :data:`MANY_PLANTS`. Flat out, the daemon's
+main loop may seal rows more slowly than they come and skip some (a ring overrun,
+reported as it is in service): ``rows_skipped_by_the_main_loop`` gives them per run,
+so a rate is read as what ingest took, not what was analysed.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ MANY_PLANTS = 100
 ROWS_PER_PUT = 100
 SIGNALS = 9
 FEED = "monitor.bench.ingest_feed"
+# rows the daemon's main loop skipped (ring overrun: sealing fell behind), per daemon run
+_SKIPPED: dict[tuple[int, str], list[int]] = {}
 
 
 class _Feed:
@@ -145,6 +150,7 @@ def _daemon(config: Config, plants: int, rows: int, mode: str, timeout: float) -
 
     endpoint = _free_endpoint()
     want = plants * rows * SIGNALS
+    skipped = _SKIPPED.setdefault((plants, mode), [])
     ids = [f"b{i:03d}" for i in range(plants)]  # as monitor.bench.ingest_feed names them
     with tempfile.TemporaryDirectory() as state, Store(state) as store, _router(endpoint) as s:
         daemon = Daemon(s, config, store)
@@ -168,6 +174,7 @@ def _daemon(config: Config, plants: int, rows: int, mode: str, timeout: float) -
             t0 = feed.go()
             _wait(taken, timeout, f"{want} values accepted")
             wall = time.perf_counter() - t0
+            skipped.append(sum(daemon.plants[p].rows_skipped for p in ids))
         finally:
             stop.set()
             if loop.is_alive():
@@ -218,6 +225,11 @@ def ingest_reference(
         many_plants=MANY_PLANTS,
         rows_per_put=ROWS_PER_PUT,
         repeats=repeats,
+        rows_skipped_by_the_main_loop={
+            "one_plant": _SKIPPED.pop((1, "values"), []),
+            "many_plants": _SKIPPED.pop((MANY_PLANTS, "values"), []),
+            "rows": _SKIPPED.pop((1, "rows"), []),
+        },
         values_per_run={
             "one_plant": rows * SIGNALS,
             "many_plants": many_rows * SIGNALS * MANY_PLANTS,
