@@ -48,6 +48,14 @@ def test_bench_json_has_the_promised_fields() -> None:
     )
     assert 0 < bench["review_logging_s"] < bench["study_rrd_wall_s"]
     assert bench["review_overhead"] == bench["review_logging_s"] / bench["study_wall_s"]
+    ref = bench["ingest_reference"]  # the daemon beside bare subscribers, same run
+    for n in ("1", "many"):
+        for bare in ("bare_callback", "bare_fifo"):
+            rate = ref[f"{bare}_{n}_values_per_s"]
+            assert (
+                rate > 0 and ref[f"daemon_{n}_vs_{bare}"] == ref[f"daemon_{n}_values_per_s"] / rate
+            )
+    assert ref["daemon_rows_values_per_s"] > 0 and ref["repeats"] == 1  # --quick
 
 
 def test_live_bench_json_keys_on_a_tiny_run() -> None:

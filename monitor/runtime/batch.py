@@ -97,11 +97,13 @@ def write_batch(routes: list[Route], payloads: list[bytes]) -> None:
     now = time.time()
     accepted = 0
     try:
-        for route, s, payload in zip(routes, samples, payloads, strict=True):
-            if route.plant is not plant:
+        for (owner, signal, name, lo, hi), s, payload in zip(
+            routes, samples, payloads, strict=True
+        ):
+            if owner is not plant:
                 if plant is not None:
                     _done(plant, streams, accepted)
-                plant, accepted = route.plant, 0
+                plant, accepted = owner, 0
                 plant.lock.acquire()
                 plant.last_sample_wall = now
                 streams = plant.streams if not plant.backfilling else None
@@ -120,15 +122,15 @@ def write_batch(routes: list[Route], payloads: list[bytes]) -> None:
                     )
                     head, sealed, step = streams.head, streams.sealed, min(streams.max_ahead, 1)
             if streams is None:
-                _keep(plant, route.signal, payload)
+                _keep(plant, signal, payload)
                 continue
             if s is not None and s.schema == SCHEMA_VERSION:
                 seq, t, v = s.seq, s.t_h, s.value
-                col = column.get(route.signal)
+                col = column.get(signal)
                 if (
                     col is not None
                     and sealed < seq <= head + step
-                    and route.lo <= v <= route.hi
+                    and lo <= v <= hi
                     and 0.0 <= t <= MAX_T_H
                     and -half <= t - seq * T <= half
                 ):
@@ -143,7 +145,7 @@ def write_batch(routes: list[Route], payloads: list[bytes]) -> None:
                         cells[cell] = v
                         accepted += 1
                         continue
-            plant._offer(route.signal, route.name, payload, count_old=True)
+            plant._offer(signal, name, payload, count_old=True)
             head = streams.head
     finally:
         if plant is not None:
