@@ -54,6 +54,7 @@ nav:
       - Reviewing in Rerun: review.md
       - Deployment and trust: deployment.md
       - The trust model: trust-model.md
+      - The store and its faults: store-and-faults.md
       - Writing a plugin: plugin-guide.md
   - Methods:
       - Detection and re-identification: detection.md
