@@ -70,7 +70,7 @@ ANALYSIS_PERIOD_S = 600.0
 
 
 class _TimedIngest(Ingest):
-    """The daemon's ingest with its per-sample callback timed (counts, first/last, latencies)."""
+    """The daemon's ingest with its batch handler timed (counts, first/last, latencies)."""
 
     def __init__(self, *args: Any, latency_every: int = 0) -> None:
         super().__init__(*args)
@@ -81,17 +81,21 @@ class _TimedIngest(Ingest):
         self.latency_every = latency_every
         self.latencies: list[float] = []
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        super().on_sample(sample)
+    def on_batch(self, batch: list[zenoh.Sample]) -> None:
+        super().on_batch(batch)
         now = time.perf_counter()
-        self.count += 1
-        if self.count == 1:
+        before = self.count
+        self.count += len(batch)
+        if before == 0:
             self.first = now
         self.last = now
         every = self.latency_every
-        if every and self.count % every == 0 and sample.timestamp is not None:
-            sent = sample.timestamp.get_time().timestamp()
-            self.latencies.append(time.time() - sent)
+        if every:
+            # the samples whose running count is a multiple of ``every``
+            for sample in batch[(-before - 1) % every :: every]:
+                if sample.timestamp is not None:
+                    sent = sample.timestamp.get_time().timestamp()
+                    self.latencies.append(time.time() - sent)
         if self.count >= self.target:
             self.reached.set()
 
