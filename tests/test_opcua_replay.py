@@ -13,6 +13,7 @@ alone, its gain) must not.
 
 from __future__ import annotations
 
+import itertools
 import signal
 import time
 from contextlib import ExitStack
@@ -127,9 +128,6 @@ def opcua_run(
     state = work / "state"
     state.mkdir(parents=True)
     np.savez(work / "run.npz", names=np.array(TAGS), rows=rows)
-    epoch, origin = replay_epoch(8.0)
-    argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
-    argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
     load: dict[int, float] = {}
     with ExitStack() as stack, open_session(hub(endpoint)) as session:
 
@@ -138,11 +136,16 @@ def opcua_run(
             load[got.seq] = got.value
 
         session.declare_subscriber("mpm/mill/cv/LOAD", on_load)
-        server = Process(*argv)
-        stack.callback(lambda: server.end(signal.SIGKILL))
-        server.wait_line("READY")
+        started = time.monotonic()
         mon = Monitor(stack, endpoint, state, monitor_extra)
         mon.lines.wait("ready")
+        # server and bridge start together, the replay twice the monitor's start-up
+        # later (at least 8 s): processes start slowly on a loaded machine
+        epoch, origin = replay_epoch(max(8.0, 2.0 * (time.monotonic() - started)))
+        argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
+        argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
+        server = Process(*argv)
+        stack.callback(lambda: server.end(signal.SIGKILL))
         bridge = Process(
             "-m",
             "monitor.cli",
@@ -152,6 +155,7 @@ def opcua_run(
             str(site_file(work, port, endpoint, origin)),
         )
         stack.callback(lambda: bridge.end(signal.SIGKILL))
+        server.wait_line("READY")
         bridge.wait_line('{"event": "opcua_connected"')
         assert time.time() < epoch, "the bridge connected after the replay began"
         first_seq = 0
@@ -196,3 +200,33 @@ def test_the_opcua_replay_gives_the_verdicts_and_proposal_of_the_zenoh_stream(
     change = want["g21"]["k"] - want["g21"]["before"]["k"]
     print(f"g21 k: zenoh {want['g21']['k']:.6g}, opcua {got['g21']['k']:.6g}")
     assert abs(got["g21"]["k"] - want["g21"]["k"]) < 0.1 * abs(change)
+
+
+KILL_AT = 20  # early: the gap and the warm-up after it end before the LOAD step at 360
+
+
+@pytest.mark.slow
+def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sample(
+    rows: np.ndarray, tmp_path: Path
+) -> None:
+    """SIGKILL the replay server at row 20 and restart it 2 s (400 plant s) later: the
+    stream has one gap and no invented value, and the monitor (15 min warm-up after the
+    gap) still analyses at 540 and 900 and proposes g21 alone."""
+    opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n")
+    print("opcua:", opc["verdicts"], "\nbridge:", opc["bridge"])
+    assert opc["bridge"]["outages"] >= 1
+    seqs = sorted(s for s in opc["load"] if 0 <= s < ROWS)
+    holes = [(a, b) for a, b in itertools.pairwise(seqs) if b - a > 1]
+    assert len(holes) == 1, f"one gap, the outage: {holes}"
+    (a, b) = holes[0]
+    assert a >= KILL_AT - 1 and b - a > 1.0 * SPEED / T / 2, holes  # at least 1 s of 2 s
+    # nothing invented: every published LOAD is a recorded row's value: the row's own,
+    # one of the three before it (held over a bad or uncertain write), or, since the
+    # server's and the bridge's clocks are two processes' (jittered stamps, scheduling
+    # under load), one of the next two rows
+    col = TAGS.index("LOAD")
+    for s in seqs:
+        assert opc["load"][s] in rows[max(0, s - 3) : s + 3, col], s
+    assert [to for _, to, _ in opc["verdicts"]] == [540, 900]
+    assert all(frm > b and flagged == ("g21",) for frm, _, flagged in opc["verdicts"])
+    assert [f for f, _ in opc["proposals"]] == [("g21",)]

@@ -6,13 +6,14 @@ model of its model file on ``<prefix>/<plant>/model`` (put and queryable, signed
 the controller key of this host), holds the
 controller liveliness token, and publishes one sample per signal per grid point.
 
-Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds; its value is a tag's last
-good value stamped no later than ``t_n + T/2`` (so the bridge publishes at ``t_n +
-T/2``). A subscription reports changes only, so a tag's latest good value holds until
-the next report; a value superseded by a later one is held for at most ``max_hold_s``
-after its stamp, one followed by a bad or uncertain report at most ``max_hold_s`` after
-that report. Bad and uncertain values are counted and
-dropped, never published. When the connection drops every tag is marked stale and
+Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds and is published at its
+cut-off ``t_n + T/2``; its value comes from the tag's newest report stamped no later
+than the cut-off. A subscription reports changes only, so a good value holds until the
+tag's next report, however old it is (a constant set-point is reported once), and
+whether or not that next report has reached the bridge when the grid point is cut. A
+bad or uncertain report is counted and dropped, never published: the good value
+before it is held for at most ``max_hold_s`` after it, then the tag is a gap until its
+next good value. When the connection drops every tag is marked stale and
 nothing is published for it until its next good value: an outage is a gap in the
 stream, never a run of invented samples. Source timestamps are clamped to
 ``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
@@ -50,7 +51,11 @@ __all__ = ["OpcUaBridge"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 HISTORY = 16
-"""Recent values kept per tag (enough to find the one at or before a grid cut-off)."""
+"""Recent reports kept per tag (enough to find the one at or before a grid cut-off)."""
+DOUBTED = math.nan
+"""The value recorded for a bad or uncertain report."""
+LOST = math.inf
+"""The value recorded when the connection drops: nothing before it holds across it."""
 
 
 class OpcUaBridge:
@@ -66,10 +71,9 @@ class OpcUaBridge:
         self.origin = start if site.clock_origin_s is None else site.clock_origin_s
         self.zero = start if site.clock_origin_s is None else 0.0
         self.by_node = {t.node: k for k, t in enumerate(site.tags)}
+        # (plant time, value) of each tag's latest reports, oldest first; DOUBTED for a
+        # bad or uncertain one, LOST for a dropped connection
         self.recent: list[deque[tuple[float, float]]] = [deque(maxlen=HISTORY) for _ in site.tags]
-        self.stale = [True] * len(site.tags)
-        # plant time of the first bad/uncertain report since the last good value, if any
-        self.doubted: list[float | None] = [None] * len(site.tags)
         self.counts: Counter[str] = Counter()
         self.stop = asyncio.Event()
 
@@ -93,23 +97,23 @@ class OpcUaBridge:
         status = dv.StatusCode
         if not status.is_good():
             self.counts["bad" if status.is_bad() else "uncertain"] += 1
-            if self.doubted[k] is None:
-                self.doubted[k] = self.clock()
+            self._record(k, dv, DOUBTED)
             return
         if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
             self.counts["not_a_number"] += 1
             return
-        stamp = dv.SourceTimestamp or dv.ServerTimestamp
+        tag = self.site.tags[k]
+        self._record(k, dv, tag.scale * float(val) + tag.offset)
+        self.counts["good"] += 1
+
+    def _record(self, k: int, dv: Any, value: float) -> None:
+        """Keep a report of tag ``k`` at its stamp (clamped to ``[last stamp, now + T/2]``)."""
+        stamp = None if dv is None else (dv.SourceTimestamp or dv.ServerTimestamp)
         now = self.clock()
         ts = self.plant_time(stamp.timestamp()) if stamp is not None else now
         recent = self.recent[k]
         lo = recent[-1][0] if recent else -math.inf
-        ts = min(max(ts, lo), now + self.T / 2)
-        tag = self.site.tags[k]
-        recent.append((ts, tag.scale * float(val) + tag.offset))
-        self.stale[k] = False
-        self.doubted[k] = None
-        self.counts["good"] += 1
+        recent.append((min(max(ts, lo), now + self.T / 2), value))
 
     def plant_time(self, wall: float) -> float:
         """The plant time (epoch s) of wall time ``wall`` (epoch s)."""
@@ -123,22 +127,31 @@ class OpcUaBridge:
         self.counts["status_changes"] += 1
 
     async def connection_lost(self, exc: Exception) -> None:
-        """Mark every tag stale: the grid stops holding values from before the drop."""
-        self.stale = [True] * len(self.site.tags)
+        """Mark every tag lost: no value from before the drop holds across it."""
+        for k in range(len(self.site.tags)):
+            self._record(k, None, LOST)
         self.counts["outages"] += 1
         self.emit("opcua_lost", reason=repr(exc), outages=self.counts["outages"])
 
     def value_at(self, k: int, cutoff: float) -> float | None:
-        """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any."""
-        if self.stale[k]:
+        """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any.
+
+        The newest report at or before ``cutoff`` decides: a good one is the value (it
+        held until the next report); a doubted one lets the good value before it hold
+        for ``max_hold_s`` after it.
+        """
+        doubted_at = None
+        for ts, value in reversed(self.recent[k]):
+            if ts > cutoff:
+                continue
+            if value == LOST:
+                return None
+            if value != value:  # DOUBTED: the first of a run decides how long to hold
+                doubted_at = ts
+                continue
+            if doubted_at is None or cutoff - doubted_at <= self.site.max_hold_s:
+                return value
             return None
-        doubted = self.doubted[k]
-        for n, (ts, value) in enumerate(reversed(self.recent[k])):
-            if ts <= cutoff:
-                if n == 0 and (doubted is None or doubted > cutoff):
-                    return value  # unchanged since: a subscription reports changes only
-                known = doubted if n == 0 and doubted is not None else ts
-                return value if cutoff - known <= self.site.max_hold_s + self.T / 2 else None
         return None
 
     # -- main ------------------------------------------------------------------------------

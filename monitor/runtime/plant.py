@@ -251,6 +251,7 @@ class LivePlant:
                 "head_seq": s.head if s else None,
                 "sealed_seq": s.sealed if s else None,
                 "gaps": sch.gap_rows if sch else 0,
+                "setpoints_held": sch.setpoint_rows if sch else 0,
                 "analyses_run": self.analyses,
                 "last_verdict": _summary(self.last_verdict),
                 "last_skip": self.last_skip,

@@ -10,8 +10,10 @@ were batched) decides:
   the model in force (a window never mixes models: after a redesign it restarts at
   the new model's ``active_from_seq``), the sample from which the model state is
   trusted (warm-up), and the sample after the last gap (an MV gap is never
-  interpolated; a CV or set-point gap removes the samples before it as well, so the
-  span is the longest gap-free stretch ending at the boundary), and the sample after
+  interpolated; a CV gap removes the samples before it as well, so the span is the
+  longest gap-free stretch ending at the boundary; a set-point missing from a row is
+  no gap: a set-point holds between moves, so the row takes the last one seen, and a
+  move hidden in the gap is dated at the first row after it), and the sample after
   the last conflict (two values for one seq: :meth:`PlantSchedule.mark_conflict`;
   never analysed, and an MV conflict restarts the state warm-up like an MV gap);
 * whether to analyse it: a set-point move inside the span, at least
@@ -40,7 +42,7 @@ from monitor.types import DetectionResult
 from monitor.window import Window
 from sim.model import ModelMatrix
 
-__all__ = ["Decision", "ModelInForce", "PlantSchedule", "cut", "gate_verdicts"]
+__all__ = ["Decision", "ModelInForce", "PlantSchedule", "cut", "gate_verdicts", "held_setpoints"]
 
 FloatArray = NDArray[np.float64]
 CHUNK = 360
@@ -87,6 +89,7 @@ class PlantSchedule:
         self.processed = -1  # last seq fed
         self.last_gap = -1
         self.gap_rows = 0
+        self.setpoint_rows = 0  # rows whose missing set-points were held
         self.last_conflict = -1
         self.last_move = -1
         self.prev_sp: FloatArray | None = None
@@ -157,7 +160,8 @@ class PlantSchedule:
     def _rows(self, first: int, rows: FloatArray, ring: Any) -> None:
         nmv, ncv = self.n_mv, (rows.shape[1] - self.n_mv) // 2
         missing = np.isnan(rows)
-        bad = missing.any(axis=1)
+        bad = missing[:, : nmv + ncv].any(axis=1)  # set-points are held (module docstring)
+        self.setpoint_rows += int((missing[:, nmv + ncv :].any(axis=1) & ~bad).sum())
         if bad.any():
             last = first + int(np.nonzero(bad)[0][-1])
             self.gap_rows += int(bad.sum())
@@ -247,13 +251,25 @@ class PlantSchedule:
             t_h=np.arange(a, decision.to_seq, dtype=np.float64) * self.T,
             u=rows[:, :nmv],
             y=rows[:, nmv : nmv + ncv],
-            r=rows[:, nmv + ncv :],
+            r=held_setpoints(rows[:, nmv + ncv :]),
             model=self.model.model,
             initial_state=self.anchor.state,
             u0=self.model.u0,
             y0=self.model.y0,
         )
         return full
+
+
+def held_setpoints(r: FloatArray) -> FloatArray:
+    """``r`` with each missing set-point holding the last one seen (the first one seen
+    before any), per column; a column never seen stays NaN."""
+    valid = ~np.isnan(r)
+    idx = np.where(valid, np.arange(r.shape[0])[:, None], -1)
+    last = np.maximum.accumulate(idx, axis=0)
+    first = np.where(valid.any(axis=0), valid.argmax(axis=0), 0)
+    take = np.where(last >= 0, last, first[None, :])
+    out: FloatArray = np.take_along_axis(r, take, axis=0)
+    return out
 
 
 def cut(window: Window, decision: Decision) -> Window:
