@@ -36,6 +36,7 @@ __all__ = [
     "MAX_SIZE",
     "TIME_UNITS_H",
     "ModelFile",
+    "MpcWeights",
     "builtin_model_path",
     "element_names",
     "model_file_dict",
@@ -66,6 +67,22 @@ _TOP_KEYS = {
 }
 
 
+WEIGHT_KEYS = {"cvs": ("weight",), "mvs": ("move_weight", "target_weight")}
+"""Optional MPC weights per signal (in the signal's unit), and their defaults below."""
+DEFAULT_WEIGHTS = {"weight": 1.0, "move_weight": 3.0, "target_weight": 0.01}
+MAX_WEIGHT = 1e12
+
+
+@dataclass(frozen=True)
+class MpcWeights:
+    """The controller's weights for this model, one per CV (``wy``) or MV (``wdu``,
+    ``wu``): the file's ``weight``, ``move_weight``, ``target_weight``, else defaults."""
+
+    wy: tuple[float, ...]
+    wdu: tuple[float, ...]
+    wu: tuple[float, ...]
+
+
 @dataclass(frozen=True)
 class ModelFile:
     """What a model file holds: the model, and (for a full file) its operating point.
@@ -79,6 +96,17 @@ class ModelFile:
     plant: str = ""
     description: str = ""
     approval: Mapping[str, Any] = field(default_factory=dict)
+    weights: MpcWeights | None = None
+
+    def mpc_weights(self) -> MpcWeights:
+        """The file's weights, or the defaults sized to its CVs and MVs."""
+        if self.weights is not None:
+            return self.weights
+        n_cv, n_mv = self.model.shape
+        d = DEFAULT_WEIGHTS
+        return MpcWeights(
+            (d["weight"],) * n_cv, (d["move_weight"],) * n_mv, (d["target_weight"],) * n_mv
+        )
 
 
 def element_names(n_cv: int, n_mv: int) -> tuple[str, ...]:
@@ -130,7 +158,7 @@ class _Reader:
             where = f"{key}[{n}]"
             if not isinstance(row, dict):
                 self.fail(where, "expected a table")
-            unknown = set(row) - {"name", "unit", centre, "min", "max"}
+            unknown = set(row) - {"name", "unit", centre, "min", "max", *WEIGHT_KEYS[key]}
             if unknown:
                 self.fail(f"{where}.{sorted(unknown)[0]}", "unknown key")
             name = self.text(row, "name", f"{where}.name")
@@ -143,10 +171,18 @@ class _Reader:
             mid = self.number(row, centre, f"{where}.{centre}")
             if not lo <= mid <= hi:
                 self.fail(where, f"needs min <= {centre} <= max, got {lo} <= {mid} <= {hi}")
+            weights = {}
+            for w in WEIGHT_KEYS[key]:
+                weights[w] = self.number(row, w, f"{where}.{w}") if w in row else DEFAULT_WEIGHTS[w]
+                if not 0.0 <= weights[w] <= MAX_WEIGHT:
+                    self.fail(f"{where}.{w}", f"expected 0 to {MAX_WEIGHT:g}, got {weights[w]}")
             out.append(
                 {"name": name, "unit": self.text(row, "unit", f"{where}.unit"), "lo": lo}
                 | {"hi": hi, "mid": mid}
+                | weights
             )
+        if key == "mvs" and not any(r["move_weight"] for r in out):
+            self.fail(f"{key}[0].move_weight", "at least one MV-move weight must be > 0")
         return out
 
     def element(self, name: str, raw: Any, unit_h: float) -> Element:
@@ -243,6 +279,11 @@ class _Reader:
             plant=self.text(d, "plant", "plant"),
             description=self.text(d, "description", "description"),
             approval=approval,
+            weights=MpcWeights(
+                tuple(r["weight"] for r in cvs),
+                tuple(r["move_weight"] for r in mvs),
+                tuple(r["target_weight"] for r in mvs),
+            ),
         )
 
     def plain(self) -> ModelFile:

@@ -20,19 +20,20 @@ every constraint it is returned without calling the solver.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from monitor.errors import SolverError
+from monitor.errors import ConfigError, SolverError
 from sim.lti import ElementState, StateSpace, simulate_elements
 from sim.model import ModelMatrix
+from sim.model_file import ModelFile
 from sim.operating_point import OperatingPoint
 from sim.qp import QPBackend, make_backend
 
-__all__ = ["MPC", "ControllerSettings", "MPCStep"]
+__all__ = ["MPC", "ControllerSettings", "MPCStep", "check_sizes", "settings_for_model_file"]
 
 FloatArray = NDArray[np.float64]
 
@@ -80,6 +81,56 @@ class ControllerSettings:
         return -(-self.control_horizon // self.block)
 
 
+# the [controller] key behind each per-CV or per-MV setting, for the refusal's message
+_SIZED = (
+    ("wy", "cv", "cv_weights"),
+    ("offset_gain", "cv", "offset_gain"),
+    ("wdu", "mv", "mv_rate_weights"),
+    ("wu", "mv", "mv_target_weights"),
+    ("u_target", "mv", "mv_targets"),
+)
+
+
+def check_sizes(settings: ControllerSettings, model: ModelMatrix, source: str = "") -> None:
+    """Refuse settings whose per-CV or per-MV values do not match ``model``'s size.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``source`` (the file the model came from) and the key.
+    """
+    n = {"cv": len(model.cv_names), "mv": len(model.mv_names)}
+    for attr, kind, key in _SIZED:
+        values = getattr(settings, attr)
+        if values is None or len(values) == n[kind]:
+            continue
+        names = ", ".join(model.cv_names if kind == "cv" else model.mv_names)
+        where = f"{source}: " if source else ""
+        raise ConfigError(
+            f"{where}controller.{key}: {len(values)} values for a model with {n[kind]} "
+            f"{kind.upper()}s ({names}); give the weights in the model file "
+            "(cvs[i].weight, mvs[j].move_weight, mvs[j].target_weight)"
+        )
+
+
+def settings_for_model_file(
+    settings: ControllerSettings, model_file: ModelFile
+) -> ControllerSettings:
+    """``settings`` with the weights of ``model_file`` (sized to it, see
+    :meth:`ModelFile.mpc_weights`), the MV targets at its operating point and the
+    offset filter's first gain for every CV."""
+    w = model_file.mpc_weights()
+    n_cv = len(model_file.model.cv_names)
+    return replace(
+        settings,
+        wy=w.wy,
+        wdu=w.wdu,
+        wu=w.wu,
+        u_target=None,
+        offset_gain=(settings.offset_gain[0],) * n_cv,
+    )
+
+
 @dataclass
 class MPCStep:
     """What one controller step did (for benchmarks and reports)."""
@@ -102,6 +153,7 @@ class MPC:
         operating_point: OperatingPoint,
         backend: QPBackend | None = None,
     ) -> None:
+        check_sizes(settings, model)
         self.model = model
         self.settings = settings
         self.op = operating_point

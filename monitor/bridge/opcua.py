@@ -16,7 +16,9 @@ before it is held for at most ``max_hold_s`` after it, then the tag is a gap unt
 next good value. When the connection drops every tag is marked stale and
 nothing is published for it until its next good value: an outage is a gap in the
 stream, never a run of invented samples. Source timestamps are clamped to
-``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+``[last stamp, now + T/2]`` so a fast device clock cannot hide values. A bridge that
+runs late (a busy host) publishes the grid points it missed on catching up, with the
+values their cut-offs had.
 
 Plant time is wall time on a live plant (``clock_rate = 1``, the default). A server
 replaying a recorded run N times faster than it ran is bridged with ``clock_rate = N``
@@ -50,7 +52,7 @@ from sim.model_messages import model_message_from_matrix
 __all__ = ["OpcUaBridge"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-HISTORY = 16
+HISTORY = 64
 """Recent reports kept per tag (enough to find the one at or before a grid cut-off)."""
 DOUBTED = math.nan
 """The value recorded for a bad or uncertain report."""
@@ -263,6 +265,10 @@ class OpcUaBridge:
                     continue
                 pub.put(encode_sample(n, t_h, value), timestamp=ts)
                 self.counts["published"] += 1
-            # A late loop catches up on the grid points whose values it still holds,
-            # and skips those older than the hold.
-            n = max(n + 1, math.floor((self.clock() - self.site.max_hold_s) / T))
+            # A late loop catches up on every grid point its history still covers (each
+            # point's value is decided by its stamps, not by when it is cut) and skips
+            # older ones, counted.
+            oldest = math.floor(self.clock() / T) - HISTORY
+            if n + 1 < oldest:
+                self.counts["grid_skipped"] += oldest - n - 1
+            n = max(n + 1, oldest)

@@ -180,7 +180,7 @@ def _cmd_approve(args: argparse.Namespace) -> int:
         "signer": signer_for(settings, "approval"),
         "trust": trust,
         "max_change_factor": config.max_change_factor,
-        "horizon_h": config.controller.prediction_horizon * _sample_time_h(),
+        "horizon_steps": config.controller.prediction_horizon,
     }
     with Store(state_dir(args)) as store:
         p = store.proposal(args.id)
@@ -244,12 +244,6 @@ def _cmd_approve(args: argparse.Namespace) -> int:
         print(f"controller: {answer.kind} (version {answer.version}): {answer.reason}")
         return 0 if answer.kind == "applied" else 1
     return 0
-
-
-def _sample_time_h() -> float:
-    from sim.model import paper_model
-
-    return paper_model().sample_time_h
 
 
 def _cmd_reject(args: argparse.Namespace) -> int:

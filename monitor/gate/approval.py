@@ -136,9 +136,12 @@ def signed_bundle(
     signer: Signer,
     trust: Trust,
     max_change_factor: float,
-    horizon_h: float | None = None,
+    horizon_steps: int | None = None,
 ) -> bytes:
     """The approval bundle for ``proposal``, checked as the controller will check it.
+
+    ``horizon_steps`` is the controller's prediction horizon in samples: a delay must
+    fit in it at the sample time of the proposal's model (``None``: not checked).
 
     A refusal is written to the audit trail (``approve_refused`` with the reason) and
     raised as :class:`StoreError`; nothing else changes.
@@ -164,7 +167,8 @@ def signed_bundle(
         ModelMatrix.from_dict(proposal.base_model["model"]), version=proposal.base_version
     )
     reason = None
-    if horizon_h is not None:
+    if horizon_steps is not None:
+        horizon_h = horizon_steps * current.sample_time_h
         reason = check_approved(approved, current, plant=proposal.plant, horizon_h=horizon_h)
     if reason is None and not large:
         reason = implausible_change(approved.elements, current, max_change_factor)
@@ -183,7 +187,7 @@ def approve(
     signer: Signer,
     trust: Trust,
     max_change_factor: float,
-    horizon_h: float | None = None,
+    horizon_steps: int | None = None,
     publish: Callable[[Proposal, bytes], None],
 ) -> Proposal:
     """Approve a pending, current proposal and hand its signed bundle to ``publish``.
@@ -213,7 +217,7 @@ def approve(
         signer=signer,
         trust=trust,
         max_change_factor=max_change_factor,
-        horizon_h=horizon_h,
+        horizon_steps=horizon_steps,
     )
     action_note = f"{note} (approved as a large change)" if large else note
     approved = store.transition(pid, to="approved", who=who, note=action_note, action="approve")

@@ -59,7 +59,6 @@ from monitor.runtime.sinks import Reporter, Sink
 from monitor.store.database import Store, StoreError, StoreIOError
 from monitor.store.outbox import Outbox
 from monitor.wire.transport import keys
-from sim.model import SAMPLE_TIME_H
 
 __all__ = ["Daemon"]
 
@@ -130,7 +129,7 @@ class Daemon:
                 self.trust,
                 approver_key=lambda: signer_for(config.zenoh, "approval"),
                 max_change_factor=config.max_change_factor,
-                horizon_h=config.controller.prediction_horizon * SAMPLE_TIME_H,
+                horizon_steps=config.controller.prediction_horizon,
             ),
             outbox=self.outbox,
         )

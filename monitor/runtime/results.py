@@ -46,7 +46,7 @@ class Signing:
     trust: Trust
     approver_key: Callable[[], Signer]
     max_change_factor: float
-    horizon_h: float | None = None
+    horizon_steps: int | None = None  # the controller's prediction horizon, samples
 
 
 class Results:
@@ -226,7 +226,7 @@ class Results:
                 signer=sg.approver_key(),
                 trust=sg.trust,
                 max_change_factor=sg.max_change_factor,
-                horizon_h=sg.horizon_h,
+                horizon_steps=sg.horizon_steps,
                 publish=self.publish_approved,
             )
         except StoreError as err:

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from monitor.config import MonitorSettings
-from monitor.runtime.state import Anchor, switch_model
+from monitor.runtime.state import Anchor, switch_model, warmup_needed_h
 from monitor.types import DetectionResult
 from monitor.window import Window
 from sim.model import ModelMatrix
@@ -79,6 +79,7 @@ class PlantSchedule:
         self.T = T
         self.n_mv = n_mv
         self.window_n = samples(settings.window_h, T)
+        self.warmup_h = settings.warmup_h  # at most; the model in force may need less
         self.warmup_n = samples(settings.warmup_h, T) if settings.warmup_h > 0 else 0
         self.check_n = samples(settings.check_interval_h, T)
         self.response_n = round(settings.min_response_h / T)
@@ -104,7 +105,9 @@ class PlantSchedule:
     # -- inputs ----------------------------------------------------------------------
 
     def set_model(self, model: ModelInForce) -> None:
-        """A new model in force (or the first one)."""
+        """A new model in force (or the first one); the warm-up becomes what it needs."""
+        need_h = min(self.warmup_h, warmup_needed_h(model.model))
+        self.warmup_n = samples(need_h, self.T) if need_h > 0 else 0
         if self.anchor is not None and self.model is not None:
             self.anchor = switch_model(self.anchor, self.model.model, model.model, self.warmup_n)
         self.model = model

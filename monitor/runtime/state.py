@@ -11,7 +11,9 @@ anchor is *trusted* from ``trusted_from`` on:
 * otherwise it starts from a guess (rest) at the first sample it saw after the
   unknown stretch and is trusted after ``warmup`` samples of propagation, when the
   transients of the stable elements have died out (the near-integrators keep a
-  nearly constant offset, which the detectors' residual models absorb).
+  nearly constant offset, which the detectors' residual models absorb). The warm-up
+  is what the model needs (:func:`warmup_needed_h`: its slowest stable element decayed
+  to 3%, plus its longest delay), at most the configured ``warmup_h``.
 
 A model switch (controller redesign) keeps the anchor's sample: elements the new
 model did not change keep their state, an element whose gain alone changed has its
@@ -29,9 +31,26 @@ from numpy.typing import NDArray
 from sim.lti import ElementState, history_length, simulate_elements
 from sim.model import ModelMatrix
 
-__all__ = ["Anchor", "propagate", "switch_model"]
+__all__ = ["Anchor", "propagate", "switch_model", "warmup_needed_h"]
 
 FloatArray = NDArray[np.float64]
+SETTLED = 0.03  # the fraction of a transient left when the state is trusted
+STABLE_A = 1e-4  # 1/h: slower poles act as integrators over any window
+
+
+def warmup_needed_h(model: ModelMatrix) -> float:
+    """Hours for the slowest stable element's transient to fall to ``SETTLED``, plus
+    the longest delay (0 when every element integrates).
+
+    Parameters
+    ----------
+    model : the model whose state is propagated (poles ``a`` in 1/h, delays in h).
+    """
+    elements = [e for row in model.elements for e in row]
+    poles = [e.a for e in elements if e.a > STABLE_A and e.k != 0.0]
+    if not poles:
+        return 0.0
+    return float(np.log(1.0 / SETTLED) / min(poles) + max(e.th for e in elements))
 
 
 def propagate(model: ModelMatrix, state: ElementState, du: FloatArray) -> ElementState:
