@@ -73,7 +73,7 @@ def test_a_doubted_report_holds_the_good_value_for_max_hold_then_gaps(
     report(bridge, t0 + 11 * SAMPLE_S, 0.0, ua.StatusCodes.UncertainLastUsableValue)
     bad = t0 + 10 * SAMPLE_S
     assert bridge.value_at(k, bad - 0.5 * SAMPLE_S) == 50.0
-    assert bridge.value_at(k, bad + MAX_HOLD_S) == 50.0
+    assert bridge.value_at(k, bad + MAX_HOLD_S - 0.01 * SAMPLE_S) == 50.0  # stamps: to 1 us
     assert bridge.value_at(k, bad + MAX_HOLD_S + 0.5 * SAMPLE_S) is None
     report(bridge, t0 + 20 * SAMPLE_S, 51.0)
     assert bridge.value_at(k, bad + MAX_HOLD_S + 0.5 * SAMPLE_S) is None, "still a gap"

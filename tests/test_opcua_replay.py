@@ -14,7 +14,10 @@ alone, its gain) must not.
 from __future__ import annotations
 
 import itertools
+import json
 import signal
+import subprocess
+import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -82,6 +85,19 @@ def settle(mon: Monitor, last_seq: int, timeout: float = 60.0) -> None:
     time.sleep(1.0)
 
 
+def post_mortem(work: Path, mon: Monitor, endpoint: str) -> None:
+    """The monitor's events and health (``mpm status``) into ``work``, for a failure."""
+    events = mon.lines.matching()
+    (work / "monitor.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    status = subprocess.run(
+        [sys.executable, "-m", "monitor.cli", "status", "--connect", endpoint, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    (work / "status.json").write_text(status.stdout + status.stderr)
+
+
 def zenoh_run(tmp: Path, rows: np.ndarray) -> dict[str, Any]:
     endpoint = free_endpoint()
     state = tmp / "zenoh" / "state"
@@ -139,9 +155,9 @@ def opcua_run(
         started = time.monotonic()
         mon = Monitor(stack, endpoint, state, monitor_extra)
         mon.lines.wait("ready")
-        # server and bridge start together, the replay twice the monitor's start-up
-        # later (at least 8 s): processes start slowly on a loaded machine
-        epoch, origin = replay_epoch(max(8.0, 2.0 * (time.monotonic() - started)))
+        # server and bridge start together, the replay three times the monitor's
+        # start-up later (at least 10 s): processes start slowly on a loaded machine
+        epoch, origin = replay_epoch(max(10.0, 3.0 * (time.monotonic() - started)))
         argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
         argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
         server = Process(*argv)
@@ -168,9 +184,13 @@ def opcua_run(
         server.wait_line("DONE", timeout=ROWS * T / SPEED + 30)
         try:
             settle(mon, first_seq + rows.shape[0] - 1)
+        except AssertionError:
+            post_mortem(work, mon, endpoint)
+            raise
         finally:
             bridge.end()
             print(bridge.lines[-3:])
+            (work / "bridge.txt").write_text("".join(x + "\n" for x in bridge.lines))
         stopped = bridge.events()[-1]
     result = outcome(mon, state, first_seq)
     result["bridge"] = stopped

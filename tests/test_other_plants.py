@@ -3,8 +3,8 @@
 Each plant runs in closed loop under the MPC with the g21 gain of the plant 50% above
 the model's, is exported as a historian CSV, and ``mpm analyse`` on its model file
 must flag g21 and nothing else (the truth is the element the test changed). The
-controller weights are sized for the plant here: the packaged ``[controller]`` is the
-mill's three-by-three one.
+controller takes its weights from the model file (defaults sized to it): the packaged
+``[controller]`` is the mill's three-by-three one.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from monitor.config import load_config
 from sim.closed_loop import run_closed_loop, sample_times
 from sim.model import Element
 from sim.model_file import read_model_file
-from sim.mpc import MPC
+from sim.mpc import MPC, settings_for_model_file
 from sim.plant import LinearPlant
 
 T0 = 1_798_000_000.0
@@ -65,14 +65,9 @@ def closed_loop(
     mf = read_model_file(model_path)
     model, op = mf.model, mf.operating_point
     assert op is not None
-    n_cv, n_mv = model.shape
+    n_cv = len(model.cv_names)
     settings = dataclasses.replace(
-        load_config(None).controller,
-        wy=(1.0,) * n_cv,
-        wdu=(3.0,) * n_mv,
-        wu=(0.01,) * n_mv,
-        offset_gain=(0.002,) * n_cv,
-        u_target=None,
+        settings_for_model_file(load_config(None).controller, mf),  # the file's weights
         prediction_horizon=200,
         control_horizon=40,
         constrained_steps=tuple(range(5, 201, 5)),

@@ -26,7 +26,7 @@ from monitor.wire.transport import open_session
 from tests.live_helpers import hub
 from tests.run_seeds import run_seed
 from tests.test_opcua_bridge import SERVER, Process, free_opcua_port
-from tests.test_opcua_replay import Monitor
+from tests.test_opcua_replay import Monitor, post_mortem
 from tests.test_other_plants import closed_loop, model_doc
 from tests.zenoh_helpers import free_endpoint
 
@@ -72,10 +72,10 @@ def live_run(
         mon = Monitor(stack, endpoint, state)
         mon.lines.wait("ready")
         # Server and bridge start together once the monitor is up, the replay a while
-        # later: twice the monitor's start-up (a like process on this machine now), at
-        # least 8 s. Row i is stamped at plant time (i - 1/2) T: a whole period to
-        # reach the bridge.
-        epoch = time.time() + max(8.0, 2.0 * (time.monotonic() - started))
+        # later: three times the monitor's start-up (a like process on this machine
+        # now), at least 10 s. Row i is stamped at plant time (i - 1/2) T: a whole
+        # period to reach the bridge.
+        epoch = time.time() + max(10.0, 3.0 * (time.monotonic() - started))
         origin = epoch + 0.5 * sample_s / speed
         argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
         argv += ["--sample-s", str(sample_s), "--speed", str(speed), "--epoch", repr(epoch)]
@@ -97,9 +97,10 @@ def live_run(
                 )
                 time.sleep(0.05)
             time.sleep(1.0)
-        finally:  # for a post-mortem: the monitor's events and the bridge's lines
-            events = mon.lines.matching()
-            (work / "monitor.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+        except AssertionError:
+            post_mortem(work, mon, endpoint)
+            raise
+        finally:
             bridge.end()
             (work / "bridge.txt").write_text("".join(x + "\n" for x in bridge.lines))
         print("bridge:", bridge.events()[-1])

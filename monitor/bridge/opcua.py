@@ -30,6 +30,7 @@ bridge's start). Every timestamp, the server's and the bridge's own, is mapped a
 from __future__ import annotations
 
 import asyncio
+import bisect
 import json
 import logging
 import math
@@ -37,7 +38,7 @@ import secrets
 import signal
 import sys
 import time
-from collections import Counter, deque
+from collections import Counter
 from typing import Any, TextIO
 
 import zenoh
@@ -52,8 +53,8 @@ from sim.model_messages import model_message_from_matrix
 __all__ = ["OpcUaBridge"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-HISTORY = 64
-"""Recent reports kept per tag (enough to find the one at or before a grid cut-off)."""
+HISTORY = 1024
+"""Recent reports kept per tag: how far back a late grid loop can still cut grid points."""
 DOUBTED = math.nan
 """The value recorded for a bad or uncertain report."""
 LOST = math.inf
@@ -73,9 +74,10 @@ class OpcUaBridge:
         self.origin = start if site.clock_origin_s is None else site.clock_origin_s
         self.zero = start if site.clock_origin_s is None else 0.0
         self.by_node = {t.node: k for k, t in enumerate(site.tags)}
-        # (plant time, value) of each tag's latest reports, oldest first; DOUBTED for a
-        # bad or uncertain one, LOST for a dropped connection
-        self.recent: list[deque[tuple[float, float]]] = [deque(maxlen=HISTORY) for _ in site.tags]
+        # each tag's latest reports, oldest first: plant times and values (DOUBTED for a
+        # bad or uncertain one, LOST for a dropped connection)
+        self.stamps: list[list[float]] = [[] for _ in site.tags]
+        self.values: list[list[float]] = [[] for _ in site.tags]
         self.counts: Counter[str] = Counter()
         self.stop = asyncio.Event()
 
@@ -113,9 +115,12 @@ class OpcUaBridge:
         stamp = None if dv is None else (dv.SourceTimestamp or dv.ServerTimestamp)
         now = self.clock()
         ts = self.plant_time(stamp.timestamp()) if stamp is not None else now
-        recent = self.recent[k]
-        lo = recent[-1][0] if recent else -math.inf
-        recent.append((min(max(ts, lo), now + self.T / 2), value))
+        stamps, values = self.stamps[k], self.values[k]
+        lo = stamps[-1] if stamps else -math.inf
+        stamps.append(min(max(ts, lo), now + self.T / 2))
+        values.append(value)
+        if len(stamps) > 2 * HISTORY:  # trimmed in blocks: amortised O(1) a report
+            del stamps[:HISTORY], values[:HISTORY]
 
     def plant_time(self, wall: float) -> float:
         """The plant time (epoch s) of wall time ``wall`` (epoch s)."""
@@ -142,10 +147,10 @@ class OpcUaBridge:
         held until the next report); a doubted one lets the good value before it hold
         for ``max_hold_s`` after it.
         """
+        stamps, values = self.stamps[k], self.values[k]
         doubted_at = None
-        for ts, value in reversed(self.recent[k]):
-            if ts > cutoff:
-                continue
+        for i in range(bisect.bisect_right(stamps, cutoff) - 1, -1, -1):
+            ts, value = stamps[i], values[i]
             if value == LOST:
                 return None
             if value != value:  # DOUBTED: the first of a run decides how long to hold
