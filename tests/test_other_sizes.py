@@ -22,10 +22,12 @@ import pytest
 from monitor.config import load_config
 from monitor.errors import ConfigError
 from monitor.gate import approval as gate
+from monitor.runtime.plant import LivePlant
 from monitor.runtime.scheduler import ModelInForce, PlantSchedule
 from monitor.store.database import Store, StoreError
 from sim.closed_loop import run_closed_loop, sample_times
 from sim.model_file import read_model_file
+from sim.model_messages import model_message_from_matrix
 from sim.mpc import MPC, settings_for_model_file
 from sim.plant import LinearPlant
 from tests.signing_helpers import local_signer
@@ -170,3 +172,22 @@ def test_the_state_warm_up_is_what_the_model_needs_in_its_own_samples(
     assert sch.anchor is not None
     assert sch.anchor.trusted_from - 100 == round(want_s / sample_s)
     assert want_s < settings.warmup_h * 3600.0
+
+
+@pytest.mark.parametrize(("n", "sample_s"), SIZES)
+def test_a_sample_an_hour_ahead_of_the_newest_is_future_in_the_models_samples(
+    tmp_path: Path, n: int, sample_s: float
+) -> None:
+    mf = read_model_file(write(tmp_path, model_doc(n, sample_s)))
+    assert mf.operating_point is not None
+    plant = LivePlant(f"p{n}{n}", load_config(None).monitor)
+    plant.build(model_message_from_matrix(mf.model, mf.operating_point, plant=plant.id), None, 0)
+    streams = plant.streams
+    assert streams is not None
+    hour = round(3600.0 / sample_s)
+    signal = f"cv/{mf.model.cv_names[0]}"
+    assert streams.head == -1  # nothing yet: an hour ahead is seq hour - 1
+    assert streams.offer(signal, hour, hour * streams.T, 1.0) == "future"
+    assert streams.offer(signal, hour - 1, (hour - 1) * streams.T, 1.0) is None
+    assert streams.offer(signal, 2 * hour, 2 * hour * streams.T, 1.0) == "future"
+    assert streams.offer(signal, 2 * hour - 1, (2 * hour - 1) * streams.T, 1.0) is None

@@ -74,3 +74,46 @@ def test_held_setpoints_fills_forward_and_leading_values_back() -> None:
     got = held_setpoints(r)
     assert np.array_equal(got[:, 0], [1.0, 1.0, 1.0, 2.0])
     assert np.isnan(got[:, 1]).all(), "a set-point never seen stays missing"
+
+
+def put_row(s: PlantStreams, seq: int, value: float = 1.0) -> list[str | None]:
+    return [s.offer(sig, seq, seq * T, value) for sig in SIGNALS]
+
+
+def test_a_stream_resuming_past_an_outage_longer_than_max_ahead_restarts_the_grid(
+    config: Any,
+) -> None:
+    """Rows 0..9, silence, then rows from 100 (beyond max_ahead = 20): the first
+    ``reorder`` rows after the outage are dropped as future, then the grid restarts and
+    the schedule takes the rows between as one MV gap (the state restarts after it)."""
+    s = PlantStreams(SIGNALS, 200, T, reorder=3, max_ahead=20)
+    s.start(0)
+    sch = PlantSchedule(config.monitor, T, 3)
+    sch.set_model(ModelInForce(paper_model(), 0, OP.u0, OP.y0))
+    sch.start(0)
+    for seq in range(10):
+        put_row(s, seq)
+    a, b = s.seal()
+    sch.feed(a, s.rows(a, b), s)
+    for seq in range(100, 103):
+        assert set(put_row(s, seq)) == {"future"}
+    assert set(put_row(s, 103)) == {None} and s.resumes == 1
+    for seq in range(104, 110):
+        put_row(s, seq)
+    a, b = s.seal()
+    assert a == 103 and b == 110
+    sch.feed(a, s.rows(a, b), s)
+    assert sch.gap_rows == 103 - 10 and sch.last_gap == 102
+    assert sch.anchor is not None and sch.anchor.seq == 103
+    assert sch.anchor.trusted_from > 103, "the state is a guess after the outage"
+    assert s.counters()["future"] == 3 * len(SIGNALS)
+
+
+def test_a_stray_seq_far_ahead_of_a_live_stream_is_dropped_and_the_stream_goes_on() -> None:
+    s = PlantStreams(SIGNALS, 200, T, reorder=3, max_ahead=20)
+    s.start(0)
+    for seq in range(30):
+        put_row(s, seq)
+        if seq % 2 == 0:  # a bogus seq, far ahead, on every other row
+            assert s.offer("mv/CFF", 1000 + seq, (1000 + seq) * T, 1.0) == "future"
+    assert s.resumes == 0 and s.head == 29

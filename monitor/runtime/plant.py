@@ -24,7 +24,7 @@ from sim.model_messages import message_matrix, message_operating_point
 __all__ = ["LivePlant"]
 
 PENDING_MAX = 200_000
-MAX_AHEAD = 360
+MAX_AHEAD_H = 1.0  # a sample further ahead of the newest is dropped as `future`
 
 
 @dataclass
@@ -107,12 +107,13 @@ class LivePlant:
     def build(self, model: ModelMessage, history: HistoryReply | None, first_live: int) -> int:
         """(Re)start the plant on ``model`` with the history backfill; returns the first seq."""
         sch = PlantSchedule(self.settings, model.sample_time_h, len(model.mvs))
+        ahead = max(1, round(MAX_AHEAD_H / model.sample_time_h))  # in the model's samples
         streams = PlantStreams(
             signal_names(model.mvs, model.cvs),
-            sch.ring_rows + MAX_AHEAD + 2 * self.settings.reorder_samples + 16,
+            sch.ring_rows + ahead + 2 * self.settings.reorder_samples + 16,
             model.sample_time_h,
             reorder=self.settings.reorder_samples,
-            max_ahead=MAX_AHEAD,
+            max_ahead=ahead,
         )
         first = history.seq_from if history is not None else first_live
         sch.set_model(_in_force(model))
@@ -256,6 +257,7 @@ class LivePlant:
                 "last_verdict": _summary(self.last_verdict),
                 "last_skip": self.last_skip,
                 "model_version": self.model.version if self.model else None,
+                "resumes": s.resumes if s else 0,
                 "overruns": self.overruns,
                 "rows_skipped": self.rows_skipped,
                 "faults": dict(self.faults),

@@ -142,8 +142,10 @@ class PlantSchedule:
         anchor moves on) from the window's rows and the anchor before them; the caller
         cuts it to the decision's span with :meth:`Window.slice` (in the worker).
         """
-        if first_seq != self.processed + 1:
+        if first_seq <= self.processed:
             raise ValueError(f"rows must follow seq {self.processed}, got {first_seq}")
+        if first_seq > self.processed + 1:  # the stream resumed past an outage: a gap
+            self._jump(first_seq)
         decisions: list[tuple[Decision, Window | None]] = []
         n = rows.shape[0]
         done = 0
@@ -159,6 +161,15 @@ class PlantSchedule:
                 window = self.full_window(decision, ring) if decision.analyse else None
                 decisions.append((decision, window))
         return decisions
+
+    def _jump(self, first_seq: int) -> None:
+        """Rows ``processed + 1 .. first_seq - 1`` never came: an MV gap (the state
+        restarts from a guess at ``first_seq``, with the warm-up the model needs)."""
+        self.gap_rows += first_seq - self.processed - 1
+        self.last_gap = first_seq - 1
+        if self.model is not None:
+            self.anchor = Anchor.guess(self.model.model, first_seq, self.warmup_n)
+        self.processed = first_seq - 1
 
     def _rows(self, first: int, rows: FloatArray, ring: Any) -> None:
         nmv, ncv = self.n_mv, (rows.shape[1] - self.n_mv) // 2

@@ -12,7 +12,11 @@ reason, when:
   ``schema``, ``oversized``, ``non_finite``, ``out_of_range``);
 * its key is not one of the plant's signals (``unknown_key``);
 * its time is not its sequence number's slot, ``|t - n T| > T/2`` (``out_of_order``);
-* it is more than ``max_ahead`` samples ahead of the newest sample (``future``);
+* it is more than ``max_ahead`` samples ahead of the newest sample (``future``),
+  unless the stream resumed there: when the samples beyond ``max_ahead`` run on for
+  ``reorder`` samples while nothing else was accepted (an outage longer than
+  ``max_ahead``, not one stray seq), the grid restarts at the newest of them and
+  everything between is a gap;
 * its row is already sealed (``late``) or it already holds this signal with the same
   value (``duplicate``);
 * it already holds this signal with *another* value (``conflict``): two sources
@@ -127,6 +131,9 @@ class PlantStreams:
         self.first = -1
         self.drops: Counter[str] = Counter()
         self.accepted = 0
+        self.resumes = 0  # times the grid restarted past an outage longer than max_ahead
+        # the run of samples beyond max_ahead: first seq, newest seq, accepted count then
+        self._ahead: tuple[int, int, int] | None = None
         self.conflicts = Conflicts()
         # (seq, signal, value kept, value refused) of the latest conflicts
         self.conflict_log: deque[tuple[int, str, float, float]] = deque(maxlen=CONFLICT_LOG)
@@ -168,7 +175,7 @@ class PlantStreams:
             return self.drop("unknown_key")
         if abs(t_h - seq * self.T) > 0.5 * self.T:
             return self.drop("out_of_order")
-        if seq > self.head + self.max_ahead:
+        if seq > self.head + self.max_ahead and not self._resumed(seq):
             return self.drop("future")
         slot = seq % self.capacity
         cell = slot * self._width + col
@@ -185,6 +192,22 @@ class PlantStreams:
         self._cells[cell] = value
         self.accepted += 1
         return None
+
+    def _resumed(self, seq: int) -> bool:
+        """Whether ``seq``, beyond ``max_ahead``, is the stream resuming (module
+        docstring); if so the grid restarts just before it (nothing sealed past)."""
+        run = self._ahead
+        if run is None or run[2] != self.accepted or not run[1] - self.reorder <= seq:
+            self._ahead = (seq, seq, self.accepted)  # a new run (or the first)
+            return False
+        first, newest = run[0], max(run[1], seq)
+        if newest - first < self.reorder:
+            self._ahead = (first, newest, self.accepted)
+            return False
+        self._ahead = None
+        self.resumes += 1
+        self.start(seq)
+        return True
 
     def _again(self, seq: int, signal: str, held: float, value: float) -> str:
         """A second sample for a held cell: a ``duplicate``, or a ``conflict``."""
