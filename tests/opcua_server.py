@@ -13,7 +13,8 @@ faster than it ran instead: row ``i`` is written at wall time ``--epoch + i T/sp
 with its source timestamp jittered by up to ``--jitter`` of a (scaled) period, and a
 seeded ``--bad`` / ``--uncertain`` fraction of writes carries BadSensorFailure /
 UncertainLastUsableValue. A restarted replay server with the same ``--epoch`` resumes
-at the row due now (the rows of its outage are never served). Before its first row a
+at the row due now (the rows of its outage are never served); ``--not-before`` makes
+one started early (its imports done) serve from that wall time on. Before its first row a
 tag is BadWaitingForInitialData.
 """
 
@@ -133,7 +134,14 @@ async def replay(port: int, args: argparse.Namespace) -> None:
         nodes.append(var.nodeid)
     good, bad = ua.StatusCode(ua.StatusCodes.Good), ua.StatusCode(ua.StatusCodes.BadSensorFailure)
     uncertain = ua.StatusCode(ua.StatusCodes.UncertainLastUsableValue)
-    async with server:
+    await asyncio.sleep(max(0.0, args.not_before - time.time()))
+    while True:  # a stand-in started early binds once the server it replaces is gone
+        try:
+            await server.start()
+            break
+        except OSError:
+            await asyncio.sleep(0.05)
+    try:
         first = max(0, int(np.ceil((time.time() - args.epoch) / period)))
         print("READY", idx, first, flush=True)
         for i in range(first, rows.shape[0]):
@@ -152,6 +160,8 @@ async def replay(port: int, args: argparse.Namespace) -> None:
                 await server.write_attribute_value(nid, dv)
         print("DONE", flush=True)
         await asyncio.Event().wait()
+    finally:
+        await server.stop()
 
 
 def main() -> None:
@@ -171,6 +181,9 @@ def main() -> None:
     parser.add_argument("--bad", type=float, default=0.01)
     parser.add_argument("--uncertain", type=float, default=0.01)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--not-before", type=float, default=0.0, help="replay: wall time to start serving, s"
+    )
     args = parser.parse_args()
     logging.getLogger("asyncua").setLevel(logging.ERROR)
     if args.replay is not None:

@@ -176,10 +176,14 @@ def opcua_run(
         assert time.time() < epoch, "the bridge connected after the replay began"
         first_seq = 0
         if kill_at is not None:
-            time.sleep(max(0.0, epoch + kill_at * T / SPEED - time.time()))
+            # the stand-in starts now (a process starts slowly on a loaded machine) and
+            # serves from 2 s after the kill on
+            kill = epoch + kill_at * T / SPEED
+            spare = Process(*argv, "--not-before", repr(kill + 2.0))
+            stack.callback(lambda: spare.end(signal.SIGKILL))
+            time.sleep(max(0.0, kill - time.time()))
             server.end(signal.SIGKILL)
-            time.sleep(2.0)
-            server = Process(*argv)
+            server = spare
             server.wait_line("READY")
         server.wait_line("DONE", timeout=ROWS * T / SPEED + 30)
         try:
@@ -229,7 +233,7 @@ KILL_AT = 20  # early: the gap and the warm-up after it end before the LOAD step
 def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sample(
     rows: np.ndarray, tmp_path: Path
 ) -> None:
-    """SIGKILL the replay server at row 20 and restart it 2 s (400 plant s) later: the
+    """SIGKILL the replay server at row 20 and serve again 2 s (400 plant s) later: the
     stream has one gap and no invented value, and the monitor (15 min warm-up after the
     gap) still analyses at 540 and 900 and proposes g21 alone."""
     opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n")
