@@ -111,9 +111,12 @@ def live_run(
     return mon.verdicts(), proposals
 
 
+# Replayed 50 ms a sample (as the mill's replay): faster, a loaded 2-core host (load
+# average 30) delays the server's writes past a bad write's hold (3 T) and the bridge
+# rightly publishes gaps (a real plant has whole seconds for that).
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("n", "sample_s", "duration_h", "speed"), [(2, 60.0, 8.0, 1600.0), (4, 5.0, 3.0, 400.0)]
+    ("n", "sample_s", "duration_h", "speed"), [(2, 60.0, 8.0, 1200.0), (4, 5.0, 3.0, 100.0)]
 )
 def test_the_live_chain_localises_g21_on_another_plant(
     tmp_path: Path, n: int, sample_s: float, duration_h: float, speed: float
