@@ -33,6 +33,7 @@ def bridge(tmp_path: Path) -> OpcUaBridge:
     tags = "".join(f'[[tag]]\nnode = "ns=2;s=plant.{t}"\nsignal = "{t}"\n' for t in TAGS)
     (tmp_path / "site.toml").write_text(
         f'[plant]\nname = "p22"\nmodel = "model.json"\nmax_hold_s = {MAX_HOLD_S}\n'
+        "max_wait_s = 1e6\n"  # a late server is waited for as long as a test may run
         f'[opcua]\nendpoint = "opc.tcp://127.0.0.1:4840/"\n{tags}[zenoh]\n'
     )
     return OpcUaBridge(load_site(tmp_path / "site.toml"))
@@ -92,3 +93,25 @@ def test_no_value_holds_across_a_dropped_connection(bridge: OpcUaBridge) -> None
     # the server's first report after the reconnect carries the value's old stamp
     report(bridge, t0, 50.0)
     assert bridge.value_at(k, lost + 0.1 * SAMPLE_S) == 50.0, "reported again at the reconnect"
+
+
+def test_a_grid_point_is_cut_once_the_server_has_reported_past_it(bridge: OpcUaBridge) -> None:
+    """The server is late: nothing stamped after the cut-off has come, so the grid point
+    waits; the late report (stamped before the cut-off) and one after it arrive, and it
+    is cut with the late value, not the stale one."""
+    cutoff = time.time() - 10 * SAMPLE_S
+    report(bridge, cutoff - 5 * SAMPLE_S, 50.0)
+
+    async def late_server() -> float | None:
+        waiting = asyncio.create_task(bridge._server_past(cutoff))
+        await asyncio.sleep(0.05)
+        assert not waiting.done(), "cut before the server reported past the cut-off"
+        report(bridge, cutoff - 0.3 * SAMPLE_S, 51.0)  # the late row
+        await asyncio.sleep(0.05)
+        assert not waiting.done()
+        report(bridge, cutoff + 0.7 * SAMPLE_S, 52.0)  # the row after: the server is past
+        await asyncio.wait_for(waiting, 30.0)
+        return bridge.value_at(TAGS.index("Y0_SP"), cutoff)
+
+    assert asyncio.run(late_server()) == 51.0
+    assert bridge.counts["waits_timed_out"] == 0

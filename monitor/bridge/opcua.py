@@ -16,9 +16,13 @@ before it is held for at most ``max_hold_s`` after it, then the tag is a gap unt
 next good value. When the connection drops every tag is marked stale and
 nothing is published for it until its next good value: an outage is a gap in the
 stream, never a run of invented samples. Source timestamps are clamped to
-``[last stamp, now + T/2]`` so a fast device clock cannot hide values. A bridge that
-runs late (a busy host) publishes the grid points it missed on catching up, with the
-values their cut-offs had.
+``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+
+The bridge cuts a grid point once some report stamped after its cut-off has come (the
+server has then reported everything before it; a busy server's notifications arrive
+late), or ``max_wait_s`` after the cut-off. A bridge that runs late (a busy host)
+publishes the grid points it missed on catching up, with the values their cut-offs
+had, as far back as the last ``HISTORY`` reports of each tag reach.
 
 Plant time is wall time on a live plant (``clock_rate = 1``, the default). A server
 replaying a recorded run N times faster than it ran is bridged with ``clock_rate = N``
@@ -80,6 +84,10 @@ class OpcUaBridge:
         self.values: list[list[float]] = [[] for _ in site.tags]
         self.counts: Counter[str] = Counter()
         self.stop = asyncio.Event()
+        # the newest stamp of any report: the server's clock as the bridge has seen it
+        self.newest = -math.inf
+        self.awaiting = math.inf  # a cut-off the grid waits for the server to pass
+        self.passed = asyncio.Event()
 
     def emit(self, event: str, **fields: Any) -> None:
         """One JSON line on stdout (flushed: orchestrators and tests wait on them)."""
@@ -119,6 +127,10 @@ class OpcUaBridge:
         lo = stamps[-1] if stamps else -math.inf
         stamps.append(min(max(ts, lo), now + self.T / 2))
         values.append(value)
+        if value != LOST and stamps[-1] > self.newest:
+            self.newest = stamps[-1]
+            if self.newest > self.awaiting:
+                self.passed.set()
         if len(stamps) > 2 * HISTORY:  # trimmed in blocks: amortised O(1) a report
             del stamps[:HISTORY], values[:HISTORY]
 
@@ -250,6 +262,22 @@ class OpcUaBridge:
                 self.emit("opcua_unreachable", reason=repr(err))
                 await asyncio.sleep(1.0)
 
+    async def _server_past(self, cutoff: float) -> None:
+        """Wait, at most ``max_wait_s`` past ``cutoff``, until a report stamped after it
+        arrives: the server has then reported everything up to the cut-off (a busy
+        server's notifications come late, and the grid point would hold stale values)."""
+        remaining = (cutoff + self.site.max_wait_s - self.clock()) / self.rate
+        if self.newest > cutoff or remaining <= 0:
+            return
+        self.awaiting = cutoff
+        self.passed.clear()
+        try:
+            await asyncio.wait_for(self.passed.wait(), remaining)
+        except TimeoutError:
+            self.counts["waits_timed_out"] += 1
+        finally:
+            self.awaiting = math.inf
+
     async def _grid(self, pubs: list[zenoh.Publisher], session: zenoh.Session) -> None:
         T = self.T
         n = math.floor(self.clock() / T) + 1
@@ -261,6 +289,7 @@ class OpcUaBridge:
                 return
             except TimeoutError:
                 pass
+            await self._server_past(cutoff)
             ts = session.new_timestamp()
             t_h = n * T / 3600.0
             for k, pub in enumerate(pubs):

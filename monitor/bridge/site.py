@@ -7,6 +7,7 @@
     model = "mill-model.toml"           # model file, relative to this file
     clock_rate = 1.0                    # plant seconds per wall second (>1: replays only)
     clock_origin_s = 1.8e9              # replays: wall epoch s at which the run's clock is 0
+    max_wait_s = 10.0                   # wait past a cut-off for a late server (default T)
     [opcua]
     endpoint = "opc.tcp://dcs.example:4840/"
     security = "Basic256Sha256,SignAndEncrypt"   # or "None" (the default)
@@ -79,6 +80,7 @@ class Site:
     source: str
     clock_rate: float = 1.0
     clock_origin_s: float | None = None
+    max_wait_s: float = 0.0
 
 
 def _path(base: Path, tab: TableReader, name: str) -> str | None:
@@ -179,6 +181,7 @@ def load_site(path: Path | str) -> Site:
         )
     sample_s = model_file.model.sample_time_h * 3600.0
     max_hold = plant_tab.number("max_hold_s", 3.0 * sample_s, exclusive_minimum=0.0)
+    max_wait = plant_tab.number("max_wait_s", sample_s, minimum=0.0)
     clock_rate = plant_tab.number("clock_rate", 1.0, exclusive_minimum=0.0, maximum=1e4)
     origin = (
         plant_tab.number("clock_origin_s", -1.0, minimum=0.0)
@@ -193,5 +196,14 @@ def load_site(path: Path | str) -> Site:
     zenoh_settings = parse_zenoh_table(TableReader({**defaults, **zenoh_tab.data}, source, "zenoh"))
     root.done()
     return Site(
-        plant, model_file, opcua, tags, zenoh_settings, max_hold, source, clock_rate, origin
+        plant,
+        model_file,
+        opcua,
+        tags,
+        zenoh_settings,
+        max_hold,
+        source,
+        clock_rate,
+        origin,
+        max_wait,
     )
