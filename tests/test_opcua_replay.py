@@ -112,10 +112,10 @@ def zenoh_run(tmp: Path, rows: np.ndarray) -> dict[str, Any]:
     return outcome(mon, state, 0)
 
 
-def site_file(tmp: Path, port: int, endpoint: str, origin: float) -> Path:
+def site_file(tmp: Path, port: int, endpoint: str, origin: float, speed: float = SPEED) -> Path:
     tags = "".join(f'[[tag]]\nnode = "ns=2;s=plant.{t}"\nsignal = "{t}"\n' for t in TAGS)
     text = (
-        f'[plant]\nname = "mill"\nmodel = "{MODEL}"\nclock_rate = {SPEED}\n'
+        f'[plant]\nname = "mill"\nmodel = "{MODEL}"\nclock_rate = {speed}\n'
         f"clock_origin_s = {origin!r}\n"
         f'[opcua]\nendpoint = "opc.tcp://127.0.0.1:{port}/mpm/"\n'
         f"publishing_interval_ms = 10\nqueue_size = 10\n{tags}"
@@ -125,16 +125,20 @@ def site_file(tmp: Path, port: int, endpoint: str, origin: float) -> Path:
     return tmp / "site.toml"
 
 
-def replay_epoch(lead_s: float) -> tuple[float, float]:
+def replay_epoch(lead_s: float, speed: float = SPEED) -> tuple[float, float]:
     """Wall time of row 0, ``lead_s`` from now, and the bridge's clock origin: row ``i``
     is stamped at plant time ``(i - 1/2) T`` so it has a whole period to reach the
     bridge before grid point ``i`` is cut, and the replayed run keeps its seqs."""
     epoch = time.time() + lead_s
-    return epoch, epoch + 0.5 * T / SPEED
+    return epoch, epoch + 0.5 * T / speed
 
 
 def opcua_run(
-    tmp: Path, rows: np.ndarray, kill_at: int | None = None, monitor_extra: str = ""
+    tmp: Path,
+    rows: np.ndarray,
+    kill_at: int | None = None,
+    monitor_extra: str = "",
+    speed: float = SPEED,
 ) -> dict[str, Any]:
     """The replay through the bridge; ``kill_at``: SIGKILL the server at that row and
     restart it 2 s (wall) later. The result has the bridge's published seqs of LOAD."""
@@ -157,9 +161,9 @@ def opcua_run(
         mon.lines.wait("ready")
         # server and bridge start together, the replay three times the monitor's
         # start-up later (at least 10 s): processes start slowly on a loaded machine
-        epoch, origin = replay_epoch(max(10.0, 3.0 * (time.monotonic() - started)))
+        epoch, origin = replay_epoch(max(10.0, 3.0 * (time.monotonic() - started)), speed)
         argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
-        argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
+        argv += ["--speed", str(speed), "--epoch", repr(epoch), "--seed", "22"]
         server = Process(*argv)
         stack.callback(lambda: server.end(signal.SIGKILL))
         bridge = Process(
@@ -168,7 +172,7 @@ def opcua_run(
             "bridge",
             "opcua",
             "--config",
-            str(site_file(work, port, endpoint, origin)),
+            str(site_file(work, port, endpoint, origin, speed)),
         )
         stack.callback(lambda: bridge.end(signal.SIGKILL))
         server.wait_line("READY")
@@ -178,14 +182,14 @@ def opcua_run(
         if kill_at is not None:
             # the stand-in starts now (a process starts slowly on a loaded machine) and
             # serves from 2 s after the kill on
-            kill = epoch + kill_at * T / SPEED
+            kill = epoch + kill_at * T / speed
             spare = Process(*argv, "--not-before", repr(kill + 2.0))
             stack.callback(lambda: spare.end(signal.SIGKILL))
             time.sleep(max(0.0, kill - time.time()))
             server.end(signal.SIGKILL)
             server = spare
             server.wait_line("READY")
-        server.wait_line("DONE", timeout=ROWS * T / SPEED + 30)
+        server.wait_line("DONE", timeout=ROWS * T / speed + 30)
         try:
             settle(mon, first_seq + rows.shape[0] - 1)
         except AssertionError:
@@ -227,23 +231,27 @@ def test_the_opcua_replay_gives_the_verdicts_and_proposal_of_the_zenoh_stream(
 
 
 KILL_AT = 20  # early: the gap and the warm-up after it end before the LOAD step at 360
+# Half the equivalence run's speed: the client's reconnect (new session, subscriptions
+# restored) took up to 17 s of wall time at load 25, which at 200x is 340 rows and
+# swallowed the LOAD step; at 100x the outage must pass 25 s to reach it.
+RESTART_SPEED = 100.0
 
 
 @pytest.mark.slow
 def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sample(
     rows: np.ndarray, tmp_path: Path
 ) -> None:
-    """SIGKILL the replay server at row 20 and serve again 2 s (400 plant s) later: the
+    """SIGKILL the replay server at row 20 and serve again 2 s (200 plant s) later: the
     stream has one gap and no invented value, and the monitor (15 min warm-up after the
     gap) still analyses at 540 and 900 and proposes g21 alone."""
-    opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n")
+    opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n", RESTART_SPEED)
     print("opcua:", opc["verdicts"], "\nbridge:", opc["bridge"])
     assert opc["bridge"]["outages"] >= 1
     seqs = sorted(s for s in opc["load"] if 0 <= s < ROWS)
     holes = [(a, b) for a, b in itertools.pairwise(seqs) if b - a > 1]
     assert len(holes) == 1, f"one gap, the outage: {holes}"
     (a, b) = holes[0]
-    assert a >= KILL_AT - 1 and b - a > 1.0 * SPEED / T / 2, holes  # at least 1 s of 2 s
+    assert a >= KILL_AT - 1 and b - a > 1.0 * RESTART_SPEED / T / 2, holes  # 1 s of 2 s
     # nothing invented: every published LOAD is a recorded row's value: the row's own,
     # one of the three before it (held over a bad or uncertain write), or, since the
     # server's and the bridge's clocks are two processes' (jittered stamps, scheduling
