@@ -127,10 +127,12 @@ def site_file(tmp: Path, port: int, endpoint: str, origin: float, speed: float =
 
 def replay_epoch(lead_s: float, speed: float = SPEED) -> tuple[float, float]:
     """Wall time of row 0, ``lead_s`` from now, and the bridge's clock origin: row ``i``
-    is stamped at plant time ``(i - 1/2) T`` so it has a whole period to reach the
-    bridge before grid point ``i`` is cut, and the replayed run keeps its seqs."""
+    is written and stamped at plant time ``i T`` (jittered by up to 0.2 T), inside grid
+    point ``i``'s interval ``((i - 1/2) T, (i + 1/2) T]``, so the replayed run keeps its
+    seqs. (At ``(i - 1/2) T``, on the interval's edge, the jitter put half the rows in
+    the grid point before.)"""
     epoch = time.time() + lead_s
-    return epoch, epoch + 0.5 * T / speed
+    return epoch, epoch
 
 
 def opcua_run(
@@ -252,13 +254,11 @@ def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sa
     assert len(holes) == 1, f"one gap, the outage: {holes}"
     (a, b) = holes[0]
     assert a >= KILL_AT - 1 and b - a > 1.0 * RESTART_SPEED / T / 2, holes  # 1 s of 2 s
-    # nothing invented: every published LOAD is a recorded row's value: the row's own,
-    # one of the three before it (held over a bad or uncertain write), or, since the
-    # server's and the bridge's clocks are two processes' (jittered stamps, scheduling
-    # under load), one of the next two rows
+    # nothing invented: every published LOAD is its row's value or, held over a bad or
+    # uncertain write, a value of the three rows before it
     col = TAGS.index("LOAD")
     for s in seqs:
-        assert opc["load"][s] in rows[max(0, s - 3) : s + 3, col], s
+        assert opc["load"][s] in rows[max(0, s - 3) : s + 1, col], s
     assert [to for _, to, _ in opc["verdicts"]] == [540, 900]
     assert all(frm > b and flagged == ("g21",) for frm, _, flagged in opc["verdicts"])
     assert [f for f, _ in opc["proposals"]] == [("g21",)]

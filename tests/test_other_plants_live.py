@@ -73,10 +73,10 @@ def live_run(
         mon.lines.wait("ready")
         # Server and bridge start together once the monitor is up, the replay a while
         # later: three times the monitor's start-up (a like process on this machine
-        # now), at least 10 s. Row i is stamped at plant time (i - 1/2) T: a whole
-        # period to reach the bridge.
+        # now), at least 10 s. Row i is stamped at plant time i T (jittered by up to
+        # 0.2 T), inside grid point i's interval (test_opcua_replay.replay_epoch).
         epoch = time.time() + max(10.0, 3.0 * (time.monotonic() - started))
-        origin = epoch + 0.5 * sample_s / speed
+        origin = epoch
         argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
         argv += ["--sample-s", str(sample_s), "--speed", str(speed), "--epoch", repr(epoch)]
         argv += ["--seed", str(seed)]
