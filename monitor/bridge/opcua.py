@@ -6,17 +6,17 @@ model of its model file on ``<prefix>/<plant>/model`` (put and queryable, signed
 the controller key of this host), holds the
 controller liveliness token, and publishes one sample per signal per grid point.
 
-Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds and is published at its
-cut-off ``t_n + T/2``; its value comes from the tag's newest report stamped no later
-than the cut-off. A subscription reports changes only, so a good value holds until the
-tag's next report, however old it is (a constant set-point is reported once), and
-whether or not that next report has reached the bridge when the grid point is cut. A
-bad or uncertain report is counted and dropped, never published: the good value
-before it is held for at most ``max_hold_s`` after it, then the tag is a gap until its
-next good value. When the connection drops every tag is marked stale and
-nothing is published for it until its next good value: an outage is a gap in the
-stream, never a run of invented samples. Source timestamps are clamped to
-``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds and its cut-off at ``t_n +
+T/2``; its value comes from the tag's newest report stamped no later than the cut-off.
+A subscription reports changes only, so a good value holds until the tag's next
+report, however old it is (a constant set-point is reported once), and whether or not
+that next report has reached the bridge when the grid point is cut. A bad or uncertain
+report is counted and dropped, never published: the good value before it is held for
+at most ``max_hold_s`` after it, then the tag is a gap until its next good value. When
+the connection drops no value from before the drop holds across it, and nothing is
+published for a tag until its next report after the reconnect: an outage is a gap in
+the stream, never a run of invented samples. Source timestamps are clamped to ``[last
+stamp, now + T/2]`` so a fast device clock cannot hide values.
 
 The bridge cuts a grid point once some report stamped after its cut-off has come (the
 server has then reported everything before it; a busy server's notifications arrive
@@ -271,12 +271,15 @@ class OpcUaBridge:
             return
         self.awaiting = cutoff
         self.passed.clear()
+        waits = [asyncio.ensure_future(e.wait()) for e in (self.passed, self.stop)]
         try:
-            await asyncio.wait_for(self.passed.wait(), remaining)
-        except TimeoutError:
-            self.counts["waits_timed_out"] += 1
+            done, _ = await asyncio.wait(waits, timeout=remaining, return_when="FIRST_COMPLETED")
+            if not done:
+                self.counts["waits_timed_out"] += 1
         finally:
             self.awaiting = math.inf
+            for w in waits:
+                w.cancel()
 
     async def _grid(self, pubs: list[zenoh.Publisher], session: zenoh.Session) -> None:
         T = self.T
