@@ -13,7 +13,11 @@ alone, its gain) must not.
 
 from __future__ import annotations
 
+import itertools
+import json
 import signal
+import subprocess
+import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -81,6 +85,19 @@ def settle(mon: Monitor, last_seq: int, timeout: float = 60.0) -> None:
     time.sleep(1.0)
 
 
+def post_mortem(work: Path, mon: Monitor, endpoint: str) -> None:
+    """The monitor's events and health (``mpm status``) into ``work``, for a failure."""
+    events = mon.lines.matching()
+    (work / "monitor.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    status = subprocess.run(
+        [sys.executable, "-m", "monitor.cli", "status", "--connect", endpoint, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    (work / "status.json").write_text(status.stdout + status.stderr)
+
+
 def zenoh_run(tmp: Path, rows: np.ndarray) -> dict[str, Any]:
     endpoint = free_endpoint()
     state = tmp / "zenoh" / "state"
@@ -95,10 +112,10 @@ def zenoh_run(tmp: Path, rows: np.ndarray) -> dict[str, Any]:
     return outcome(mon, state, 0)
 
 
-def site_file(tmp: Path, port: int, endpoint: str, origin: float) -> Path:
+def site_file(tmp: Path, port: int, endpoint: str, origin: float, speed: float = SPEED) -> Path:
     tags = "".join(f'[[tag]]\nnode = "ns=2;s=plant.{t}"\nsignal = "{t}"\n' for t in TAGS)
     text = (
-        f'[plant]\nname = "mill"\nmodel = "{MODEL}"\nclock_rate = {SPEED}\n'
+        f'[plant]\nname = "mill"\nmodel = "{MODEL}"\nclock_rate = {speed}\n'
         f"clock_origin_s = {origin!r}\n"
         f'[opcua]\nendpoint = "opc.tcp://127.0.0.1:{port}/mpm/"\n'
         f"publishing_interval_ms = 10\nqueue_size = 10\n{tags}"
@@ -108,16 +125,22 @@ def site_file(tmp: Path, port: int, endpoint: str, origin: float) -> Path:
     return tmp / "site.toml"
 
 
-def replay_epoch(lead_s: float) -> tuple[float, float]:
+def replay_epoch(lead_s: float, speed: float = SPEED) -> tuple[float, float]:
     """Wall time of row 0, ``lead_s`` from now, and the bridge's clock origin: row ``i``
-    is stamped at plant time ``(i - 1/2) T`` so it has a whole period to reach the
-    bridge before grid point ``i`` is cut, and the replayed run keeps its seqs."""
+    is written and stamped at plant time ``i T`` (jittered by up to 0.2 T), inside grid
+    point ``i``'s interval ``((i - 1/2) T, (i + 1/2) T]``, so the replayed run keeps its
+    seqs. (At ``(i - 1/2) T``, on the interval's edge, the jitter put half the rows in
+    the grid point before.)"""
     epoch = time.time() + lead_s
-    return epoch, epoch + 0.5 * T / SPEED
+    return epoch, epoch
 
 
 def opcua_run(
-    tmp: Path, rows: np.ndarray, kill_at: int | None = None, monitor_extra: str = ""
+    tmp: Path,
+    rows: np.ndarray,
+    kill_at: int | None = None,
+    monitor_extra: str = "",
+    speed: float = SPEED,
 ) -> dict[str, Any]:
     """The replay through the bridge; ``kill_at``: SIGKILL the server at that row and
     restart it 2 s (wall) later. The result has the bridge's published seqs of LOAD."""
@@ -127,9 +150,6 @@ def opcua_run(
     state = work / "state"
     state.mkdir(parents=True)
     np.savez(work / "run.npz", names=np.array(TAGS), rows=rows)
-    epoch, origin = replay_epoch(8.0)
-    argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
-    argv += ["--speed", str(SPEED), "--epoch", repr(epoch), "--seed", "22"]
     load: dict[int, float] = {}
     with ExitStack() as stack, open_session(hub(endpoint)) as session:
 
@@ -138,35 +158,49 @@ def opcua_run(
             load[got.seq] = got.value
 
         session.declare_subscriber("mpm/mill/cv/LOAD", on_load)
-        server = Process(*argv)
-        stack.callback(lambda: server.end(signal.SIGKILL))
-        server.wait_line("READY")
+        started = time.monotonic()
         mon = Monitor(stack, endpoint, state, monitor_extra)
         mon.lines.wait("ready")
+        # server and bridge start together, the replay three times the monitor's
+        # start-up later (at least 10 s): processes start slowly on a loaded machine
+        epoch, origin = replay_epoch(max(10.0, 3.0 * (time.monotonic() - started)), speed)
+        argv = [str(SERVER), "--port", str(port), "--replay", str(work / "run.npz")]
+        argv += ["--speed", str(speed), "--epoch", repr(epoch), "--seed", "22"]
+        server = Process(*argv)
+        stack.callback(lambda: server.end(signal.SIGKILL))
         bridge = Process(
             "-m",
             "monitor.cli",
             "bridge",
             "opcua",
             "--config",
-            str(site_file(work, port, endpoint, origin)),
+            str(site_file(work, port, endpoint, origin, speed)),
         )
         stack.callback(lambda: bridge.end(signal.SIGKILL))
+        server.wait_line("READY")
         bridge.wait_line('{"event": "opcua_connected"')
         assert time.time() < epoch, "the bridge connected after the replay began"
         first_seq = 0
         if kill_at is not None:
-            time.sleep(max(0.0, epoch + kill_at * T / SPEED - time.time()))
+            # the stand-in starts now (a process starts slowly on a loaded machine) and
+            # serves from 2 s after the kill on
+            kill = epoch + kill_at * T / speed
+            spare = Process(*argv, "--not-before", repr(kill + 2.0))
+            stack.callback(lambda: spare.end(signal.SIGKILL))
+            time.sleep(max(0.0, kill - time.time()))
             server.end(signal.SIGKILL)
-            time.sleep(2.0)
-            server = Process(*argv)
+            server = spare
             server.wait_line("READY")
-        server.wait_line("DONE", timeout=ROWS * T / SPEED + 30)
+        server.wait_line("DONE", timeout=ROWS * T / speed + 30)
         try:
             settle(mon, first_seq + rows.shape[0] - 1)
+        except AssertionError:
+            post_mortem(work, mon, endpoint)
+            raise
         finally:
             bridge.end()
             print(bridge.lines[-3:])
+            (work / "bridge.txt").write_text("".join(x + "\n" for x in bridge.lines))
         stopped = bridge.events()[-1]
     result = outcome(mon, state, first_seq)
     result["bridge"] = stopped
@@ -196,3 +230,35 @@ def test_the_opcua_replay_gives_the_verdicts_and_proposal_of_the_zenoh_stream(
     change = want["g21"]["k"] - want["g21"]["before"]["k"]
     print(f"g21 k: zenoh {want['g21']['k']:.6g}, opcua {got['g21']['k']:.6g}")
     assert abs(got["g21"]["k"] - want["g21"]["k"]) < 0.1 * abs(change)
+
+
+KILL_AT = 20  # early: the gap and the warm-up after it end before the LOAD step at 360
+# Half the equivalence run's speed: the client's reconnect (new session, subscriptions
+# restored) took up to 17 s of wall time at load 25, which at 200x is 340 rows and
+# swallowed the LOAD step; at 100x the outage must pass 25 s to reach it.
+RESTART_SPEED = 100.0
+
+
+@pytest.mark.slow
+def test_a_server_killed_and_restarted_midway_loses_no_verdict_and_invents_no_sample(
+    rows: np.ndarray, tmp_path: Path
+) -> None:
+    """SIGKILL the replay server at row 20 and serve again 2 s (200 plant s) later: the
+    stream has one gap and no invented value, and the monitor (15 min warm-up after the
+    gap) still analyses at 540 and 900 and proposes g21 alone."""
+    opc = opcua_run(tmp_path, rows, KILL_AT, "[monitor]\nwarmup_h = 0.25\n", RESTART_SPEED)
+    print("opcua:", opc["verdicts"], "\nbridge:", opc["bridge"])
+    assert opc["bridge"]["outages"] >= 1
+    seqs = sorted(s for s in opc["load"] if 0 <= s < ROWS)
+    holes = [(a, b) for a, b in itertools.pairwise(seqs) if b - a > 1]
+    assert len(holes) == 1, f"one gap, the outage: {holes}"
+    (a, b) = holes[0]
+    assert a >= KILL_AT - 1 and b - a > 1.0 * RESTART_SPEED / T / 2, holes  # 1 s of 2 s
+    # nothing invented: every published LOAD is its row's value or, held over a bad or
+    # uncertain write, a value of the three rows before it
+    col = TAGS.index("LOAD")
+    for s in seqs:
+        assert opc["load"][s] in rows[max(0, s - 3) : s + 1, col], s
+    assert [to for _, to, _ in opc["verdicts"]] == [540, 900]
+    assert all(frm > b and flagged == ("g21",) for frm, _, flagged in opc["verdicts"])
+    assert [f for f, _ in opc["proposals"]] == [("g21",)]

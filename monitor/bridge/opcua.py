@@ -6,16 +6,23 @@ model of its model file on ``<prefix>/<plant>/model`` (put and queryable, signed
 the controller key of this host), holds the
 controller liveliness token, and publishes one sample per signal per grid point.
 
-Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds; its value is a tag's last
-good value stamped no later than ``t_n + T/2`` (so the bridge publishes at ``t_n +
-T/2``). A subscription reports changes only, so a tag's latest good value holds until
-the next report; a value superseded by a later one is held for at most ``max_hold_s``
-after its stamp, one followed by a bad or uncertain report at most ``max_hold_s`` after
-that report. Bad and uncertain values are counted and
-dropped, never published. When the connection drops every tag is marked stale and
-nothing is published for it until its next good value: an outage is a gap in the
-stream, never a run of invented samples. Source timestamps are clamped to
-``[last stamp, now + T/2]`` so a fast device clock cannot hide values.
+Grid point ``n`` is at ``t_n = n T`` UTC epoch seconds and its cut-off at ``t_n +
+T/2``; its value comes from the tag's newest report stamped no later than the cut-off.
+A subscription reports changes only, so a good value holds until the tag's next
+report, however old it is (a constant set-point is reported once), and whether or not
+that next report has reached the bridge when the grid point is cut. A bad or uncertain
+report is counted and dropped, never published: the good value before it is held for
+at most ``max_hold_s`` after it, then the tag is a gap until its next good value. When
+the connection drops no value from before the drop holds across it, and nothing is
+published for a tag until its next report after the reconnect: an outage is a gap in
+the stream, never a run of invented samples. Source timestamps are clamped to ``[last
+stamp, now + T/2]`` so a fast device clock cannot hide values.
+
+The bridge cuts a grid point once some report stamped after its cut-off has come (the
+server has then reported everything before it; a busy server's notifications arrive
+late), or ``max_wait_s`` after the cut-off. A bridge that runs late (a busy host)
+publishes the grid points it missed on catching up, with the values their cut-offs
+had, as far back as the last ``HISTORY`` reports of each tag reach.
 
 Plant time is wall time on a live plant (``clock_rate = 1``, the default). A server
 replaying a recorded run N times faster than it ran is bridged with ``clock_rate = N``
@@ -27,6 +34,7 @@ bridge's start). Every timestamp, the server's and the bridge's own, is mapped a
 from __future__ import annotations
 
 import asyncio
+import bisect
 import json
 import logging
 import math
@@ -34,7 +42,7 @@ import secrets
 import signal
 import sys
 import time
-from collections import Counter, deque
+from collections import Counter
 from typing import Any, TextIO
 
 import zenoh
@@ -49,8 +57,12 @@ from sim.model_messages import model_message_from_matrix
 __all__ = ["OpcUaBridge"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-HISTORY = 16
-"""Recent values kept per tag (enough to find the one at or before a grid cut-off)."""
+HISTORY = 1024
+"""Recent reports kept per tag: how far back a late grid loop can still cut grid points."""
+DOUBTED = math.nan
+"""The value recorded for a bad or uncertain report."""
+LOST = math.inf
+"""The value recorded when the connection drops: nothing before it holds across it."""
 
 
 class OpcUaBridge:
@@ -66,12 +78,16 @@ class OpcUaBridge:
         self.origin = start if site.clock_origin_s is None else site.clock_origin_s
         self.zero = start if site.clock_origin_s is None else 0.0
         self.by_node = {t.node: k for k, t in enumerate(site.tags)}
-        self.recent: list[deque[tuple[float, float]]] = [deque(maxlen=HISTORY) for _ in site.tags]
-        self.stale = [True] * len(site.tags)
-        # plant time of the first bad/uncertain report since the last good value, if any
-        self.doubted: list[float | None] = [None] * len(site.tags)
+        # each tag's latest reports, oldest first: plant times and values (DOUBTED for a
+        # bad or uncertain one, LOST for a dropped connection)
+        self.stamps: list[list[float]] = [[] for _ in site.tags]
+        self.values: list[list[float]] = [[] for _ in site.tags]
         self.counts: Counter[str] = Counter()
         self.stop = asyncio.Event()
+        # the newest stamp of any report: the server's clock as the bridge has seen it
+        self.newest = -math.inf
+        self.awaiting = math.inf  # a cut-off the grid waits for the server to pass
+        self.passed = asyncio.Event()
 
     def emit(self, event: str, **fields: Any) -> None:
         """One JSON line on stdout (flushed: orchestrators and tests wait on them)."""
@@ -93,23 +109,30 @@ class OpcUaBridge:
         status = dv.StatusCode
         if not status.is_good():
             self.counts["bad" if status.is_bad() else "uncertain"] += 1
-            if self.doubted[k] is None:
-                self.doubted[k] = self.clock()
+            self._record(k, dv, DOUBTED)
             return
         if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
             self.counts["not_a_number"] += 1
             return
-        stamp = dv.SourceTimestamp or dv.ServerTimestamp
+        tag = self.site.tags[k]
+        self._record(k, dv, tag.scale * float(val) + tag.offset)
+        self.counts["good"] += 1
+
+    def _record(self, k: int, dv: Any, value: float) -> None:
+        """Keep a report of tag ``k`` at its stamp (clamped to ``[last stamp, now + T/2]``)."""
+        stamp = None if dv is None else (dv.SourceTimestamp or dv.ServerTimestamp)
         now = self.clock()
         ts = self.plant_time(stamp.timestamp()) if stamp is not None else now
-        recent = self.recent[k]
-        lo = recent[-1][0] if recent else -math.inf
-        ts = min(max(ts, lo), now + self.T / 2)
-        tag = self.site.tags[k]
-        recent.append((ts, tag.scale * float(val) + tag.offset))
-        self.stale[k] = False
-        self.doubted[k] = None
-        self.counts["good"] += 1
+        stamps, values = self.stamps[k], self.values[k]
+        lo = stamps[-1] if stamps else -math.inf
+        stamps.append(min(max(ts, lo), now + self.T / 2))
+        values.append(value)
+        if value != LOST and stamps[-1] > self.newest:
+            self.newest = stamps[-1]
+            if self.newest > self.awaiting:
+                self.passed.set()
+        if len(stamps) > 2 * HISTORY:  # trimmed in blocks: amortised O(1) a report
+            del stamps[:HISTORY], values[:HISTORY]
 
     def plant_time(self, wall: float) -> float:
         """The plant time (epoch s) of wall time ``wall`` (epoch s)."""
@@ -123,22 +146,31 @@ class OpcUaBridge:
         self.counts["status_changes"] += 1
 
     async def connection_lost(self, exc: Exception) -> None:
-        """Mark every tag stale: the grid stops holding values from before the drop."""
-        self.stale = [True] * len(self.site.tags)
+        """Mark every tag lost: no value from before the drop holds across it."""
+        for k in range(len(self.site.tags)):
+            self._record(k, None, LOST)
         self.counts["outages"] += 1
         self.emit("opcua_lost", reason=repr(exc), outages=self.counts["outages"])
 
     def value_at(self, k: int, cutoff: float) -> float | None:
-        """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any."""
-        if self.stale[k]:
+        """Tag ``k``'s value for the grid point whose cut-off is ``cutoff``, if any.
+
+        The newest report at or before ``cutoff`` decides: a good one is the value (it
+        held until the next report); a doubted one lets the good value before it hold
+        for ``max_hold_s`` after it.
+        """
+        stamps, values = self.stamps[k], self.values[k]
+        doubted_at = None
+        for i in range(bisect.bisect_right(stamps, cutoff) - 1, -1, -1):
+            ts, value = stamps[i], values[i]
+            if value == LOST:
+                return None
+            if value != value:  # DOUBTED: the first of a run decides how long to hold
+                doubted_at = ts
+                continue
+            if doubted_at is None or cutoff - doubted_at <= self.site.max_hold_s:
+                return value
             return None
-        doubted = self.doubted[k]
-        for n, (ts, value) in enumerate(reversed(self.recent[k])):
-            if ts <= cutoff:
-                if n == 0 and (doubted is None or doubted > cutoff):
-                    return value  # unchanged since: a subscription reports changes only
-                known = doubted if n == 0 and doubted is not None else ts
-                return value if cutoff - known <= self.site.max_hold_s + self.T / 2 else None
         return None
 
     # -- main ------------------------------------------------------------------------------
@@ -230,6 +262,25 @@ class OpcUaBridge:
                 self.emit("opcua_unreachable", reason=repr(err))
                 await asyncio.sleep(1.0)
 
+    async def _server_past(self, cutoff: float) -> None:
+        """Wait, at most ``max_wait_s`` past ``cutoff``, until a report stamped after it
+        arrives: the server has then reported everything up to the cut-off (a busy
+        server's notifications come late, and the grid point would hold stale values)."""
+        remaining = (cutoff + self.site.max_wait_s - self.clock()) / self.rate
+        if self.newest > cutoff or remaining <= 0:
+            return
+        self.awaiting = cutoff
+        self.passed.clear()
+        waits = [asyncio.ensure_future(e.wait()) for e in (self.passed, self.stop)]
+        try:
+            done, _ = await asyncio.wait(waits, timeout=remaining, return_when="FIRST_COMPLETED")
+            if not done:
+                self.counts["waits_timed_out"] += 1
+        finally:
+            self.awaiting = math.inf
+            for w in waits:
+                w.cancel()
+
     async def _grid(self, pubs: list[zenoh.Publisher], session: zenoh.Session) -> None:
         T = self.T
         n = math.floor(self.clock() / T) + 1
@@ -241,6 +292,7 @@ class OpcUaBridge:
                 return
             except TimeoutError:
                 pass
+            await self._server_past(cutoff)
             ts = session.new_timestamp()
             t_h = n * T / 3600.0
             for k, pub in enumerate(pubs):
@@ -250,6 +302,10 @@ class OpcUaBridge:
                     continue
                 pub.put(encode_sample(n, t_h, value), timestamp=ts)
                 self.counts["published"] += 1
-            # A late loop catches up on the grid points whose values it still holds,
-            # and skips those older than the hold.
-            n = max(n + 1, math.floor((self.clock() - self.site.max_hold_s) / T))
+            # A late loop catches up on every grid point its history still covers (each
+            # point's value is decided by its stamps, not by when it is cut) and skips
+            # older ones, counted.
+            oldest = math.floor(self.clock() / T) - HISTORY
+            if n + 1 < oldest:
+                self.counts["grid_skipped"] += oldest - n - 1
+            n = max(n + 1, oldest)

@@ -10,8 +10,10 @@ were batched) decides:
   the model in force (a window never mixes models: after a redesign it restarts at
   the new model's ``active_from_seq``), the sample from which the model state is
   trusted (warm-up), and the sample after the last gap (an MV gap is never
-  interpolated; a CV or set-point gap removes the samples before it as well, so the
-  span is the longest gap-free stretch ending at the boundary), and the sample after
+  interpolated; a CV gap removes the samples before it as well, so the span is the
+  longest gap-free stretch ending at the boundary; a set-point missing from a row is
+  no gap: a set-point holds between moves, so the row takes the last one seen, and a
+  move hidden in the gap is dated at the first row after it), and the sample after
   the last conflict (two values for one seq: :meth:`PlantSchedule.mark_conflict`;
   never analysed, and an MV conflict restarts the state warm-up like an MV gap);
 * whether to analyse it: a set-point move inside the span, at least
@@ -35,12 +37,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from monitor.config import MonitorSettings
-from monitor.runtime.state import Anchor, switch_model
+from monitor.runtime.state import Anchor, switch_model, warmup_needed_h
 from monitor.types import DetectionResult
 from monitor.window import Window
 from sim.model import ModelMatrix
 
-__all__ = ["Decision", "ModelInForce", "PlantSchedule", "cut", "gate_verdicts"]
+__all__ = ["Decision", "ModelInForce", "PlantSchedule", "cut", "gate_verdicts", "held_setpoints"]
 
 FloatArray = NDArray[np.float64]
 CHUNK = 360
@@ -77,6 +79,7 @@ class PlantSchedule:
         self.T = T
         self.n_mv = n_mv
         self.window_n = samples(settings.window_h, T)
+        self.warmup_h = settings.warmup_h  # at most; the model in force may need less
         self.warmup_n = samples(settings.warmup_h, T) if settings.warmup_h > 0 else 0
         self.check_n = samples(settings.check_interval_h, T)
         self.response_n = round(settings.min_response_h / T)
@@ -87,6 +90,7 @@ class PlantSchedule:
         self.processed = -1  # last seq fed
         self.last_gap = -1
         self.gap_rows = 0
+        self.setpoint_rows = 0  # rows whose missing set-points were held
         self.last_conflict = -1
         self.last_move = -1
         self.prev_sp: FloatArray | None = None
@@ -101,7 +105,9 @@ class PlantSchedule:
     # -- inputs ----------------------------------------------------------------------
 
     def set_model(self, model: ModelInForce) -> None:
-        """A new model in force (or the first one)."""
+        """A new model in force (or the first one); the warm-up becomes what it needs."""
+        need_h = min(self.warmup_h, warmup_needed_h(model.model))
+        self.warmup_n = samples(need_h, self.T) if need_h > 0 else 0
         if self.anchor is not None and self.model is not None:
             self.anchor = switch_model(self.anchor, self.model.model, model.model, self.warmup_n)
         self.model = model
@@ -136,8 +142,10 @@ class PlantSchedule:
         anchor moves on) from the window's rows and the anchor before them; the caller
         cuts it to the decision's span with :meth:`Window.slice` (in the worker).
         """
-        if first_seq != self.processed + 1:
+        if first_seq <= self.processed:
             raise ValueError(f"rows must follow seq {self.processed}, got {first_seq}")
+        if first_seq > self.processed + 1:  # the stream resumed past an outage: a gap
+            self._jump(first_seq)
         decisions: list[tuple[Decision, Window | None]] = []
         n = rows.shape[0]
         done = 0
@@ -154,10 +162,20 @@ class PlantSchedule:
                 decisions.append((decision, window))
         return decisions
 
+    def _jump(self, first_seq: int) -> None:
+        """Rows ``processed + 1 .. first_seq - 1`` never came: an MV gap (the state
+        restarts from a guess at ``first_seq``, with the warm-up the model needs)."""
+        self.gap_rows += first_seq - self.processed - 1
+        self.last_gap = first_seq - 1
+        if self.model is not None:
+            self.anchor = Anchor.guess(self.model.model, first_seq, self.warmup_n)
+        self.processed = first_seq - 1
+
     def _rows(self, first: int, rows: FloatArray, ring: Any) -> None:
         nmv, ncv = self.n_mv, (rows.shape[1] - self.n_mv) // 2
         missing = np.isnan(rows)
-        bad = missing.any(axis=1)
+        bad = missing[:, : nmv + ncv].any(axis=1)  # set-points are held (module docstring)
+        self.setpoint_rows += int((missing[:, nmv + ncv :].any(axis=1) & ~bad).sum())
         if bad.any():
             last = first + int(np.nonzero(bad)[0][-1])
             self.gap_rows += int(bad.sum())
@@ -247,13 +265,25 @@ class PlantSchedule:
             t_h=np.arange(a, decision.to_seq, dtype=np.float64) * self.T,
             u=rows[:, :nmv],
             y=rows[:, nmv : nmv + ncv],
-            r=rows[:, nmv + ncv :],
+            r=held_setpoints(rows[:, nmv + ncv :]),
             model=self.model.model,
             initial_state=self.anchor.state,
             u0=self.model.u0,
             y0=self.model.y0,
         )
         return full
+
+
+def held_setpoints(r: FloatArray) -> FloatArray:
+    """``r`` with each missing set-point holding the last one seen (the first one seen
+    before any), per column; a column never seen stays NaN."""
+    valid = ~np.isnan(r)
+    idx = np.where(valid, np.arange(r.shape[0])[:, None], -1)
+    last = np.maximum.accumulate(idx, axis=0)
+    first = np.where(valid.any(axis=0), valid.argmax(axis=0), 0)
+    take = np.where(last >= 0, last, first[None, :])
+    out: FloatArray = np.take_along_axis(r, take, axis=0)
+    return out
 
 
 def cut(window: Window, decision: Decision) -> Window:
