@@ -151,7 +151,12 @@ class LiveLoop:
         n_cv, n_mv = model.shape
         empty = np.empty((0, n_cv))
         self.plant = build_plant(
-            scenario.plant, scenario.plant_model(model), operating_point, empty, empty
+            scenario.plant,
+            scenario.plant_model(model, 0.0),
+            operating_point,
+            empty,
+            empty,
+            later=scenario.plant_changes(model),
         )
         self.controller = MPC(model, settings, operating_point)
         self.versions: list[ModelVersion] = [ModelVersion(model, 0)]

@@ -72,12 +72,14 @@ class StateSpace:
     State layout: the ``n_cv * n_mv`` element outputs (row-major, ``g11, g12, ...``),
     then for each MV ``j`` its past values ``u_j[n-1], ..., u_j[n-n_hist]``.
     There is no direct feedthrough: every element has at least one sample of lag.
+    ``n_hist`` lengthens the shift register (at least :func:`history_length`), so
+    realisations of several models share one state layout (a plant that changes).
     """
 
-    def __init__(self, model: ModelMatrix) -> None:
+    def __init__(self, model: ModelMatrix, n_hist: int | None = None) -> None:
         self.model = model
         n_cv, n_mv = model.shape
-        self.n_hist = history_length(model)
+        self.n_hist = max(history_length(model), n_hist or 0)
         n_el = n_cv * n_mv
         n = n_el + n_mv * self.n_hist
         A = np.zeros((n, n))

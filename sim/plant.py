@@ -9,10 +9,12 @@ disturbances of a fixed run; the live simulator appends them chunk by chunk
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.lti import StateSpace
+from sim.lti import StateSpace, history_length
 from sim.model import ModelMatrix
 from sim.operating_point import OperatingPoint
 
@@ -79,6 +81,10 @@ class LinearPlant:
         White measurement noise added to sample ``n`` (CV units).
     disturbance : (N, n_cv) array
         Unmeasured output disturbance at sample ``n`` (CV units); part of the true output.
+    changes : ``(n, model)`` pairs in time order
+        The plant becomes ``model`` for the steps from sample ``n`` on (a mismatch that
+        appears during the run); the state (element outputs and past MVs) carries
+        over, since every realisation shares one state layout.
     """
 
     def __init__(
@@ -87,11 +93,14 @@ class LinearPlant:
         operating_point: OperatingPoint,
         noise: FloatArray,
         disturbance: FloatArray,
+        changes: Sequence[tuple[int, ModelMatrix]] = (),
     ) -> None:
         self.tape = SignalTape(noise, disturbance)
         self.model = model
         self.op = operating_point
-        self.ss = StateSpace(model)
+        n_hist = max(history_length(m) for m in [model, *(m for _, m in changes)])
+        self.ss = StateSpace(model, n_hist)
+        self._later = [(n, StateSpace(m, n_hist)) for n, m in sorted(changes, key=lambda c: c[0])]
         self.x = np.zeros(self.ss.n_states)
         self.n = 0
 
@@ -118,5 +127,8 @@ class LinearPlant:
 
     def apply(self, u: FloatArray) -> None:
         """Hold the absolute MVs ``u`` for one sample and advance."""
+        while self._later and self._later[0][0] <= self.n:
+            self.ss = self._later.pop(0)[1]
+            self.model = self.ss.model
         self.x = self.ss.A @ self.x + self.ss.B @ (np.asarray(u, float) - self.op.u0)
         self.n += 1

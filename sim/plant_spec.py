@@ -11,6 +11,7 @@ by ``model`` (a path relative to the scenario file, as written by ``mpm identify
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -137,11 +138,13 @@ def build_plant(
     disturbance: FloatArray,
     *,
     changed: bool = True,
+    later: Sequence[tuple[int, ModelMatrix]] = (),
 ) -> LinearPlant | CircuitPlant:
-    """The plant of a run: ``plant_model`` on the linear plant; on the circuit, the
-    circuit with the scenario's changes (``changed``) or without them."""
+    """The plant of a run: ``plant_model`` on the linear plant (becoming each of
+    ``later``'s models from its sample on); on the circuit, the circuit with the
+    scenario's changes (``changed``) or without them."""
     if not spec.is_circuit:
-        return LinearPlant(plant_model, op, noise, disturbance)
+        return LinearPlant(plant_model, op, noise, disturbance, later)
     changes = spec.changes if changed else ()
     return CircuitPlant(spec.circuit(), op, noise, disturbance, changes, plant_model.sample_time_h)
 

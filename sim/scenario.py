@@ -3,9 +3,11 @@
 A scenario is a TOML file; the six of the paper ship in ``sim/scenarios``. Loading
 is strict: unknown keys, wrong types, unknown elements or CVs, values outside the
 bounds of :mod:`sim.limits`, set-points outside the CV limits (unless the entry says
-``outside_limits = true``), two mismatch entries for one element and events after
-the end of the run raise :class:`~monitor.errors.ConfigError` naming the file, the
-key and what is allowed.
+``outside_limits = true``), two mismatch entries for one element at one time and
+events after the end of the run raise :class:`~monitor.errors.ConfigError` naming the
+file, the key and what is allowed. A ``[[mismatch]]`` holds from its ``at_h`` (default
+0: from the start); a later entry for the same element replaces it (factors are
+relative to the model, so ``gain = 1`` later is a change back).
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ class Mismatch:
     delay: float = 1.0
     delay_add_h: float = 0.0
     time_constant: float = 1.0
+    at_h: float = 0.0
+    """Plant time (h) from which the plant has these factors (before it: the previous
+    entry for the element at an earlier ``at_h``, or the model)."""
 
     @property
     def changes_anything(self) -> bool:
@@ -120,12 +125,22 @@ class Scenario:
         changed = {m.element for m in self.mismatches if m.changes_anything}
         return [name for name in ELEMENT_NAMES if name in changed]
 
-    def plant_model(self, model: ModelMatrix) -> ModelMatrix:
-        """``model`` with this scenario's mismatches applied (the simulated plant)."""
-        updates: dict[str, Element] = {}
-        for m in self.mismatches:
-            updates[m.element] = m.apply(updates.get(m.element, model[m.element]))
-        return model.with_elements(updates)
+    def plant_model(self, model: ModelMatrix, at_h: float | None = None) -> ModelMatrix:
+        """``model`` with the mismatches in force at ``at_h`` (default: once every
+        change has happened, the plant at the end of the run)."""
+        latest: dict[str, Mismatch] = {}
+        for m in sorted(self.mismatches, key=lambda m: m.at_h):
+            if at_h is None or m.at_h <= at_h + 1e-12:
+                latest[m.element] = m
+        return model.with_elements({n: m.apply(model[n]) for n, m in latest.items()})
+
+    def plant_changes(self, model: ModelMatrix) -> tuple[tuple[int, ModelMatrix], ...]:
+        """The plant from each sample at which it changes (``[[mismatch]] at_h > 0``):
+        ``(n, plant)`` pairs in time order, ``n = round(at_h / T)``; empty when every
+        mismatch is there from the start."""
+        T = model.sample_time_h
+        times = sorted({m.at_h for m in self.mismatches if m.at_h > 0})
+        return tuple((round(t / T), self.plant_model(model, t)) for t in times)
 
     def setpoint_schedule(
         self, y0: NDArray[np.float64], times_h: NDArray[np.float64]
@@ -248,17 +263,18 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
         setpoints.append(SetpointChange(at_h=at_h, values=values))
 
     mismatches = []
-    seen: dict[str, str] = {}
+    seen: dict[tuple[str, float], str] = {}
     factor = {"minimum": limits.FACTOR_MIN, "maximum": limits.FACTOR_MAX}
     for tab in top.array_of_tables("mismatch"):
         element = tab.string("element", choices=ELEMENT_NAMES)
-        if element in seen:
+        at_h = _event_time(tab, duration_h, default=0.0)
+        if (element, at_h) in seen:
             raise tab.error(
                 "element",
-                f"{element} already has an entry ({seen[element]}); "
-                "one [[mismatch]] per element: put all its factors in that entry",
+                f"{element} already has an entry at {at_h:g} h ({seen[element, at_h]}); "
+                "one [[mismatch]] per element and at_h: put all its factors in that entry",
             )
-        seen[element] = tab.where
+        seen[element, at_h] = tab.where
         max_delay = limits.MAX_PREDICTION_HORIZON * limits.SAMPLE_TIME_H
         m = Mismatch(
             element=element,
@@ -267,6 +283,7 @@ def parse_scenario(data: Mapping[str, object], source: str) -> Scenario:
             delay=tab.number("delay", 1.0, minimum=0.0, maximum=limits.FACTOR_MAX),
             delay_add_h=tab.number("delay_add_h", 0.0, minimum=-max_delay, maximum=max_delay),
             time_constant=tab.number("time_constant", 1.0, **factor),
+            at_h=at_h,
         )
         tab.done()
         mismatches.append(m)
