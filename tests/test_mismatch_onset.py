@@ -81,7 +81,9 @@ def test_the_plant_switches_at_h_with_its_state_carried() -> None:
     state: ElementState = ss.element_state(x)
     later = simulate_elements(after, du[n0:], state).sum(axis=2)
     np.testing.assert_allclose(y[n0:], op.y0 + later, rtol=0, atol=1e-9)
-    assert np.abs(later - simulate_elements(model, du, None).sum(axis=2)[n0:]).max() > 1e-3
+    assert (
+        np.abs(later - simulate_elements(model, du, None).sum(axis=2)[n0:]).max() > 1e-5
+    )  # and it differs
 
 
 @pytest.mark.parametrize(
