@@ -45,6 +45,7 @@ import zenoh
 
 from monitor.analysis import Analysis, build_analysis
 from monitor.config import Config
+from monitor.evidence import AlarmBudget, EvidenceLedger
 from monitor.gate import approval as gate
 from monitor.operations.keys import signer_for, trust_for
 from monitor.runtime.discovery import Discovery
@@ -125,6 +126,7 @@ class Daemon:
             self.report,
             approver=gate.approver_identity(config.monitor.approver),
             auto_approve=auto_approve,
+            evidence=EvidenceLedger(AlarmBudget(check_interval_h=config.monitor.check_interval_h)),
             signing=Signing(
                 signer_for(config.zenoh, "monitor"),
                 self.trust,

@@ -21,6 +21,8 @@ from typing import Any
 import zenoh
 
 from monitor.analysis import DetectionOutcome, UpdateOutcome
+from monitor.evidence import EvidenceLedger
+from monitor.evidence.gate import confirm, unflagged_alarms
 from monitor.gate import approval as gate
 from monitor.runtime.plant import LivePlant
 from monitor.runtime.scheduler import gate_verdicts
@@ -63,6 +65,9 @@ class Results:
     signing : the monitor's signing key and what auto-approval needs (default: this
         user's key directory, see :mod:`monitor.operations.keys`).
     outbox : the store's writes, kept while it cannot take them (default: its own).
+    evidence : the evidence across windows (:mod:`monitor.evidence`); a proposal names
+        only the flagged elements it confirms (default: a ledger with the default
+        false-alarm budget).
     """
 
     def __init__(
@@ -76,6 +81,7 @@ class Results:
         auto_approve: bool = False,
         signing: Signing | None = None,
         outbox: Outbox | None = None,
+        evidence: EvidenceLedger | None = None,
     ) -> None:
         if signing is None:
             from monitor.operations.keys import signer_for, trust_for
@@ -95,6 +101,7 @@ class Results:
         self.approver = approver
         self.auto_approve = auto_approve
         self.auto_approved = False
+        self.evidence = evidence or EvidenceLedger()
 
     def finished(
         self,
@@ -118,6 +125,11 @@ class Results:
                 },
             )
             return
+        evidence = {}
+        if detection.result is not None:
+            span = (d.from_seq, d.to_seq)
+            evidence = self.evidence.add(plant.id, task.model.version, T, span, detection.result)
+            detection, update = confirm(detection, update, evidence)
         verdict: dict[str, Any] = {
             "schema": 1,
             "plant": plant.id,
@@ -141,6 +153,9 @@ class Results:
         if detection.result is not None:
             verdict["excitation_ok"] = detection.excitation_ok
             verdict["elements"] = gate_verdicts(detection.result)
+            verdict["evidence"] = {n: e.as_dict() for n, e in evidence.items()}
+            if unflagged := unflagged_alarms(detection, evidence):
+                self.report.event(plant.id, {"event": "evidence_alarm", "elements": unflagged})
         else:
             verdict["error"] = detection.error
         verdict["proposal_id"] = self._propose(plant, task, detection, update)
