@@ -23,6 +23,7 @@ from monitor.cli.identify import add_parser as add_identify_command
 from monitor.cli.keys import add_keys_command
 from monitor.cli.model import add_model_command
 from monitor.cli.plugins import add_plugins_command
+from monitor.cli.replay import add_replay_command
 from monitor.cli.service import add_monitor_command
 from monitor.cli.sim import add_sim_command
 from monitor.cli.store import add_store_command
@@ -87,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_analyse_command(sub)
     add_bridge_command(sub)
     add_store_command(sub)
+    add_replay_command(sub)
     parser.commands = dict(sub.choices)  # type: ignore[attr-defined]
     return parser
 
