@@ -70,6 +70,14 @@ def add_compare_command(
     )
     parser.add_argument("--random-seed", type=int, default=None, help="seed of the draws")
     parser.add_argument(
+        "--routine",
+        action="store_true",
+        help="with --random: 24-48 h routine days through the daemon's logic (mpm replay)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None, help="processes for the draws (default: cores)"
+    )
+    parser.add_argument(
         "--plant",
         choices=("linear", "circuit"),
         default="linear",
@@ -98,6 +106,8 @@ def run_compare_command(args: argparse.Namespace) -> int:
     from monitor.review.options import review_compare, review_sinks
     from sim.scenario import bundled_scenarios, load_scenario
 
+    if args.routine and args.random is None:
+        raise MpmError("--routine: needs --random N")
     if args.random is not None:
         return _run_random_command(args)
     circuit = args.plant == "circuit"
@@ -132,6 +142,8 @@ def _run_random_command(args: argparse.Namespace) -> int:
     if args.plant == "circuit":
         from monitor.compare_circuit import run_random_circuit as run_random
         from monitor.compare_circuit import to_markdown
+    if args.routine:
+        return _run_routine_command(args)
 
     def progress(line: str) -> None:
         sys.stderr.write(line + "\n")
@@ -152,4 +164,42 @@ def _run_random_command(args: argparse.Namespace) -> int:
         text = to_markdown(summary, meta)
     sys.stdout.write(text + "\n")
     progress(f"{meta['draws']} draws; wall {meta['wall_s']:.1f} s")
+    return 0
+
+
+def _progress(line: str) -> None:
+    sys.stderr.write(line + "\n")
+
+
+def _run_routine_command(args: argparse.Namespace) -> int:
+    """``--random N --routine``: routine days replayed (:mod:`monitor.compare_routine`)."""
+    import tempfile
+    from pathlib import Path
+
+    from monitor.compare_routine import record_dict, run_routine, to_markdown
+
+    if args.plant == "circuit":
+        raise MpmError("--routine: the linear plant only")
+    if args.random < 1:
+        raise MpmError("--random: need at least one draw")
+    if args.workers is not None and args.workers < 1:
+        raise MpmError("--workers: need at least one")
+    seed = args.random_seed if args.random_seed is not None else time.time_ns() % 2**31
+    out_dir = Path(args.out_dir or tempfile.mkdtemp(prefix="mpm-routine-"))
+    sys.stderr.write(f"random seed {seed}; scenario files in {out_dir}\n")
+    detectors = _names(args.detectors) if args.detectors != [",".join(DEFAULT_DETECTORS)] else []
+    if not detectors:
+        from monitor.config import load_config
+
+        detectors = [load_config(args.config).analysis.detector]
+    records, summary, meta = run_routine(
+        args.random, seed, detectors, out_dir, config_path=args.config, workers=args.workers,
+        progress=_progress,
+    )  # fmt: skip
+    if args.json:
+        data = {"meta": meta, "summary": summary, "records": [record_dict(r) for r in records]}
+        text = json.dumps(data, indent=2, default=list, sort_keys=True)
+    else:
+        text = to_markdown(summary, meta)
+    sys.stdout.write(text + "\n")
     return 0
