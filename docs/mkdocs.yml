@@ -58,6 +58,7 @@ nav:
   - Methods:
       - Detection and re-identification: detection.md
       - The detection engine: detection-engine.md
+      - Evidence over time: evidence.md
       - The plant and the controller: plant-and-controller.md
       - The nonlinear circuit plant: circuit.md
   - Reference:
