@@ -136,7 +136,7 @@ def replay(
                 "model_version": loop.version,
                 "window_flagged": detection.flagged,
             }
-            proposal = None
+            proposal: dict[str, Any] | None = None
             if detection.result is not None:
                 span = (decision.from_seq, decision.to_seq)
                 evidence = ledger.add(plant, loop.version, T, span, detection.result)
@@ -157,24 +157,39 @@ def replay(
                 entry["error"] = detection.error
             entry["flagged"] = detection.flagged
             if update is not None and update.result is not None and update.result.elements:
-                proposal = {
-                    "id": f"r{len(out.proposals) + 1}",
-                    "t_h": entry["t_h"],
-                    "base_version": loop.version,
-                    "elements": sorted(update.result.elements),
-                    "estimates": {n: e.as_dict() for n, e in update.result.elements.items()},
-                    "outcome": "pending",
-                }
-                out.proposals.append(proposal)
+                proposal = _file(out, loop.version, entry["t_h"], update.result.elements)
                 entry["proposal"] = proposal["id"]
             out.timeline.append(entry)
             if progress is not None:
                 progress(_line(entry))
-            if proposal is not None and (approve == "all" or (approve == "first" and not approved)):
+            wanted = approve == "all" or (approve == "first" and not approved)
+            if proposal is not None and proposal["outcome"] == "pending" and wanted:
                 _approve(loop, schedule, proposal, plant, out)
                 approved += 1
     out.wall_s = time.perf_counter() - t0
     return out
+
+
+def _file(out: ReplayResult, version: int, t_h: float, elements: Any) -> dict[str, Any]:
+    """File a proposal, or refresh the pending one for the same elements and model version
+    (as the daemon's store does: one pending proposal per flagged set and version)."""
+    names = sorted(elements)
+    estimates = {n: e.as_dict() for n, e in elements.items()}
+    for p in out.proposals:
+        if p["base_version"] == version and p["elements"] == names and p["outcome"] == "pending":
+            p.update(estimates=estimates, refreshed_t_h=t_h, refreshed=p["refreshed"] + 1)
+            return p
+    proposal = {
+        "id": f"r{len(out.proposals) + 1}",
+        "t_h": t_h,
+        "base_version": version,
+        "elements": names,
+        "estimates": estimates,
+        "outcome": "pending",
+        "refreshed": 0,
+    }
+    out.proposals.append(proposal)
+    return proposal
 
 
 def _approve(

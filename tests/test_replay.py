@@ -53,6 +53,44 @@ gain = 1.5
 at_h = 2.0
 """
 
+THERE_AND_BACK = """name = "g21-there-and-back"
+duration_h = 30.0
+seed = {seed}
+[noise]
+PSE = 0.0005
+LOAD = 0.0005
+SLEV = 0.05
+[[setpoint]]
+at_h = 1.0
+LOAD = 0.47
+[[setpoint]]
+at_h = 5.0
+SLEV = 33.0
+[[setpoint]]
+at_h = 9.0
+LOAD = 0.44
+[[setpoint]]
+at_h = 13.0
+SLEV = 31.0
+[[setpoint]]
+at_h = 17.0
+LOAD = 0.49
+[[setpoint]]
+at_h = 21.0
+LOAD = 0.44
+[[setpoint]]
+at_h = 25.0
+LOAD = 0.48
+[[mismatch]]
+element = "g21"
+gain = 1.5
+at_h = 6.0
+[[mismatch]]
+element = "g21"
+gain = 1.0
+at_h = 15.0
+"""
+
 
 def _replay(path: Path, *flags: str) -> dict:
     run = subprocess.run(
@@ -88,6 +126,20 @@ def test_replay_without_approval_keeps_the_model(tmp_path: Path) -> None:
     assert out["proposed"] == ["g21"]
     assert [v["version"] for v in out["versions"]] == [1]
     assert all(p["outcome"] == "pending" for p in out["proposals"])
+
+
+def test_a_change_back_is_noticed(tmp_path: Path) -> None:
+    """g21 +50% from 6 h, back to the model at 15 h, nothing approved: the evidence calls
+    g21 a mismatch after 6 h and stops doing so after 15 h, on one pending proposal."""
+    path = tmp_path / "back.toml"
+    path.write_text(THERE_AND_BACK.format(seed=run_seed() % 2**31))
+    out = _replay(path, "--approve", "none")
+    g21 = [(e["t_h"], e["evidence"]["g21"]) for e in out["timeline"] if "evidence" in e]
+    found = [t for t, v in g21 if v == "mismatch"]
+    assert found and 6.0 < found[0] < 15.0 and all(t > 6.0 for t in found)
+    assert g21[-1][1] != "mismatch", g21
+    assert out["proposed"] == ["g21"] and len(out["proposals"]) == 1
+    assert out["proposals"][0]["refreshed"] >= 1  # refreshed, not filed again
 
 
 def test_a_bad_scenario_is_one_line_exit_2(tmp_path: Path) -> None:
