@@ -166,3 +166,20 @@ def test_the_gate_proposes_only_confirmed_flags() -> None:
     # a new model version starts a new epoch: no evidence carried over
     evidence = ledger.add("mill", 2, 1 / 360, (3 * WINDOW, 4 * WINDOW), _result(weak))
     assert evidence["g21"].verdict != "mismatch"
+
+
+def test_an_old_ok_expires_when_no_new_evidence_comes() -> None:
+    """No shifts reported (the element's MV failed the excitation check): the last "ok"
+    stands for STALE_H, then becomes "inconclusive"."""
+    from monitor.evidence.ledger import STALE_H
+
+    T = 1 / 360
+    ledger = EvidenceLedger()
+    good = {"k": {"relative": 0.0, "se": 0.005}}
+    assert ledger.add("mill", 1, T, (0, WINDOW), _result(good))["g21"].verdict == "ok"
+    silent = _result({})
+    soon = WINDOW + round(STALE_H / T) - 1
+    assert ledger.add("mill", 1, T, (soon - WINDOW, soon), silent)["g21"].verdict == "ok"
+    late = WINDOW + round(STALE_H / T) + 1
+    later = ledger.add("mill", 1, T, (late - WINDOW, late), silent)["g21"]
+    assert later.verdict == "inconclusive" and "no evidence since" in later.reason

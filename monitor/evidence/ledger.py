@@ -12,7 +12,9 @@ evidence verdict:
 * ``ok``: no parameter does, and every parameter's pooled standard error since the
   last change is small enough that a material shift would have reached the
   threshold with 80% probability;
-* ``inconclusive`` otherwise (no evidence yet, or not enough).
+* ``inconclusive`` otherwise (no evidence yet, or not enough), and in place of ``ok``
+  when the element's newest evidence is older than :data:`STALE_H` (its MV has not
+  moved enough since: an old "ok" says nothing of a change after it).
 """
 
 from __future__ import annotations
@@ -25,10 +27,12 @@ from monitor.evidence.budget import AlarmBudget
 from monitor.evidence.sequence import Chain, Entry
 from monitor.types import DetectionResult
 
-__all__ = ["MATERIAL", "ElementEvidence", "EvidenceLedger", "PlantEvidence"]
+__all__ = ["MATERIAL", "STALE_H", "ElementEvidence", "EvidenceLedger", "PlantEvidence"]
 
 MATERIAL = 0.1
 """A material shift of a parameter, relative to the model's value (10%)."""
+STALE_H = 12.0
+"""An "ok" needs evidence that ends within this many hours of the newest window."""
 
 
 @dataclass(frozen=True)
@@ -74,21 +78,23 @@ class PlantEvidence:
                     continue
                 chain = self.chains.setdefault((name, p), Chain())
                 chain.offer(Entry(from_seq, to_seq, float(x), float(se)))
-        out = {name: self._judge(name) for name in result.names}
+        out = {name: self._judge(name, to_seq) for name in result.names}
         self.last = out
         return out
 
-    def _judge(self, name: str) -> ElementEvidence:
+    def _judge(self, name: str, now_seq: int) -> ElementEvidence:
         c = self.budget.threshold
         T = self.sample_time_h
         params: dict[str, dict[str, float]] = {}
         alarms: list[tuple[float, str, float]] = []  # (z2, parameter, onset t_h)
         seeable = True
         changes: list[float] = []
+        newest = -1
         for (el, p), chain in sorted(self.chains.items()):
             if el != name:
                 continue
             chain.change(c)
+            newest = max([newest] + [e.to_seq for e in chain.entries])
             changes += [ch.from_seq * T for ch in chain.changes]
             best, grown = chain.pooled(), chain.since_start()
             if best is None or grown is None:
@@ -110,6 +116,9 @@ class PlantEvidence:
             z2, p, onset = max(alarms)
             verdict, onset_t_h = "mismatch", onset
             reason = f"{p} shift since {onset:.2f} h, z^2 {z2:.3g} >= {c:.3g}"
+        elif params and seeable and (now_seq - newest) * T > STALE_H:
+            verdict, onset_t_h = "inconclusive", None
+            reason = f"no evidence since {newest * T:.2f} h (its MV has not moved enough)"
         elif params and seeable:
             verdict, onset_t_h, reason = "ok", None, "a material shift would have been seen"
         else:
