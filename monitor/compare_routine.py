@@ -116,7 +116,7 @@ def _run_one(task: tuple[int, str]) -> list[RoutineRecord]:
     material = degradation(scenario.plant_model(model), model, truth)
     out = []
     for name, (config, analysis) in _WORKER["runs"].items():
-        r = replay(scenario, config, analysis=analysis)
+        r = replay(scenario, config, analysis=analysis, plans=False)
         last = r.timeline[-1].get("evidence", {}) if r.timeline else {}
         out.append(
             RoutineRecord(

@@ -9,8 +9,11 @@ updater (:class:`~monitor.analysis.Analysis`), the evidence across windows
 finding is a proposal; approved (``approve="all"``, the default, or only the
 ``"first"``, or ``"none"``), it redesigns the controller from the next sample on,
 after the same plausibility check the controller makes, and the scheduler and the
-evidence move to the new model. Excitation plans have a seam here (``plans``, empty
-until a planner fills it). Analyses run only when the scheduler says so.
+evidence move to the new model. With ``plans`` on, a window that flags nothing but
+leaves elements unsettled asks the built-in planner for an excitation plan
+(:class:`~monitor.plans.replay_hook.ReplayPlanner`): signed, approved unless
+``approve="none"``, and run by the controller loop, which checks the signatures
+itself. Analyses run only when the scheduler says so.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from monitor.analysis import Analysis, build_analysis
 from monitor.config import Config, MonitorSettings
 from monitor.evidence import AlarmBudget, EvidenceLedger
 from monitor.evidence.gate import confirm, unflagged_alarms
+from monitor.plans.offline import detector_bounds
+from monitor.plans.replay_hook import ReplayPlanner
 from monitor.runtime.scheduler import ModelInForce, PlantSchedule, cut, gate_verdicts
 from monitor.wire.schema import ApprovedModel, ElementParams
 from sim.closed_loop import sample_times
@@ -94,6 +99,7 @@ def replay(
     approve: str = "all",
     analysis: Analysis | None = None,
     plant: str = "mill",
+    plans: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> ReplayResult:
     """Run ``scenario`` under the daemon's scheduler, analysis and evidence in plant time."""
@@ -102,6 +108,7 @@ def replay(
     t0 = time.perf_counter()
     loop = LiveLoop(scenario, config.controller, plant=plant, seed=seed)
     analysis = analysis or build_analysis(config.analysis)
+    planner = _planner(config, analysis, loop, plant, approve) if plans else None
     settings: MonitorSettings = config.monitor
     model = loop.model
     T = model.sample_time_h
@@ -156,6 +163,10 @@ def replay(
             else:
                 entry["error"] = detection.error
             entry["flagged"] = detection.flagged
+            if planner is not None and (
+                filed := planner.after_analysis(loop, window, detection, decision.to_seq)
+            ):
+                entry["plan"] = filed["plan_id"]
             if update is not None and update.result is not None and update.result.elements:
                 proposal = _file(out, loop.version, entry["t_h"], update.result.elements)
                 entry["proposal"] = proposal["id"]
@@ -166,8 +177,24 @@ def replay(
             if proposal is not None and proposal["outcome"] == "pending" and wanted:
                 _approve(loop, schedule, proposal, plant, out)
                 approved += 1
+    if planner is not None:
+        out.plans = planner.entries()
     out.wall_s = time.perf_counter() - t0
     return out
+
+
+def _planner(
+    config: Config, analysis: Analysis, loop: LiveLoop, plant: str, approve: str
+) -> ReplayPlanner:
+    """The replay's planner, its executor put in ``loop``'s controller."""
+    planner = ReplayPlanner(
+        config,
+        lambda w: detector_bounds(analysis.detect(w)),
+        plant=plant,
+        approve=approve != "none",
+    )
+    planner.attach(loop)
+    return planner
 
 
 def _file(out: ReplayResult, version: int, t_h: float, elements: Any) -> dict[str, Any]:

@@ -23,13 +23,7 @@ for their room (each capped by the margins and ``max_step_fraction``, then shrun
 together while every element still reaches the target); it re-simulates that plan, and
 that prediction is what the plan states.
 
-Options (``[analysis.planners.closed_loop_steps]``) and defaults: ``target_power =
-0.9``, ``duration_h = 5.0`` (one detector window), ``return_fraction = 0.5`` (the
-set-point goes back half-way through), ``margin_fraction = 0.1``, ``max_step_fraction =
-0.25`` (no step larger than a quarter of the CV's range), ``max_cvs = 1`` (2: also
-try two CVs' steps in turn), ``noise_draws = 3``
-(predicted bound: median over draws), ``trial_draws = 1`` (the same, for the trial
-steps), ``seed = 0``.
+Options and their defaults: :class:`PlannerOptions`.
 """
 
 from __future__ import annotations
@@ -49,30 +43,56 @@ from monitor.plans.types import (
     PlanStep,
     power_from_bound,
 )
-from monitor.plugin_options import read_options
+from monitor.plugin_options import PluginOptions, given_or_default, number, option
 from monitor.window import Window
-from plugins.excitation import numeric_checks
 from sim.closed_loop import Trajectory, run_closed_loop
 from sim.model import ModelMatrix
 from sim.mpc import MPC, ControllerSettings
 from sim.operating_point import OperatingPoint
 from sim.plant import LinearPlant
 
-__all__ = ["ClosedLoopStepPlanner", "noise_level"]
+__all__ = ["ClosedLoopStepPlanner", "PlannerOptions", "noise_level"]
 
 FloatArray = NDArray[np.float64]
 
-DEFAULTS: dict[str, float] = {
-    "target_power": 0.9,
-    "duration_h": 5.0,
-    "return_fraction": 0.5,
-    "margin_fraction": 0.1,
-    "max_step_fraction": 0.25,
-    "max_cvs": 1,
-    "noise_draws": 3,
-    "trial_draws": 1,
-    "seed": 0,
-}
+
+@dataclass(frozen=True)
+class PlannerOptions(PluginOptions):
+    """Options of ``closed_loop_steps``.
+
+    Attributes
+    ----------
+    target_power : float
+        Power each inconclusive element should reach at the plan's end, in (0, 1).
+    duration_h : float
+        Length of the plan, h (default one detector window).
+    return_fraction : float
+        Fraction of the plan after which the set-point goes back, in (0, 1].
+    margin_fraction : float
+        Least distance of the noise-free predicted CVs from their limits, as a fraction
+        of each CV's range.
+    max_step_fraction : float
+        Largest step, as a fraction of the CV's range.
+    max_cvs : int
+        1: one CV's step; 2: also try two CVs' steps one after the other.
+    noise_draws : int
+        Noise draws whose median bound is the plan's predicted bound.
+    trial_draws : int
+        The same, for each trial step.
+    seed : int
+        Seed of the planner's noise draws.
+    """
+
+    plugin = "closed_loop_steps"
+    target_power: float = option(0.9, number(0.0, 1.0, open_lo=True, open_hi=True))
+    duration_h: float = option(5.0, number(0.0, open_lo=True))
+    return_fraction: float = option(0.5, number(0.0, 1.0, open_lo=True))
+    margin_fraction: float = option(0.1, number(0.0, 0.5, open_hi=True))
+    max_step_fraction: float = option(0.25, number(0.0, 1.0, open_lo=True))
+    max_cvs: int = option(1, number(1, 2, integer=True))
+    noise_draws: int = option(3, number(1, integer=True))
+    trial_draws: int = option(1, number(1, integer=True))
+    seed: int = option(0, number(0, integer=True))
 
 
 def noise_level(window: Window) -> FloatArray:
@@ -99,10 +119,13 @@ class ClosedLoopStepPlanner:
 
     name = "closed_loop_steps"
 
-    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
-        self.options: dict[str, float] = read_options(
-            self.name, options or {}, numeric_checks(DEFAULTS)
-        )
+    def __init__(self, options: PlannerOptions | None = None) -> None:
+        self.options = given_or_default(PlannerOptions, options)
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> ClosedLoopStepPlanner:
+        """The planner with the options of its configuration table."""
+        return cls(PlannerOptions.parse(table))
 
     # -- simulation ---------------------------------------------------------------
     def _schedule(
@@ -306,7 +329,7 @@ def mpm_register_planners(register: Any) -> None:
     register(
         PlannerSpec(
             "closed_loop_steps",
-            ClosedLoopStepPlanner,
+            ClosedLoopStepPlanner.from_config,
             "set-point step-and-return sized with the MPC on the model in force",
         )
     )
