@@ -174,5 +174,11 @@ def start_monitor(state_dir: Path, connect: str, *extra: str) -> tuple[subproces
     )
     assert proc.stdout is not None
     lines = JsonLines(proc.stdout)
-    lines.wait(lambda i: i.get("event") == "ready", timeout=30)
+    try:
+        lines.wait(lambda i: i.get("event") == "ready", timeout=30)
+    except BaseException:  # never leave a monitor behind a failed start
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        raise
     return proc, lines

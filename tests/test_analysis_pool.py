@@ -38,7 +38,7 @@ import os, time
 from pathlib import Path
 from monitor import hookimpl
 from monitor.types import DetectorSpec
-from mpm_flatline import Flatline
+from mpm_flatline import Flatline, FlatlineOptions
 
 
 class Gated(Flatline):
@@ -48,7 +48,7 @@ class Gated(Flatline):
     name = "gated"
 
     def __init__(self, gate):
-        super().__init__(0.2)
+        super().__init__(FlatlineOptions(threshold=0.2))
         self.gate = Path(gate)
 
     def detect(self, window, excitation):
@@ -106,7 +106,9 @@ def _state(pid: int) -> str:
         return "zombie"
 
 
-def test_killed_workers_are_replaced_and_every_verdict_recorded_once(tmp_path: Path) -> None:
+def test_killed_workers_are_replaced_and_every_verdict_recorded_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     site, gate, state = tmp_path / "site", tmp_path / "gate", tmp_path / "state"
     _plugin(site)
     gate.mkdir()
@@ -115,7 +117,7 @@ def test_killed_workers_are_replaced_and_every_verdict_recorded_once(tmp_path: P
         f'[analysis]\ndetector = "gated"\n\n[analysis.detectors.gated]\ngate = "{gate}"\n'
     )
     paths = [str(site), str(GOOD), *filter(None, [os.environ.get("PYTHONPATH")])]
-    os.environ["PYTHONPATH"], saved = os.pathsep.join(paths), os.environ.get("PYTHONPATH")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(paths))  # the monitor's and its workers'
     endpoint = free_endpoint()
     rows = trajectory_rows("gain-g21")
     args = ("--config", str(config), "--analysis-workers", "1")
@@ -123,10 +125,6 @@ def test_killed_workers_are_replaced_and_every_verdict_recorded_once(tmp_path: P
         plant = RecordedPlant(s, "mill", rows)
         proc, lines = start_monitor(state, endpoint, *args)
         try:
-            if saved is None:
-                del os.environ["PYTHONPATH"]
-            else:
-                os.environ["PYTHONPATH"] = saved
             lines.wait(lambda i: i.get("event") == "plant", timeout=WAIT_S)
             # Window to 540: its worker killed once, the task runs again on the new one.
             plant.publish(545)

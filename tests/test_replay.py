@@ -106,7 +106,9 @@ def test_replay_proposes_the_mismatch_that_appears_and_applies_it(tmp_path: Path
     path.write_text(DAY.format(seed=run_seed() % 2**31))
     out = _replay(path)
     assert out["proposed"] == ["g21"]
-    assert out["plans"] == []
+    # plans (windows that left elements unsettled): each names its elements and its fate
+    for plan in out["plans"]:
+        assert plan["elements"] and plan["outcome"], plan
     assert all(p["t_h"] > 2.0 for p in out["proposals"])
     assert out["proposals"][0]["outcome"].startswith("applied")
     assert [v["version"] for v in out["versions"]][:2] == [1, 2]
@@ -122,8 +124,9 @@ def test_replay_proposes_the_mismatch_that_appears_and_applies_it(tmp_path: Path
 def test_replay_without_approval_keeps_the_model(tmp_path: Path) -> None:
     path = tmp_path / "day.toml"
     path.write_text(DAY.format(seed=run_seed() % 2**31 + 1))
-    out = _replay(path, "--approve", "none")
+    out = _replay(path, "--approve", "none", "--no-plans")
     assert out["proposed"] == ["g21"]
+    assert out["plans"] == []
     assert [v["version"] for v in out["versions"]] == [1]
     assert all(p["outcome"] == "pending" for p in out["proposals"])
 

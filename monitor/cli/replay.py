@@ -41,6 +41,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         config,
         seed=args.seed,
         approve=args.approve,
+        plans=args.plans,
         progress=None if quiet else lambda line: print(line, file=sys.stderr, flush=True),
     )
     if args.json:
@@ -82,6 +83,12 @@ def add_replay_command(sub: Any) -> None:
         choices=("all", "first", "none"),
         default="all",
         help="which proposals are approved and applied (default: all)",
+    )
+    p.add_argument(
+        "--no-plans",
+        dest="plans",
+        action="store_false",
+        help="propose no excitation plans (default: the built-in planner, approved per --approve)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")

@@ -145,8 +145,11 @@ def write_batch(routes: list[Route], payloads: list[bytes]) -> None:
                         cells[cell] = v
                         accepted += 1
                         continue
+            # the full path reads the accepted count (a resuming stream) and may restart the grid
+            streams.accepted += accepted
+            accepted = 0
             plant._offer(signal, name, payload, count_old=True)
-            head = streams.head
+            head, sealed = streams.head, streams.sealed
     finally:
         if plant is not None:
             _done(plant, streams, accepted)
