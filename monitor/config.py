@@ -61,7 +61,9 @@ class MonitorSettings:
     cadence of the excitation check; ``min_response_h``: response needed after the
     last set-point move before a window is analysed; ``max_interval_h``: analyse at
     least this often while excitation passes, even without a new move;
-    ``analysis_workers``: analysis processes (0: one per core this process may use).
+    ``analysis_workers``: analysis processes (0: one analysis thread in the monitor's
+    own process, the default; the process pool is opt-in until its interaction with
+    several monitors sharing plants is understood).
     """
 
     window_h: float = 5.0

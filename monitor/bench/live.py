@@ -52,6 +52,7 @@ from monitor.config import Config
 from monitor.demo.children import Child, ChildError, free_endpoint
 from monitor.runtime.daemon import Daemon
 from monitor.runtime.ingest import Ingest
+from monitor.runtime.pool import default_workers
 from monitor.store.database import Store
 from monitor.wire.transport import ZenohSettings, open_session
 from sim.model_messages import model_message_from_matrix
@@ -302,8 +303,15 @@ def live_bench(
     base = monitor_bench(config, samples=2_000) if quick else monitor_bench(config)
     tell(f"single-plant figures: {base['ingest_samples_per_s']:.0f} values/s")
     cadence = 1.0 / 6.0
+    workers = config.monitor.analysis_workers or default_workers()  # the pool, measured
     cfg = replace(
-        config, monitor=replace(config.monitor, check_interval_h=cadence, max_interval_h=cadence)
+        config,
+        monitor=replace(
+            config.monitor,
+            check_interval_h=cadence,
+            max_interval_h=cadence,
+            analysis_workers=workers,
+        ),
     )
     timeout = 120.0
     # At rest (the rows before the 1 h move: no analysis is due), then with analyses.

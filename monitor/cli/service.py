@@ -277,7 +277,7 @@ def add_monitor_command(subparsers: Any) -> None:
         "--analysis-workers",
         type=_workers,
         metavar="N",
-        help="analysis processes (default [monitor] analysis_workers; 0: one per core)",
+        help="analysis processes (default [monitor] analysis_workers; 0: one thread)",
     )
     add_review_arguments(p, per_plant=True)
     p.set_defaults(func=_cmd_monitor)

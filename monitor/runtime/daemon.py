@@ -54,7 +54,7 @@ from monitor.runtime.health import Faults, Health
 from monitor.runtime.ingest import Ingest
 from monitor.runtime.membership import Membership
 from monitor.runtime.plant import LivePlant
-from monitor.runtime.pool import AnalysisPool, ProcessPool, default_workers
+from monitor.runtime.pool import AnalysisPool, ProcessPool
 from monitor.runtime.registry import PlantRegistry
 from monitor.runtime.results import Results, Signing
 from monitor.runtime.sealing import Sealing
@@ -78,7 +78,8 @@ class Daemon:
     auto_approve : approve the first proposal (the demo).
     sinks : where events, verdicts and sealed rows are reported besides the bus.
     analysis : the detector and updater, run on one thread of this process (default:
-        those of ``config``, run by ``config.monitor.analysis_workers`` processes).
+        those of ``config``, run by ``config.monitor.analysis_workers`` processes, or on
+        one thread when that is 0).
     membership : the monitors sharing plants (serve only those it assigns here).
     """
 
@@ -115,8 +116,9 @@ class Daemon:
         pool: AnalysisPool | None = None
         if analysis is None:
             analysis = build_analysis(config.analysis, source=config.source)
-            workers = config.monitor.analysis_workers or default_workers()
-            pool = ProcessPool(workers, config.analysis, config.source)
+            workers = config.monitor.analysis_workers
+            if workers > 0:
+                pool = ProcessPool(workers, config.analysis, config.source)
         # Controller messages are believed only when signed by a trusted controller key;
         # proposals are signed with this monitor's key (monitor/wire/signing.py).
         self.trust = trust_for(config.zenoh)
