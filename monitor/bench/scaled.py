@@ -75,7 +75,7 @@ def scaled_check(
 
     ``config`` should analyse every 10 plant-minutes (see :func:`live_bench`).
     """
-    from monitor.bench.live import HISTORY_ROWS, REAL_T_S, _served
+    from monitor.bench.served import HISTORY_ROWS, REAL_T_S, _served
 
     speed = equivalent / plants
     live_rows = rows - HISTORY_ROWS
